@@ -1,0 +1,159 @@
+"""One serial arm: the public dynamics API (Pinocchio-style: plain arrays in, arrays out).
+
+Every method takes one state ``(n,)`` or a trajectory ``(N, n)`` and returns the same leading
+shape: ``mass_matrix`` → ``(n, n)`` / ``(N, n, n)``; the others → ``(n,)`` / ``(N, n)``. Units:
+q [rad | m], q̇ [rad/s | m/s], q̈ [rad/s² | m/s²], P and U [N m | N]. Formulas: design.md §1 and
+:mod:`lagrange_dynamics.dynamics.lagrange`; the fast path: :mod:`~.rnea_codegen`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from lagrange_dynamics.dynamics import lagrange
+from lagrange_dynamics.dynamics.parameters import ChainParameters
+from lagrange_dynamics.dynamics.rnea_codegen import GeneratedDynamics
+from lagrange_dynamics.errors import StateError
+from lagrange_dynamics.model import ArmSpec, arm_from_dict
+
+__all__ = ["Chain", "as_states"]
+
+_LAGRANGE_CHUNK = 512  # samples per block for the (N, n, n, n, 3) intermediates of ∂M/∂q
+_RNEA_CHUNK = 8192  # samples per block of the generated batched recursion (stays in cache)
+
+
+def as_states(name: str, value: Any, n: int) -> tuple[np.ndarray, bool]:
+    """Validate one state (n,) or a trajectory (N, n) → ((N, n) float64, was_single).
+
+    Raises:
+        StateError: wrong shape, non-numeric or non-finite entries (naming ``name``).
+    """
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise StateError(f"{name}: expected numbers, got {type(value).__name__}") from None
+    single = array.ndim == 1
+    if single:
+        array = array[None, :]
+    if array.ndim != 2 or array.shape[1] != n:
+        raise StateError(f"{name}: expected shape ({n},) or (N, {n}), got {np.shape(value)}")
+    if not np.isfinite(array).all():
+        bad = np.argwhere(~np.isfinite(array))[0]
+        raise StateError(f"{name}: non-finite value at sample {bad[0]}, joint {bad[1]}")
+    return array, single
+
+
+def _single_list(name: str, value: Any, n: int) -> list[float]:
+    """Fast validation of one state → list of n floats."""
+    if isinstance(value, np.ndarray) and value.shape == (n,):
+        values = value.tolist()
+    else:
+        array, single = as_states(name, value, n)
+        if not single:
+            raise StateError(f"{name}: expected one state of shape ({n},)")
+        return array[0].tolist()
+    if not math.isfinite(math.fsum(values)) or not all(map(math.isfinite, values)):
+        raise StateError(f"{name}: non-finite value in {values}")
+    return values
+
+
+class Chain:
+    """Dynamics of one serial arm built from a validated :class:`ArmSpec`.
+
+    Attributes:
+        spec: the description. params: its numeric constants. name, n, joint_names.
+        effort_limit: (n,) [N m | N]; inf where none is configured.
+    """
+
+    def __init__(self, spec: ArmSpec) -> None:
+        self.spec = spec
+        self.params = ChainParameters.from_spec(spec)
+        self.name = spec.name
+        self.n = len(spec.links)
+        self.joint_names = spec.joint_names
+        self.effort_limit = self.params.effort_limit
+        self.generated = GeneratedDynamics(self.params)
+
+    @classmethod
+    def from_dict(cls, arm: Mapping[str, Any], gravity: Sequence[float] = (0.0, 0.0, -9.81)) -> "Chain":
+        """Build from one arm mapping (the YAML schema of one entry of ``arms``)."""
+        return cls(arm_from_dict(arm, gravity))
+
+    def __repr__(self) -> str:
+        return f"Chain({self.name!r}, n={self.n}, joints={list(self.joint_names)})"
+
+    # --- the seed's construction -------------------------------------------------------------
+    def _blocks(self, *arrays: np.ndarray, chunk: int):
+        count = arrays[0].shape[0]
+        for start in range(0, count, chunk):
+            yield tuple(a[start:start + chunk] for a in arrays)
+
+    def mass_matrix(self, q: Any) -> np.ndarray:
+        """M(q) = Σ m_i B_iᵀ B_i + C_iᵀ J̃_i C_i: (n, n) or (N, n, n), symmetric positive definite."""
+        q, single = as_states("q", q, self.n)
+        out = np.concatenate([lagrange.mass_matrix(self.params, lagrange.jacobians(self.params, qb))
+                              for (qb,) in self._blocks(q, chunk=_LAGRANGE_CHUNK)])
+        return out[0] if single else out
+
+    def mass_matrix_derivatives(self, q: Any) -> np.ndarray:
+        """∂M/∂q: (n, n, n) or (N, n, n, n), index [j, k, s] = ∂M_jk/∂q_s."""
+        q, single = as_states("q", q, self.n)
+        out = np.concatenate([lagrange.mass_matrix_derivatives(self.params, lagrange.jacobians(self.params, qb))
+                              for (qb,) in self._blocks(q, chunk=_LAGRANGE_CHUNK)])
+        return out[0] if single else out
+
+    def bias_forces(self, q: Any, qd: Any) -> np.ndarray:
+        """U(q, q̇) = Ṁ q̇ − ½ q̇ᵀ (∂M/∂q) q̇ − Y (eq. 3): (n,) or (N, n) [N m | N]."""
+        q, single = as_states("q", q, self.n)
+        qd, _ = as_states("qd", qd, self.n)
+        self._same_length(q, qd)
+        out = np.concatenate([lagrange.bias_forces(self.params, lagrange.jacobians(self.params, qb), qdb)
+                              for qb, qdb in self._blocks(q, qd, chunk=_LAGRANGE_CHUNK)])
+        return out[0] if single else out
+
+    def kinetic_energy(self, q: Any, qd: Any) -> np.ndarray | float:
+        """Σ_i ½ m_i |v_i|² + ½ ω̃_iᵀ J̃_i ω̃_i [J]: a float or (N,)."""
+        q, single = as_states("q", q, self.n)
+        qd, _ = as_states("qd", qd, self.n)
+        self._same_length(q, qd)
+        out = lagrange.kinetic_energy(self.params, lagrange.jacobians(self.params, q), qd)
+        return float(out[0]) if single else out
+
+    # --- the generated recursion (exactly M q̈ + U; proven so in the tests) ----------------------
+    def inverse_dynamics(self, q: Any, qd: Any, qdd: Any) -> np.ndarray:
+        """P = M(q) q̈ + U(q, q̇) (eq. 5): (n,) or (N, n) [N m | N]."""
+        if np.ndim(q) == 1:
+            return np.array(self.generated.inverse_dynamics_list(
+                _single_list("q", q, self.n), _single_list("qd", qd, self.n), _single_list("qdd", qdd, self.n)))
+        q, _ = as_states("q", q, self.n)
+        qd, _ = as_states("qd", qd, self.n)
+        qdd, _ = as_states("qdd", qdd, self.n)
+        self._same_length(q, qd, qdd)
+        return np.concatenate([self.generated.inverse_dynamics_batch(*block)
+                               for block in self._blocks(q, qd, qdd, chunk=_RNEA_CHUNK)])
+
+    def gravity_forces(self, q: Any) -> np.ndarray:
+        """U(q, 0) = −Y(q, 0): the torque that holds the arm still, (n,) or (N, n) [N m | N]."""
+        if np.ndim(q) == 1:
+            return np.array(self.generated.gravity_list(_single_list("q", q, self.n)))
+        q, _ = as_states("q", q, self.n)
+        return np.concatenate([self.generated.gravity_batch(qb) for (qb,) in self._blocks(q, chunk=_RNEA_CHUNK)])
+
+    def forward_dynamics(self, q: Any, qd: Any, effort: Any) -> np.ndarray:
+        """q̈ = M⁻¹ (P − U) by a linear solve (eq. 4): (n,) or (N, n) [rad/s² | m/s²]."""
+        q, single = as_states("q", q, self.n)
+        qd, _ = as_states("qd", qd, self.n)
+        effort, _ = as_states("effort", effort, self.n)
+        self._same_length(q, qd, effort)
+        bias = self.inverse_dynamics(q, qd, np.zeros_like(q))  # U = P(q, q̇, 0)
+        out = lagrange.forward_dynamics(self.mass_matrix(q), bias, effort)
+        return out[0] if single else out
+
+    @staticmethod
+    def _same_length(*arrays: np.ndarray) -> None:
+        lengths = {a.shape[0] for a in arrays}
+        if len(lengths) > 1:
+            raise StateError(f"inputs have different numbers of samples: {sorted(lengths)}")

@@ -1,0 +1,81 @@
+"""A device of one or more arms: joints in arm order, then link order."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lagrange_dynamics.dynamics.chain import Chain, _single_list, as_states
+from lagrange_dynamics.model import DeviceSpec, read_device_file
+
+__all__ = ["Device", "load_device"]
+
+
+class Device:
+    """All arms of a device.
+
+    Attributes:
+        spec: the description. arms: ordered ``{name: Chain}``. joint_names: every joint,
+        arm order then link order. n: total joint count. effort_limit: (n,).
+        slices: ``{arm name: slice}`` into the device joint vector.
+    """
+
+    def __init__(self, spec: DeviceSpec) -> None:
+        self.spec = spec
+        self.name = spec.name
+        self.arms: dict[str, Chain] = {arm.name: Chain(arm) for arm in spec.arms}
+        self.joint_names: tuple[str, ...] = tuple(j for c in self.arms.values() for j in c.joint_names)
+        self.n = len(self.joint_names)
+        self.slices: dict[str, slice] = {}
+        start = 0
+        for name, chain in self.arms.items():
+            self.slices[name] = slice(start, start + chain.n)
+            start += chain.n
+        self.effort_limit = np.concatenate([c.effort_limit for c in self.arms.values()])
+        self._parts = [(self.slices[name], chain.generated) for name, chain in self.arms.items()]
+
+    def __repr__(self) -> str:
+        return f"Device({self.name!r}, arms={list(self.arms)}, n={self.n})"
+
+    def inverse_dynamics(self, q: Any, qd: Any, qdd: Any) -> np.ndarray:
+        """P = M q̈ + U for every joint: (n,) or (N, n) in ``joint_names`` order [N m | N]."""
+        if np.ndim(q) == 1:
+            ql, qdl, qddl = (_single_list(k, v, self.n) for k, v in (("q", q), ("qd", qd), ("qdd", qdd)))
+            out: list[float] = []
+            for part, gen in self._parts:
+                out += gen.inverse_dynamics_list(ql[part], qdl[part], qddl[part])
+            return np.array(out)
+        q, _ = as_states("q", q, self.n)
+        qd, _ = as_states("qd", qd, self.n)
+        qdd, _ = as_states("qdd", qdd, self.n)
+        return np.concatenate([chain.inverse_dynamics(q[:, s], qd[:, s], qdd[:, s])
+                               for s, chain in zip(self.slices.values(), self.arms.values())], axis=1)
+
+    def gravity_forces(self, q: Any) -> np.ndarray:
+        """U(q, 0) for every joint: (n,) or (N, n) [N m | N]."""
+        if np.ndim(q) == 1:
+            ql = _single_list("q", q, self.n)
+            out: list[float] = []
+            for part, gen in self._parts:
+                out += gen.gravity_list(ql[part])
+            return np.array(out)
+        q, _ = as_states("q", q, self.n)
+        return np.concatenate([chain.gravity_forces(q[:, s])
+                               for s, chain in zip(self.slices.values(), self.arms.values())], axis=1)
+
+    def forward_dynamics(self, q: Any, qd: Any, effort: Any) -> np.ndarray:
+        """q̈ = M⁻¹ (P − U) per arm: (n,) or (N, n)."""
+        parts = [chain.forward_dynamics(np.asarray(q)[..., s], np.asarray(qd)[..., s], np.asarray(effort)[..., s])
+                 for s, chain in zip(self.slices.values(), self.arms.values())]
+        return np.concatenate(parts, axis=-1)
+
+
+def load_device(path: str | Path) -> Device:
+    """Load and validate a device model file (YAML; see README "Model file").
+
+    Raises:
+        ModelError: naming the file, arm, link and field of the first problem.
+    """
+    return Device(read_device_file(path))

@@ -1,0 +1,15 @@
+"""Exceptions of lagrange_dynamics: one root, one subclass per kind of failure."""
+
+__all__ = ["LagrangeError", "ModelError", "StateError"]
+
+
+class LagrangeError(Exception):
+    """Root of every error this package raises on purpose."""
+
+
+class ModelError(LagrangeError):
+    """A device/arm/link description is invalid; the message names file, arm, link and field."""
+
+
+class StateError(LagrangeError):
+    """A joint state has the wrong shape, non-finite values or unknown joints."""

@@ -1,0 +1,310 @@
+"""Device, arm and link descriptions: the seed's Tables 1–2 as validated, frozen data.
+
+Conventions (design.md §1). A chain of n rigid links; link i is moved by joint i.
+
+* ``type``: ``revolute`` (the seed's S_i = 1) or ``prismatic`` (S_i = 0).
+* ``axis``: joint axis in the frame of link i−1 (the seed's t_i = 1/2/3 for x/y/z); ``x``, ``-y``…
+  or a 3-vector, normalised here.
+* ``mass`` m_i [kg]; ``inertia`` J̃_i [kg m²] about the link COM in the link frame, either
+  ``[Jxx, Jyy, Jzz]`` or URDF's ``[ixx, iyy, izz, ixy, ixz, iyz]``.
+* ``r_a`` r̄_a,i [m]: link frame, from the link COM to joint i;
+  ``r_e`` r̄_e,i [m]: link frame, from the link COM to joint i+1.
+* ``origin_rpy`` [rad] (optional, default 0): a fixed rotation of joint i's frame relative to link
+  i−1, applied before the joint motion (URDF ``<origin rpy>``); zero gives the seed's model.
+* ``effort_limit`` [N m | N] (optional, default unlimited); ``friction`` (optional):
+  ``{viscous: [N m s/rad], coulomb: [N m]}``, part of the non-drive forces Y.
+
+Per arm: ``name``, ``base`` pose (``xyz`` [m], ``rpy`` [rad], R_0 = Rz(yaw)·Ry(pitch)·Rx(roll)),
+``links``. Per device: ``gravity`` [m/s²] in the device frame and a list of ``arms``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import yaml
+
+from lagrange_dynamics.errors import ModelError
+
+__all__ = [
+    "ArmSpec",
+    "DeviceSpec",
+    "LinkSpec",
+    "arm_from_dict",
+    "device_from_dict",
+    "read_device_file",
+    "rpy_to_matrix",
+]
+
+Vec3 = tuple[float, float, float]
+Mat3 = tuple[Vec3, Vec3, Vec3]
+
+_NAMED_AXES: dict[str, Vec3] = {
+    "x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0),
+    "-x": (-1.0, 0.0, 0.0), "-y": (0.0, -1.0, 0.0), "-z": (0.0, 0.0, -1.0),
+}
+_JOINT_TYPES = ("revolute", "prismatic")
+_LINK_KEYS = {"joint", "type", "axis", "mass", "inertia", "r_a", "r_e", "origin_rpy",
+              "effort_limit", "friction"}
+_LINK_REQUIRED = ("joint", "type", "axis", "mass", "inertia")
+_ARM_KEYS = {"name", "base", "links"}
+_BASE_KEYS = {"xyz", "rpy"}
+_DEVICE_KEYS = {"name", "gravity", "arms"}
+_FRICTION_KEYS = {"viscous", "coulomb"}
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+
+def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """Rotation matrix (3, 3) of URDF roll-pitch-yaw [rad]: Rz(yaw) · Ry(pitch) · Rx(roll)."""
+    r, p, y = (float(v) for v in rpy)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """One joint and the link it moves (the seed's Table 1 + Table 2 row), validated."""
+
+    joint: str
+    type: str
+    axis: Vec3
+    mass: float
+    inertia: Mat3
+    r_a: Vec3 = _ZERO3
+    r_e: Vec3 = _ZERO3
+    origin_rpy: Vec3 = _ZERO3
+    effort_limit: float = math.inf
+    viscous_friction: float = 0.0
+    coulomb_friction: float = 0.0
+
+    @property
+    def is_revolute(self) -> bool:
+        """True for a revolute joint (the seed's S_i = 1)."""
+        return self.type == "revolute"
+
+
+@dataclass(frozen=True)
+class ArmSpec:
+    """One serial arm: base pose, links in chain order, gravity [m/s²] in the device frame."""
+
+    name: str
+    links: tuple[LinkSpec, ...]
+    base_xyz: Vec3 = _ZERO3
+    base_rpy: Vec3 = _ZERO3
+    gravity: Vec3 = (0.0, 0.0, -9.81)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """Joint names in chain order."""
+        return tuple(link.joint for link in self.links)
+
+
+@dataclass(frozen=True)
+class DeviceSpec:
+    """A device: one or more arms sharing a gravity vector."""
+
+    name: str
+    arms: tuple[ArmSpec, ...]
+    gravity: Vec3 = (0.0, 0.0, -9.81)
+    source: str = field(default="<dict>", compare=False)
+
+
+class _Where:
+    """Builds error messages that name file, arm, link and field."""
+
+    def __init__(self, source: str, arm: str | None = None, link: str | None = None) -> None:
+        self.source, self.arm, self.link = source, arm, link
+
+    def at(self, arm: str | None = None, link: str | None = None) -> "_Where":
+        return _Where(self.source, arm if arm is not None else self.arm, link)
+
+    def error(self, fieldname: str | None, problem: str) -> ModelError:
+        parts = [self.source]
+        if self.arm is not None:
+            parts.append(f"arm '{self.arm}'")
+        if self.link is not None:
+            parts.append(f"link {self.link}")
+        if fieldname is not None:
+            parts.append(f"field '{fieldname}'")
+        return ModelError(": ".join(parts) + f": {problem}")
+
+
+def _number(value: Any, where: _Where, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise where.error(name, f"expected a number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise where.error(name, f"expected a finite number, got {value!r}")
+    return number
+
+
+def _vector(value: Any, where: _Where, name: str, lengths: tuple[int, ...] = (3,)) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)):
+        raise where.error(name, f"expected a list of {' or '.join(map(str, lengths))} numbers, got {value!r}")
+    if len(value) not in lengths:
+        raise where.error(name, f"expected {' or '.join(map(str, lengths))} numbers, got {len(value)}")
+    return tuple(_number(v, where, name) for v in value)
+
+
+def _check_keys(data: Any, allowed: set[str], where: _Where, what: str) -> Mapping[str, Any]:
+    if not isinstance(data, Mapping):
+        raise where.error(None, f"{what} must be a mapping, got {type(data).__name__}")
+    unknown = sorted(set(map(str, data)) - allowed)
+    if unknown:
+        raise where.error(unknown[0], f"unknown key in {what} (allowed: {', '.join(sorted(allowed))})")
+    return data
+
+
+def _axis(value: Any, where: _Where) -> Vec3:
+    if isinstance(value, str):
+        if value not in _NAMED_AXES:
+            raise where.error("axis", f"unknown axis {value!r} (use x, y, z, -x, -y, -z or a 3-vector)")
+        return _NAMED_AXES[value]
+    vec = np.array(_vector(value, where, "axis"))
+    norm = float(np.linalg.norm(vec))
+    if norm < 1e-12:
+        raise where.error("axis", "axis vector is zero")
+    return tuple((vec / norm).tolist())  # type: ignore[return-value]
+
+
+def _inertia(value: Any, where: _Where) -> Mat3:
+    numbers = _vector(value, where, "inertia", (3, 6))
+    ixx, iyy, izz = numbers[:3]
+    ixy, ixz, iyz = numbers[3:] if len(numbers) == 6 else (0.0, 0.0, 0.0)
+    tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    principal = np.linalg.eigvalsh(tensor)
+    scale = max(float(np.max(np.abs(principal))), 1e-300)
+    if principal[0] <= 1e-12 * scale:
+        raise where.error("inertia", f"not positive definite (principal moments {principal.tolist()})")
+    # Triangle inequality of a real body: each principal moment ≤ the sum of the other two.
+    if principal[2] > principal[0] + principal[1] + 1e-9 * scale:
+        raise where.error(
+            "inertia",
+            f"violates the triangle inequality: principal moments {principal.tolist()} "
+            f"({principal[2]:.6g} > {principal[0]:.6g} + {principal[1]:.6g}), no rigid body has them",
+        )
+    return tuple(tuple(row) for row in tensor.tolist())  # type: ignore[return-value]
+
+
+def _link(data: Any, where: _Where, index: int) -> LinkSpec:
+    label = f"#{index + 1}"
+    if isinstance(data, Mapping) and isinstance(data.get("joint"), str):
+        label = f"#{index + 1} ({data['joint']})"
+    where = where.at(link=label)
+    data = _check_keys(data, _LINK_KEYS, where, "link")
+    for key in _LINK_REQUIRED:
+        if key not in data:
+            raise where.error(key, "missing")
+    joint = data["joint"]
+    if not isinstance(joint, str) or not joint:
+        raise where.error("joint", f"expected a non-empty name, got {joint!r}")
+    jtype = data["type"]
+    if jtype not in _JOINT_TYPES:
+        raise where.error("type", f"unknown joint type {jtype!r} (use revolute or prismatic)")
+    mass = _number(data["mass"], where, "mass")
+    if mass <= 0.0:
+        raise where.error("mass", f"must be > 0 kg, got {mass}")
+    limit = math.inf
+    if data.get("effort_limit") is not None:
+        limit = _number(data["effort_limit"], where, "effort_limit")
+        if limit <= 0.0:
+            raise where.error("effort_limit", f"must be > 0, got {limit}")
+    viscous = coulomb = 0.0
+    if data.get("friction") is not None:
+        friction = _check_keys(data["friction"], _FRICTION_KEYS, where, "friction")
+        viscous = _number(friction.get("viscous", 0.0), where, "friction.viscous")
+        coulomb = _number(friction.get("coulomb", 0.0), where, "friction.coulomb")
+        if viscous < 0.0 or coulomb < 0.0:
+            raise where.error("friction", "viscous and coulomb coefficients must be ≥ 0")
+    return LinkSpec(
+        joint=joint,
+        type=jtype,
+        axis=_axis(data["axis"], where),
+        mass=mass,
+        inertia=_inertia(data["inertia"], where),
+        r_a=_vector(data.get("r_a", _ZERO3), where, "r_a"),  # type: ignore[arg-type]
+        r_e=_vector(data.get("r_e", _ZERO3), where, "r_e"),  # type: ignore[arg-type]
+        origin_rpy=_vector(data.get("origin_rpy", _ZERO3), where, "origin_rpy"),  # type: ignore[arg-type]
+        effort_limit=limit,
+        viscous_friction=viscous,
+        coulomb_friction=coulomb,
+    )
+
+
+def arm_from_dict(data: Mapping[str, Any], gravity: Sequence[float] = (0.0, 0.0, -9.81),
+                  source: str = "<dict>", index: int = 0) -> ArmSpec:
+    """Validate one arm mapping (the schema of one entry of ``arms`` in the YAML).
+
+    Raises:
+        ModelError: naming the source, arm, link and field of the first problem found.
+    """
+    where = _Where(source)
+    name = data.get("name") if isinstance(data, Mapping) else None
+    where = where.at(arm=name if isinstance(name, str) else f"#{index + 1}")
+    data = _check_keys(data, _ARM_KEYS, where, "arm")
+    if not isinstance(name, str) or not name:
+        raise where.error("name", f"expected a non-empty arm name, got {name!r}")
+    base = _check_keys(data.get("base", {}) or {}, _BASE_KEYS, where, "base")
+    links_data = data.get("links")
+    if not isinstance(links_data, list) or not links_data:
+        raise where.error("links", "expected a non-empty list of links")
+    links = tuple(_link(item, where, i) for i, item in enumerate(links_data))
+    _check_unique([link.joint for link in links], where)
+    return ArmSpec(
+        name=name,
+        links=links,
+        base_xyz=_vector(base.get("xyz", _ZERO3), where, "base.xyz"),  # type: ignore[arg-type]
+        base_rpy=_vector(base.get("rpy", _ZERO3), where, "base.rpy"),  # type: ignore[arg-type]
+        gravity=_vector(gravity, where, "gravity"),  # type: ignore[arg-type]
+    )
+
+
+def _check_unique(joints: Sequence[str], where: _Where) -> None:
+    seen: set[str] = set()
+    for joint in joints:
+        if joint in seen:
+            raise where.at(link=joint).error("joint", f"duplicate joint name {joint!r}")
+        seen.add(joint)
+
+
+def device_from_dict(data: Any, source: str = "<dict>") -> DeviceSpec:
+    """Validate a whole device mapping (the top level of ``config/master_arm.yaml``)."""
+    where = _Where(source)
+    data = _check_keys(data, _DEVICE_KEYS, where, "device")
+    gravity = _vector(data.get("gravity", [0.0, 0.0, -9.81]), where, "gravity")
+    arms_data = data.get("arms")
+    if not isinstance(arms_data, list) or not arms_data:
+        raise where.error("arms", "expected a non-empty list of arms")
+    arms = tuple(arm_from_dict(a, gravity, source, i) for i, a in enumerate(arms_data))
+    names = [arm.name for arm in arms]
+    if len(set(names)) != len(names):
+        raise where.error("arms", f"duplicate arm names in {names}")
+    _check_unique([j for arm in arms for j in arm.joint_names], where)
+    name = data.get("name", Path(source).stem)
+    if not isinstance(name, str):
+        raise where.error("name", f"expected a string, got {name!r}")
+    return DeviceSpec(name=name, arms=arms, gravity=gravity, source=source)  # type: ignore[arg-type]
+
+
+def read_device_file(path: str | Path) -> DeviceSpec:
+    """Read and validate a device YAML file.
+
+    Raises:
+        ModelError: the file is missing, not YAML, or invalid (the message names the file).
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ModelError(f"{path}: cannot read model file: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise ModelError(f"{path}: not valid YAML: {exc}") from None
+    return device_from_dict(data, source=str(path))

@@ -1,0 +1,29 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>lagrange_dynamics</name>
+  <version>0.1.0</version>
+  <description>
+    Lagrangian inverse-dynamics feedforward for a dual-arm 6-DOF master device: a numpy
+    dynamics library, an rclpy node publishing torque commands, MCAP torque logs and offline replay.
+  </description>
+  <maintainer email="dev@lagrange-dynamics.invalid">lagrange_dynamics developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+  <test_depend>pinocchio</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

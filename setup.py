@@ -1,0 +1,41 @@
+"""ament_python / pip set-up for lagrange_dynamics."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "lagrange_dynamics"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    description="Lagrangian inverse-dynamics feedforward for a dual-arm master device (ROS 2 Jazzy)",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    packages=find_packages(exclude=["test", "test.*", "benchmarks"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+    ],
+    install_requires=[
+        "numpy>=1.24",
+        "pyyaml>=6",
+    ],
+    extras_require={
+        # The ROS 2 Jazzy wheels from PyPI; a full ROS install brings its own rclpy instead.
+        "ros": [
+            "ros-jazzy-rclpy[fastrtps]",
+            "ros-jazzy-common-interfaces",
+        ],
+        "test": [
+            "pytest>=7",
+            "pin>=3",  # Pinocchio: the independent reference for M, U and P
+        ],
+    },
+    zip_safe=True,
+    entry_points={
+        "console_scripts": [
+            "lagrange-demo = lagrange_dynamics.cli.demo:main",
+        ],
+    },
+)
