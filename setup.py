@@ -30,6 +30,8 @@ setup(
         "test": [
             "pytest>=7",
             "pin>=3",  # Pinocchio: the independent reference for M, U and P
+            "colcon-common-extensions",  # the test that the package builds as a ROS package
+            "ros-jazzy-ament-package",
         ],
     },
     zip_safe=True,

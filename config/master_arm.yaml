@@ -11,8 +11,9 @@
 # revolute axes -S u, prismatic axes S u, vectors S r, inertia S J S, base S xyz. With that choice
 # equal joint positions give mirror-image postures and equal torques.
 #
-# Effort limits are not in the paper: about 2.5x the largest gravity torque over the joint range
-# (wrist: the motor size such a device would carry). Friction is off (no data); add per joint:
+# Effort limits are not in the paper: about 2.5x the largest gravity torque over all angles and
+# |q3| <= 0.2 m (measured: 33.1 N m, 23.8 N m, 74.6 N); the wrist has no gravity load (its COMs sit on
+# the wrist point), so 5 N m, a small motor's size. Friction is off (no data); add per joint:
 #   friction: {viscous: 0.01, coulomb: 0.02}
 name: master_arm
 gravity: [0.0, 0.0, -9.81]
@@ -23,7 +24,7 @@ arms:
       - {joint: left_joint_1, type: revolute,  axis: x, mass: 10.0, inertia: [0.02, 0.01, 0.02],
          r_a: [0.0, 0.0, 0.15], r_e: [0.0, 0.0, 0.13], effort_limit: 80.0}
       - {joint: left_joint_2, type: revolute,  axis: z, mass: 5.0, inertia: [0.05, 0.07, 0.02],
-         r_a: [0.0, 0.0, 0.1], r_e: [0.0, 0.0, 0.0], effort_limit: 40.0}
+         r_a: [0.0, 0.0, 0.1], r_e: [0.0, 0.0, 0.0], effort_limit: 60.0}
       - {joint: left_joint_3, type: prismatic, axis: y, mass: 5.4, inertia: [0.4, 0.4, 0.011],
          r_a: [0.12, 0.1, 0.0], r_e: [0.0, 0.01, 0.3], effort_limit: 200.0}
       - {joint: left_joint_4, type: revolute,  axis: y, mass: 1.0, inertia: [0.002, 0.003, 0.001],
@@ -38,7 +39,7 @@ arms:
       - {joint: right_joint_1, type: revolute,  axis: -x, mass: 10.0, inertia: [0.02, 0.01, 0.02],
          r_a: [0.0, 0.0, 0.15], r_e: [0.0, 0.0, 0.13], effort_limit: 80.0}
       - {joint: right_joint_2, type: revolute,  axis: -z, mass: 5.0, inertia: [0.05, 0.07, 0.02],
-         r_a: [0.0, 0.0, 0.1], r_e: [0.0, 0.0, 0.0], effort_limit: 40.0}
+         r_a: [0.0, 0.0, 0.1], r_e: [0.0, 0.0, 0.0], effort_limit: 60.0}
       - {joint: right_joint_3, type: prismatic, axis: -y, mass: 5.4, inertia: [0.4, 0.4, 0.011],
          r_a: [0.12, -0.1, 0.0], r_e: [0.0, -0.01, 0.3], effort_limit: 200.0}
       - {joint: right_joint_4, type: revolute,  axis: y, mass: 1.0, inertia: [0.002, 0.003, 0.001],

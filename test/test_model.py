@@ -1,0 +1,148 @@
+"""Model files: the default device loads and is mirrored; every bad file names what is wrong."""
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from lagrange_dynamics import ModelError, default_model_path, load_device
+
+GOOD_ARM = {
+    "name": "left",
+    "base": {"xyz": [0.0, 0.0, 0.0], "rpy": [0.0, 0.0, 0.0]},
+    "links": [
+        {"joint": "j1", "type": "revolute", "axis": "z", "mass": 1.0, "inertia": [0.01, 0.01, 0.01],
+         "r_a": [0.0, 0.0, 0.1], "r_e": [0.0, 0.0, -0.1]},
+        {"joint": "j2", "type": "prismatic", "axis": [0.0, 1.0, 1.0], "mass": 2.0,
+         "inertia": [0.02, 0.03, 0.04, 0.001, 0.0, 0.0]},
+    ],
+}
+
+
+def _write(tmp_path: Path, device: dict) -> Path:
+    path = tmp_path / "device.yaml"
+    path.write_text(yaml.safe_dump(device))
+    return path
+
+
+def _device(**link_changes) -> dict:
+    arm = copy.deepcopy(GOOD_ARM)
+    arm["links"][1].update(link_changes)
+    return {"gravity": [0.0, 0.0, -9.81], "arms": [arm]}
+
+
+def test_default_device_loads_with_two_six_joint_arms():
+    device = load_device(default_model_path())
+    assert list(device.arms) == ["left", "right"]
+    assert device.joint_names == tuple(f"{side}_joint_{k}" for side in ("left", "right") for k in range(1, 7))
+    assert [link.type for link in device.spec.arms[0].links] == ["revolute", "revolute", "prismatic",
+                                                                "revolute", "revolute", "revolute"]
+    assert np.isfinite(device.effort_limit).all()
+
+
+def test_default_device_arms_give_mirrored_torques_for_mirrored_states():
+    device = load_device(default_model_path())
+    rng = np.random.default_rng(0)
+    left, right = device.arms["left"], device.arms["right"]
+    for _ in range(20):
+        q, qd, qdd = rng.uniform(-2, 2, (3, 6))
+        # equal joint values are mirror-image states (see config/master_arm.yaml)
+        np.testing.assert_allclose(left.inverse_dynamics(q, qd, qdd), right.inverse_dynamics(q, qd, qdd),
+                                   rtol=1e-12, atol=1e-12)
+        both = device.inverse_dynamics(np.r_[q, q], np.r_[qd, qd], np.r_[qdd, qdd])
+        np.testing.assert_allclose(both[:6], both[6:], rtol=1e-12, atol=1e-12)
+
+
+def test_default_device_mirror_is_geometric():
+    """The right arm's COMs are the left arm's reflected in the x-z plane (not just equal torques)."""
+    from lagrange_dynamics.dynamics.kinematics import forward_kinematics
+    device = load_device(default_model_path())
+    q = np.random.default_rng(1).uniform(-2, 2, (5, 6))
+    coms = {}
+    for side, chain in device.arms.items():
+        base = np.asarray(chain.spec.base_xyz)
+        coms[side] = forward_kinematics(chain.params, q).com + base
+    np.testing.assert_allclose(coms["right"], coms["left"] * [1, -1, 1], atol=1e-12)
+
+
+def test_good_file_loads(tmp_path):
+    device = load_device(_write(tmp_path, _device()))
+    assert device.joint_names == ("j1", "j2")
+    np.testing.assert_allclose(device.spec.arms[0].links[1].axis, [0, 2 ** -0.5, 2 ** -0.5])
+
+
+@pytest.mark.parametrize("change, field, message", [
+    ({"colour": "red"}, "colour", "unknown key"),
+    ({"r_a": [0.0, 0.1]}, "r_a", "expected 3 numbers, got 2"),
+    ({"inertia": [0.1, 0.1]}, "inertia", "expected 3 or 6 numbers, got 2"),
+    ({"mass": "heavy"}, "mass", "expected a number"),
+    ({"r_e": [0.0, "a", 0.0]}, "r_e", "expected a number"),
+    ({"mass": 0.0}, "mass", "must be > 0"),
+    ({"mass": -1.0}, "mass", "must be > 0"),
+    ({"inertia": [0.1, -0.1, 0.1]}, "inertia", "not positive definite"),
+    ({"inertia": [0.05, 0.07, 0.01]}, "inertia", "triangle inequality"),
+    ({"axis": "w"}, "axis", "unknown axis"),
+    ({"axis": [0.0, 0.0, 0.0]}, "axis", "axis vector is zero"),
+    ({"type": "spherical"}, "type", "unknown joint type"),
+    ({"joint": "j1"}, "joint", "duplicate joint name"),
+    ({"effort_limit": -3.0}, "effort_limit", "must be > 0"),
+    ({"friction": {"viscous": 0.1, "static": 1.0}}, "static", "unknown key"),
+    ({"mass": float("nan")}, "mass", "finite"),
+])
+def test_bad_link_field_is_named_with_file_arm_and_link(tmp_path, change, field, message):
+    path = _write(tmp_path, _device(**change))
+    with pytest.raises(ModelError) as info:
+        load_device(path)
+    text = str(info.value)
+    assert str(path) in text
+    assert "arm 'left'" in text
+    assert f"field '{field}'" in text
+    assert message in text
+    if field != "joint":
+        assert "link #2" in text
+
+
+def test_missing_required_field_is_named(tmp_path):
+    device = _device()
+    del device["arms"][0]["links"][0]["mass"]
+    with pytest.raises(ModelError, match=r"arm 'left': link #1 \(j1\): field 'mass': missing"):
+        load_device(_write(tmp_path, device))
+
+
+def test_duplicate_joint_across_arms_is_refused(tmp_path):
+    device = _device()
+    other = copy.deepcopy(device["arms"][0])
+    other["name"] = "right"
+    device["arms"].append(other)
+    with pytest.raises(ModelError, match="duplicate joint name 'j1'"):
+        load_device(_write(tmp_path, device))
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"gravity": [0.0, 9.81]}, "field 'gravity': expected 3 numbers"),
+    ({"arms": []}, "field 'arms': expected a non-empty list"),
+    ({"robot": 1}, "field 'robot': unknown key"),
+])
+def test_bad_device_fields_are_named(tmp_path, change, message):
+    device = _device()
+    device.update(change)
+    with pytest.raises(ModelError, match=message):
+        load_device(_write(tmp_path, device))
+
+
+def test_bad_base_is_named(tmp_path):
+    device = _device()
+    device["arms"][0]["base"] = {"xyz": [0.0, 0.0], "rpy": [0.0, 0.0, 0.0]}
+    with pytest.raises(ModelError, match=r"arm 'left': field 'base.xyz': expected 3 numbers"):
+        load_device(_write(tmp_path, device))
+
+
+def test_missing_and_unparsable_files_are_named(tmp_path):
+    with pytest.raises(ModelError, match="cannot read model file"):
+        load_device(tmp_path / "nope.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("arms: [unclosed")
+    with pytest.raises(ModelError, match=f"{bad}: not valid YAML"):
+        load_device(bad)
