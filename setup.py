@@ -38,6 +38,7 @@ setup(
     entry_points={
         "console_scripts": [
             "lagrange-demo = lagrange_dynamics.cli.demo:main",
+            "feedforward_node = lagrange_dynamics.ros.node:main",
         ],
     },
 )

@@ -55,7 +55,7 @@ def _single_list(name: str, value: Any, n: int) -> list[float]:
         if not single:
             raise StateError(f"{name}: expected one state of shape ({n},)")
         return array[0].tolist()
-    if not math.isfinite(math.fsum(values)) or not all(map(math.isfinite, values)):
+    if not all(map(math.isfinite, values)):
         raise StateError(f"{name}: non-finite value in {values}")
     return values
 

@@ -1,0 +1,1 @@
+"""The ROS 2 adapter: message conversion and the feedforward node (the only rclpy users)."""
