@@ -135,6 +135,20 @@ class InProcess:
         self.peer.wait_connected()
         self.device = self.ff.device
         self.names = list(self.device.joint_names)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Publish states until one is answered: then the node's reader has matched our writer too."""
+        for _ in range(100):
+            self.peer.state_pub.publish(joint_state(self.names, [0.0] * len(self.names)))
+            if self.peer.spin_until(lambda: self.peer.torques, timeout=0.1):
+                break
+        else:
+            raise AssertionError("the node never answered a joint state")
+        self.peer.spin_for(0.1)
+        self.zero_commands_at_start = self.ff.controller.counters.zero_commands
+        for received in (self.peer.commands, self.peer.torques, self.peer.diagnostics):
+            received.clear()
 
     def close(self) -> None:
         self.peer.destroy()

@@ -27,10 +27,16 @@ def streaming(names, q, qd, qdd):
 
 
 def send_trajectory(ros, msg):
-    before = ros.ff.controller.setpoint_age(ros.peer.now_ns())
-    ros.peer.trajectory_pub.publish(msg)
-    assert ros.peer.spin_until(lambda: ros.ff.controller.setpoint_age(ros.peer.now_ns()) is not None
-                               and (before is None or ros.ff.controller.setpoint_age(ros.peer.now_ns()) < before))
+    """Publish until the node has taken it (a message sent right after discovery can be lost)."""
+    controller = ros.ff.controller
+    before = controller.setpoint_age(ros.peer.now_ns())
+    taken = lambda: (controller.setpoint_age(ros.peer.now_ns()) is not None  # noqa: E731
+                     and (before is None or controller.setpoint_age(ros.peer.now_ns()) < before))
+    for _ in range(50):
+        ros.peer.trajectory_pub.publish(msg)
+        if ros.peer.spin_until(taken, timeout=0.2):
+            return
+    raise AssertionError("the node never took the trajectory")
 
 
 def rejected_after(ros, topic, publish):
@@ -79,7 +85,7 @@ def test_measured_mode_without_velocity_uses_setpoint_velocity_and_warns(ros):
     send_trajectory(ros, streaming(ros.names, q, qd, qdd))
     _, torques = ros.peer.exchange(ros.names, q_m)  # no velocity array
     np.testing.assert_allclose(torques.effort, ros.device.inverse_dynamics(q_m, qd, qdd), rtol=0, atol=TOL)
-    assert ros.peer.spin_until(lambda: ros.peer.diagnostics and "velocity not measured" in ros.peer.latest_status().message)
+    assert ros.peer.spin_until(lambda: any("velocity not measured" in d.status[0].message for d in ros.peer.diagnostics))
 
 
 def test_joint_state_is_mapped_by_name_with_shuffled_order_and_extra_joints(ros):
@@ -163,8 +169,8 @@ def test_without_setpoint_the_node_compensates_gravity_and_warns(ros):
     command, torques = ros.peer.exchange(ros.names, q_m, qd_m)
     np.testing.assert_allclose(command, ros.device.gravity_forces(q_m), rtol=0, atol=TOL)
     np.testing.assert_allclose(torques.position, q_m, rtol=0, atol=0)
-    assert ros.peer.spin_until(lambda: ros.peer.diagnostics and ros.peer.latest_status().level == b"\x01")
-    assert "no fresh setpoint" in ros.peer.latest_status().message
+    assert ros.peer.spin_until(lambda: any(d.status[0].level == b"\x01" and "no fresh setpoint" in d.status[0].message
+                                           for d in ros.peer.diagnostics))
 
 
 @pytest.mark.parametrize("ros", [{"setpoint_timeout": 0.2}], indirect=True)
@@ -186,14 +192,13 @@ def test_stale_state_sends_zero_torques_once_then_nothing(ros):
     ros.peer.state_pub.publish(joint_state(ros.names, q_m, qd_m))
     assert ros.peer.spin_until(lambda: len(ros.peer.commands) > 3)
     ros.peer.spin_for(0.6)  # the state is now stale
-    first_live = next(k for k, c in enumerate(ros.peer.commands) if any(c))  # (a zero may precede the first state)
-    zero_rows = [c for c in ros.peer.commands[first_live:] if not any(c)]
+    zero_rows = [c for c in ros.peer.commands if not any(c)]
     assert len(zero_rows) == 1 and not any(ros.peer.commands[-1])
     count = len(ros.peer.commands)
     ros.peer.spin_for(0.3)
     assert len(ros.peer.commands) == count  # silence until a fresh state
     assert ros.peer.latest_status().level == b"\x02"
-    assert ros.ff.controller.counters.zero_commands == len([c for c in ros.peer.commands if not any(c)])
+    assert ros.ff.controller.counters.zero_commands - ros.zero_commands_at_start == 1
     ros.peer.state_pub.publish(joint_state(ros.names, q_m, qd_m))
     assert ros.peer.spin_until(lambda: len(ros.peer.commands) > count + 2)
     np.testing.assert_allclose(ros.peer.commands[-1], ros.device.gravity_forces(q_m), rtol=0, atol=TOL)
@@ -210,7 +215,8 @@ def test_commands_are_clamped_to_effort_limits_and_counted(ros):
     assert (np.abs(raw) > limit).any()
     np.testing.assert_allclose(torques.effort, raw, rtol=0, atol=TOL)
     assert ros.ff.controller.counters.saturations == int((np.abs(raw) > limit).sum())
-    assert ros.peer.spin_until(lambda: ros.peer.diagnostics and "clamped" in ros.peer.latest_status().message)
+    assert ros.peer.spin_until(lambda: any("clamped to effort_limit" in d.status[0].message
+                                           and d.status[0].level == b"\x01" for d in ros.peer.diagnostics))
 
 
 def test_diagnostics_report_cycle_times_counts_and_ages(ros):

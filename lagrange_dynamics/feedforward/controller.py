@@ -46,14 +46,15 @@ class ActiveTrajectory:
 
     Attributes:
         indices: device index of each trajectory joint. arms: the arms it covers.
-        picks: per arm, the trajectory positions of that arm's joints in device order.
+        picks: per arm, the trajectory positions of that arm's joints in device order (a slice
+            when they are contiguous and in order, the usual case).
         received_ns: when it arrived [ns, node clock].
     """
 
     trajectory: Trajectory
     indices: tuple[int, ...]
     arms: tuple[str, ...]
-    picks: dict[str, list[int]]
+    picks: dict[str, slice | list[int]]
     received_ns: int
 
 
@@ -187,7 +188,12 @@ class FeedforwardController:
         arms = self.arms_of(joints)
         position = {j: k for k, j in enumerate(joints)}
         index = {j: i for i, j in enumerate(self.device.joint_names)}
-        picks = {name: [position[j] for j in names] for name, _, _, names in self._arm_parts if name in arms}
+        picks: dict[str, slice | list[int]] = {}
+        for name, _, _, names in self._arm_parts:
+            if name in arms:
+                pick = [position[j] for j in names]
+                contiguous = pick == list(range(pick[0], pick[0] + len(pick)))
+                picks[name] = slice(pick[0], pick[0] + len(pick)) if contiguous else pick
         active = ActiveTrajectory(trajectory, tuple(index[j] for j in joints), arms, picks, now_ns)
         for arm in arms:
             self._active[arm] = active
@@ -235,7 +241,10 @@ class FeedforwardController:
             if sp is None:
                 sp = samples[id(active)] = active.trajectory.sample(now_ns)
             pick = active.picks[name]
-            q_d, qd_d, qdd_d = [sp.q[k] for k in pick], [sp.qd[k] for k in pick], [sp.qdd[k] for k in pick]
+            if type(pick) is slice:
+                q_d, qd_d, qdd_d = sp.q[pick], sp.qd[pick], sp.qdd[pick]
+            else:
+                q_d, qd_d, qdd_d = [sp.q[k] for k in pick], [sp.qd[k] for k in pick], [sp.qdd[k] for k in pick]
             if measured_mode:
                 if qd_measured is not None:
                     vel = qd_measured[part]

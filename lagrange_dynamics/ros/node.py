@@ -30,7 +30,8 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParam
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
@@ -41,18 +42,21 @@ from lagrange_dynamics.dynamics.device import Device, load_device
 from lagrange_dynamics.errors import LagrangeError, StateError
 from lagrange_dynamics.feedforward import STATE_SOURCES, CycleOutput, CycleTimes, FeedforwardController, Level
 from lagrange_dynamics.resources import default_model_path
-from lagrange_dynamics.ros.ros_io import (JointIndex, effort_command, joint_state_to_lists, joint_torques,
-                                          ns_to_time, trajectory_from_msg)
+from lagrange_dynamics.ros.ros_io import (JointIndex, TorqueMessages, joint_state_to_lists, ns_to_time,
+                                          trajectory_from_msg)
 
 __all__ = ["ConfigurationError", "FeedforwardNode", "main"]
 
 TRIGGERS = ("joint_states", "timer")
-# Measured state at up to kHz rates: latest-only, best effort (also matches reliable publishers).
-STATE_QOS = qos_profile_sensor_data
+# Measured state at up to kHz rates: reliable like ros2_control's joint_state_broadcaster (a best-effort
+# reader drops states under load: missed cycles). For a best-effort publisher override it with
+# qos_overrides./joint_states.subscription.reliability: best_effort.
+STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # Setpoints and commands must not be lost silently: reliable, a short queue.
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 WARN_THROTTLE_S = 1.0
+MAX_NOTES = 8  # distinct problems listed in one diagnostics message
 
 
 class ConfigurationError(LagrangeError):
@@ -112,23 +116,26 @@ class FeedforwardNode(Node):
         position = {j: k for k, j in enumerate(joints)}
         self._command_pick = [position[j] for j in self.command_joints]
         self._identity_command = self._command_pick == list(range(len(joints)))
-        self._joint_names = joints
         self._state_index = JointIndex(joints)
+        self._messages = TorqueMessages(joints)
         self.rejected = {"joint_states": 0, "joint_trajectory": 0}
         self.internal_errors = 0
         self._last_rejection = ""
         self._warned: dict[str, tuple[float, int]] = {}
-        self._worst: tuple[Level, str] = (Level.OK, "ok")
+        self._notes: dict[str, Level] = {}  # distinct problems seen in this diagnostics period
         self.times = CycleTimes(int(1e9 / self.settings.rate_hz) if self.settings.trigger == "timer" else 0)
         self.command_pub = self.create_publisher(Float64MultiArray, "~/effort_commands", COMMAND_QOS)
         self.arm_pubs = []
         if self.settings.per_arm_commands:
-            self.arm_pubs = [(self.device.slices[name], self.create_publisher(
+            self.arm_pubs = [(self.device.slices[name], TorqueMessages([]), self.create_publisher(
                 Float64MultiArray, f"~/{name}/effort_commands", COMMAND_QOS)) for name in self.device.arms]
         self.torque_pub = self.create_publisher(JointState, "~/torques", COMMAND_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
-        self.create_subscription(JointState, "joint_states", self._on_joint_state, STATE_QOS)
-        self.create_subscription(JointTrajectory, "~/joint_trajectory", self._on_trajectory, COMMAND_QOS)
+        overridable = QoSOverridingOptions.with_default_policies()
+        self.create_subscription(JointState, "joint_states", self._on_joint_state, STATE_QOS,
+                                 qos_overriding_options=overridable)
+        self.create_subscription(JointTrajectory, "~/joint_trajectory", self._on_trajectory, COMMAND_QOS,
+                                 qos_overriding_options=overridable)
         if self.settings.trigger == "timer":
             self.create_timer(1.0 / self.settings.rate_hz, self._on_timer)
         self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics)
@@ -237,10 +244,10 @@ class FeedforwardNode(Node):
 
     def _publish(self, out: CycleOutput) -> None:
         command = out.command if self._identity_command else [out.command[k] for k in self._command_pick]
-        self.command_pub.publish(effort_command(command))
-        for part, pub in self.arm_pubs:
-            pub.publish(effort_command(out.command[part]))
-        self.torque_pub.publish(joint_torques(self._joint_names, out.stamp_ns, out.q, out.qd, out.effort))
+        self.command_pub.publish(self._messages.command(command))
+        for part, messages, pub in self.arm_pubs:
+            pub.publish(messages.command(out.command[part]))
+        self.torque_pub.publish(self._messages.torques(out.stamp_ns, out.q, out.qd, out.effort))
 
     # --- reporting ------------------------------------------------------------------------------------
     def _reject(self, topic: str, reason: str) -> None:
@@ -261,17 +268,27 @@ class FeedforwardNode(Node):
             self._warned[key] = (last, suppressed + 1)
 
     def _note(self, level: Level, message: str) -> None:
-        if level > self._worst[0]:
-            self._worst = (level, message)
+        if message in self._notes or len(self._notes) < MAX_NOTES:
+            self._notes[message] = max(level, self._notes.get(message, Level.OK))
+        else:
+            self._notes["(more problems not listed)"] = level
+
+    def _status(self, cycles: int) -> tuple[Level, str]:
+        """Worst level of the period and its distinct problems, worst first."""
+        notes = dict(self._notes)
+        self._notes = {}
+        if cycles == 0:
+            notes["no cycle ran in this period (no joint_states?)"] = Level.ERROR
+        if not notes:
+            return Level.OK, "ok"
+        ordered = sorted(notes.items(), key=lambda item: -item[1])
+        return ordered[0][1], "; ".join(text for text, _ in ordered)
 
     def _publish_diagnostics(self) -> None:
         now = self._now_ns()
         stats = self.times.summary()
         c = self.controller.counters
-        level, message = self._worst
-        if stats["count"] == 0 and level < Level.ERROR:
-            level, message = Level.ERROR, "no cycle ran in this period (no joint_states?)"
-        self._worst = (Level.OK, "ok")
+        level, message = self._status(stats["count"])
         state_age, setpoint_age = self.controller.state_age(now), self.controller.setpoint_age(now)
         values = {
             "state_source": self.controller.state_source, "trigger": self.settings.trigger,

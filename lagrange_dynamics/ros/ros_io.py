@@ -19,7 +19,7 @@ from trajectory_msgs.msg import JointTrajectory
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward import FeedforwardController, Trajectory
 
-__all__ = ["JointIndex", "effort_command", "joint_state_to_lists", "joint_torques", "ns_to_time",
+__all__ = ["JointIndex", "TorqueMessages", "effort_command", "joint_state_to_lists", "ns_to_time",
            "time_to_ns", "trajectory_from_msg"]
 
 
@@ -130,13 +130,28 @@ def effort_command(values: list[float]) -> Float64MultiArray:
     return msg
 
 
-def joint_torques(names: list[str], stamp_ns: int, q: list[float], qd: list[float],
-                  effort: list[float]) -> JointState:
-    """The node's ``~/torques`` record: the state the model used and its torques P."""
-    msg = JointState()
-    msg.header.stamp = ns_to_time(stamp_ns)
-    msg.name = names
-    msg.position = array.array("d", q)
-    msg.velocity = array.array("d", qd)
-    msg.effort = array.array("d", effort)
-    return msg
+class TorqueMessages:
+    """The node's two outputs, built into reused message objects (``publish`` serialises at once).
+
+    Args:
+        names: joint names of ``~/torques`` (the device order), set once.
+    """
+
+    def __init__(self, names: list[str]) -> None:
+        self._torques = JointState()
+        self._torques.name = list(names)
+        self._command = Float64MultiArray()
+
+    def command(self, values: list[float]) -> Float64MultiArray:
+        """``~/effort_commands``: the values in the controller's joint order."""
+        self._command.data = array.array("d", values)
+        return self._command
+
+    def torques(self, stamp_ns: int, q: list[float], qd: list[float], effort: list[float]) -> JointState:
+        """``~/torques``: the state the model used and its torques P, stamped with the sample time."""
+        msg = self._torques
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        msg.position = array.array("d", q)
+        msg.velocity = array.array("d", qd)
+        msg.effort = array.array("d", effort)
+        return msg

@@ -1,0 +1,177 @@
+"""Round-trip latency of feedforward_node against a null echo node, over real DDS.
+
+Run: ``python benchmarks/node_latency.py [--samples 10000] [--rate 1000]``. A harness (this
+process) publishes 12-joint JointState at ``--rate`` and times each matching reply on
+``~/effort_commands``. Target one: ``feedforward_node`` (trigger joint_states, state_source measured,
+a streaming setpoint: the full M(q) q̈_d + U(q, q̇) every message). Target two: a null echo node with
+the same subscription, QoS, executor and reply message, but no dynamics (it echoes the positions):
+the rclpy floor on this machine. Prints p50/p99/max, missed replies, the target's CPU use, and the
+ratios. Nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+import rclpy  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.experimental import EventsExecutor  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+
+from lagrange_dynamics import default_model_path, load_device  # noqa: E402
+from lagrange_dynamics.ros.node import COMMAND_QOS, STATE_QOS  # noqa: E402
+from lagrange_dynamics.ros.ros_io import effort_command  # noqa: E402
+
+RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+CLOCK_TICK = os.sysconf("SC_CLK_TCK")
+
+
+def echo_main() -> int:
+    """The null node: JointState in, its positions out as Float64MultiArray, same QoS and executor."""
+    rclpy.init()
+    node = rclpy.create_node("feedforward")
+    pub = node.create_publisher(Float64MultiArray, "~/effort_commands", COMMAND_QOS)
+    node.create_subscription(JointState, "joint_states", lambda m: pub.publish(effort_command(list(m.position))),
+                             STATE_QOS)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    executor = EventsExecutor()
+    executor.add_node(node)
+    while not stop:
+        executor.spin_once(timeout_sec=0.1)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICK
+
+
+def key(values) -> tuple:
+    return tuple(round(float(v), 7) for v in values[:4])
+
+
+def measure(target: str, samples: int, rate: float, device, names) -> dict:
+    """Start the target, stream `samples` states at `rate`, return latency figures."""
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-0.8, 0.8, (samples, 12))
+    qd = rng.uniform(-0.5, 0.5, (samples, 12))
+    qdd = rng.uniform(-0.5, 0.5, 12)
+    if target == "echo":
+        cmd = [sys.executable, __file__, "--echo"]
+        expected = q
+    else:
+        cmd = [str(Path(sys.executable).parent / "feedforward_node"), "--ros-args", "-p", "state_source:=measured",
+               "-p", "setpoint_timeout:=3600.0", "-p", "state_timeout:=3600.0"]
+        limit = device.effort_limit
+        expected = np.clip(device.inverse_dynamics(q, qd, np.broadcast_to(qdd, q.shape)), -limit, limit)
+    index = {key(row): k for k, row in enumerate(expected)}
+    process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("latency_harness", context=context)
+    executor = EventsExecutor(context=context)
+    executor.add_node(node)
+    sent = np.zeros(samples, dtype=np.int64)
+    received = np.zeros(samples, dtype=np.int64)
+    unmatched = [0]
+
+    def on_reply(msg: Float64MultiArray) -> None:
+        now = time.perf_counter_ns()
+        k = index.get(key(msg.data))
+        if k is None:
+            unmatched[0] += 1
+        elif received[k] == 0:
+            received[k] = now
+
+    node.create_subscription(Float64MultiArray, "/feedforward/effort_commands", on_reply, RELIABLE)
+    state_pub = node.create_publisher(JointState, "/joint_states", RELIABLE)
+    from ros_harness import make_trajectory  # the tests' message builders
+    traj_pub = node.create_publisher(type(make_trajectory(names, [0.0], [q[0]])),
+                                     "/feedforward/joint_trajectory", RELIABLE)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and (state_pub.get_subscription_count() == 0
+                                           or node.count_publishers("/feedforward/effort_commands") == 0):
+        executor.spin_once(timeout_sec=0.05)
+    traj_pub.publish(make_trajectory(names, [0.0], [np.zeros(12)], [np.zeros(12)], [qdd]))
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.01)
+    msg = JointState()
+    msg.name = list(names)
+    counter = [0]
+
+    def tick() -> None:
+        k = counter[0]
+        if k >= samples:
+            return
+        msg.position = q[k].tolist()
+        msg.velocity = qd[k].tolist()
+        sent[k] = time.perf_counter_ns()
+        state_pub.publish(msg)
+        counter[0] += 1
+
+    node.create_timer(1.0 / rate, tick)
+    cpu0, wall0 = cpu_seconds(process.pid), time.monotonic()
+    while counter[0] < samples:
+        executor.spin_once(timeout_sec=0.01)
+    cpu1, wall1 = cpu_seconds(process.pid), time.monotonic()
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.01)
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+    process.send_signal(signal.SIGTERM)
+    process.communicate(timeout=10)
+    ok = received > 0
+    latency = (received[ok] - sent[ok]) / 1e3
+    return {"target": target, "samples": samples, "replies": int(ok.sum()), "missed": int((~ok).sum()),
+            "unmatched": unmatched[0], "p50": float(np.percentile(latency, 50)),
+            "p99": float(np.percentile(latency, 99)), "max": float(latency.max()),
+            "cpu": 100.0 * (cpu1 - cpu0) / (wall1 - wall0), "rate": samples / (wall1 - wall0)}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=10_000)
+    parser.add_argument("--rate", type=float, default=1000.0, help="JointState rate [Hz]")
+    parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.echo:
+        return echo_main()
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
+    device = load_device(default_model_path())
+    names = list(device.joint_names)
+    results = [measure(t, args.samples, args.rate, device, names) for t in ("echo", "feedforward")]
+    print(f"# node latency — Python {platform.python_version()}, rclpy over Fast DDS (localhost), "
+          f"{os.cpu_count()} cores, {args.samples} JointState at {args.rate:g} Hz, EventsExecutor on both ends")
+    print("| target | replies | missed | p50 µs | p99 µs | max µs | target CPU % of one core | achieved Hz |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in results:
+        print(f"| {r['target']} | {r['replies']} | {r['missed']} | {r['p50']:.0f} | {r['p99']:.0f} | {r['max']:.0f} "
+              f"| {r['cpu']:.0f} | {r['rate']:.0f} |")
+    echo, ff = results
+    print(f"\nratio feedforward/echo: p50 {ff['p50'] / echo['p50']:.2f} (target ≤ 1.25), "
+          f"p99 {ff['p99'] / echo['p99']:.2f} (target ≤ 1.5); missed {ff['missed']} (target 0); "
+          f"node CPU {ff['cpu']:.0f} % (target < 60 %)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
