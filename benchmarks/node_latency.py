@@ -141,7 +141,9 @@ def measure(target: str, samples: int, rate: float, device, names) -> dict:
     process.communicate(timeout=10)
     ok = received > 0
     latency = (received[ok] - sent[ok]) / 1e3
+    missed_at = np.nonzero(~ok)[0]
     return {"target": target, "samples": samples, "replies": int(ok.sum()), "missed": int((~ok).sum()),
+            "missed_at": missed_at[:10].tolist(), "slowest_at": int(np.argmax(np.where(ok, received - sent, 0))),
             "unmatched": unmatched[0], "p50": float(np.percentile(latency, 50)),
             "p99": float(np.percentile(latency, 99)), "max": float(latency.max()),
             "cpu": 100.0 * (cpu1 - cpu0) / (wall1 - wall0), "rate": samples / (wall1 - wall0)}
@@ -166,6 +168,10 @@ def main() -> int:
     for r in results:
         print(f"| {r['target']} | {r['replies']} | {r['missed']} | {r['p50']:.0f} | {r['p99']:.0f} | {r['max']:.0f} "
               f"| {r['cpu']:.0f} | {r['rate']:.0f} |")
+    for r in results:
+        if r["missed"]:
+            print(f"{r['target']}: missed samples (first 10) {r['missed_at']}")
+        print(f"{r['target']}: slowest reply at sample {r['slowest_at']}")
     echo, ff = results
     print(f"\nratio feedforward/echo: p50 {ff['p50'] / echo['p50']:.2f} (target ≤ 1.25), "
           f"p99 {ff['p99'] / echo['p99']:.2f} (target ≤ 1.5); missed {ff['missed']} (target 0); "

@@ -18,6 +18,7 @@ model error crash a callback.
 from __future__ import annotations
 
 import argparse
+import gc
 import signal
 import sys
 import threading
@@ -140,6 +141,8 @@ class FeedforwardNode(Node):
             self.create_timer(1.0 / self.settings.rate_hz, self._on_timer)
         self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.times.add(0)
+        self._diagnostics_message(self._now_ns())  # first use loads lazily (8 ms measured): not in a cycle
         self.get_logger().info(
             f"{self.device!r} from {self.settings.model_file}; trigger {self.settings.trigger}"
             f"{f' at {self.settings.rate_hz:g} Hz' if self.settings.trigger == 'timer' else ''}, "
@@ -285,7 +288,10 @@ class FeedforwardNode(Node):
         return ordered[0][1], "; ".join(text for text, _ in ordered)
 
     def _publish_diagnostics(self) -> None:
-        now = self._now_ns()
+        self.diagnostics_pub.publish(self._diagnostics_message(self._now_ns()))
+
+    def _diagnostics_message(self, now: int) -> DiagnosticArray:
+        """The status of the period that ends now (and start a new period)."""
         stats = self.times.summary()
         c = self.controller.counters
         level, message = self._status(stats["count"])
@@ -307,7 +313,7 @@ class FeedforwardNode(Node):
                                   values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
         array_msg = DiagnosticArray(status=[status])
         array_msg.header.stamp = ns_to_time(now)
-        self.diagnostics_pub.publish(array_msg)
+        return array_msg
 
 
 def _make_executor(kind: str):
@@ -336,6 +342,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     executor = _make_executor(args.executor)
     executor.add_node(node)
+    # A full garbage collection scans every object start-up made (rclpy, numpy, the generated
+    # dynamics): 9 ms measured here, nine 1 kHz cycles. Freezing them keeps later collections short.
+    gc.collect()
+    gc.freeze()
     try:
         while rclpy.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
