@@ -199,6 +199,11 @@ class FeedforwardController:
             self._active[arm] = active
         return active
 
+    def setpoint_for(self, arm: str, now_ns: int) -> ActiveTrajectory | None:
+        """The arm's trajectory if it is fresh at ``now_ns``, else None (gravity compensation)."""
+        active = self._active.get(arm)
+        return active if active is not None and self._fresh(active, now_ns) else None
+
     def _fresh(self, active: ActiveTrajectory, now_ns: int) -> bool:
         if active.trajectory.streaming:
             return now_ns - active.received_ns <= self._setpoint_timeout_ns
@@ -227,8 +232,8 @@ class FeedforwardController:
         measured_mode = self.state_source == "measured"
         for name, part, gen, _ in self._arm_parts:
             q_arm = q[part]
-            active = self._active.get(name)
-            if active is None or not self._fresh(active, now_ns):
+            active = self.setpoint_for(name, now_ns)
+            if active is None:
                 qd_arm = qd_measured[part] if qd_measured is not None else [0.0] * len(q_arm)
                 effort += gen.gravity_list(q_arm)
                 q_used += q_arm

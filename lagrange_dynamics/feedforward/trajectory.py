@@ -100,6 +100,8 @@ class Trajectory:
                                   times[k + 1] - times[k], order)
             for k in range(len(times) - 1)
         ]
+        self._times_array = np.asarray(self._times)
+        self._coefficient_array = np.stack(self._coefficients) if self._coefficients else np.zeros((0, 6, m))
         self._first = Setpoint(positions[0].tolist(), [0.0] * m, [0.0] * m)
         self._last = Setpoint(positions[-1].tolist(), [0.0] * m, [0.0] * m)
         if self.streaming:
@@ -122,3 +124,31 @@ class Trajectory:
         ])
         q, qd, qdd = (basis @ self._coefficients[k]).tolist()
         return Setpoint(q, qd, qdd)
+
+    def sample_many(self, now_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The setpoints at node times ``now_ns`` (N,) [ns]: q, q̇, q̈ each (N, m); same values as :meth:`sample`."""
+        now_ns = np.asarray(now_ns, dtype=np.int64)
+        count = now_ns.shape[0]
+        out = [np.tile(np.asarray(v, float), (count, 1)) for v in (self._last.q, self._last.qd, self._last.qdd)]
+        if self.streaming or not self._coefficients:
+            return out[0], out[1], out[2]
+        t = (now_ns - self.start_ns) * 1e-9
+        before = t <= self._times[0]
+        for arr, first in zip(out, (self._first.q, self._first.qd, self._first.qdd)):
+            arr[before] = first
+        inside = ~before & (t < self.end_time)
+        if inside.any():
+            ti = t[inside]
+            k = np.searchsorted(self._times_array, ti, side="right") - 1
+            tau = ti - self._times_array[k]
+            t2, t3 = tau * tau, tau * tau * tau
+            ones, zeros = np.ones_like(tau), np.zeros_like(tau)
+            basis = np.stack([
+                np.stack([ones, tau, t2, t3, t2 * t2, t3 * t2], axis=-1),
+                np.stack([zeros, ones, 2.0 * tau, 3.0 * t2, 4.0 * t3, 5.0 * t2 * t2], axis=-1),
+                np.stack([zeros, zeros, 2.0 * ones, 6.0 * tau, 12.0 * t2, 20.0 * t3], axis=-1),
+            ], axis=1)  # (Ni, 3, 6)
+            values = np.einsum("nrc,ncm->nrm", basis, self._coefficient_array[k])
+            for r, arr in enumerate(out):
+                arr[inside] = values[:, r]
+        return out[0], out[1], out[2]

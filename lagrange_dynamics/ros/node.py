@@ -43,8 +43,8 @@ from lagrange_dynamics.dynamics.device import Device, load_device
 from lagrange_dynamics.errors import LagrangeError, StateError
 from lagrange_dynamics.feedforward import STATE_SOURCES, CycleOutput, CycleTimes, FeedforwardController, Level
 from lagrange_dynamics.resources import default_model_path
-from lagrange_dynamics.ros.ros_io import (JointIndex, TorqueMessages, joint_state_to_lists, ns_to_time,
-                                          trajectory_from_msg)
+from lagrange_dynamics.feedforward.messages import JointIndex, joint_state_to_lists, trajectory_from_msg
+from lagrange_dynamics.ros.ros_io import TorqueMessages, ns_to_time
 
 __all__ = ["ConfigurationError", "FeedforwardNode", "main"]
 
