@@ -19,6 +19,8 @@
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- mcap and rosbags have no rosdep keys: installed with pip (setup.py install_requires) -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>pinocchio</test_depend>

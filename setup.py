@@ -21,6 +21,9 @@ setup(
     install_requires=[
         "numpy>=1.24",
         "pyyaml>=6",
+        "mcap>=1.2",  # MCAP logs (node recording, replay output)
+        "rosbags>=0.10",  # reading rosbag2 bags (db3, mcap); canonical CDR for logs
+        "matplotlib>=3.7",  # replay plots
     ],
     extras_require={
         # The ROS 2 Jazzy wheels from PyPI; a full ROS install brings its own rclpy instead.
@@ -31,6 +34,7 @@ setup(
         "test": [
             "pytest>=7",
             "pin>=3",  # Pinocchio: the independent reference for M, U and P
+            "mcap-ros2-support",  # an independent reader of our MCAP logs
             "colcon-common-extensions",  # the test that the package builds as a ROS package
             "ros-jazzy-ament-package",
         ],

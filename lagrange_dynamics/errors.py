@@ -1,6 +1,6 @@
 """Exceptions of lagrange_dynamics: one root, one subclass per kind of failure."""
 
-__all__ = ["LagrangeError", "ModelError", "StateError"]
+__all__ = ["LagrangeError", "ModelError", "RecordingError", "ReplayError", "StateError"]
 
 
 class LagrangeError(Exception):
@@ -13,3 +13,11 @@ class ModelError(LagrangeError):
 
 class StateError(LagrangeError):
     """A joint state has the wrong shape, non-finite values or unknown joints."""
+
+
+class RecordingError(LagrangeError):
+    """An MCAP log cannot be written or a schema cannot be built."""
+
+
+class ReplayError(LagrangeError):
+    """A bag cannot be replayed: missing, unreadable, truncated, or without the needed topics/joints."""

@@ -152,6 +152,7 @@ class InProcess:
 
     def close(self) -> None:
         self.peer.destroy()
+        self.ff.close()
         self.ff.destroy_node()
         rclpy.try_shutdown(context=self.context)
 

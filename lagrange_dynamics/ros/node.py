@@ -32,6 +32,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
@@ -40,11 +41,13 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from lagrange_dynamics.dynamics.device import Device, load_device
-from lagrange_dynamics.errors import LagrangeError, StateError
+from lagrange_dynamics.errors import LagrangeError, RecordingError, StateError
 from lagrange_dynamics.feedforward import STATE_SOURCES, CycleOutput, CycleTimes, FeedforwardController, Level
 from lagrange_dynamics.resources import default_model_path
 from lagrange_dynamics.feedforward.messages import JointIndex, joint_state_to_lists, trajectory_from_msg
-from lagrange_dynamics.ros.ros_io import TorqueMessages, ns_to_time
+from lagrange_dynamics.recording import TorqueRecorder
+from lagrange_dynamics.ros.canonical_cdr import canonical_cdr, needs_canonical_cdr
+from lagrange_dynamics.ros.ros_io import TorqueMessages, ns_to_time, qos_profiles_yaml
 
 __all__ = ["ConfigurationError", "FeedforwardNode", "main"]
 
@@ -78,6 +81,9 @@ class NodeSettings:
     command_joints: list[str]
     per_arm_commands: bool
     diagnostics_period: float
+    record_path: str
+    record_split_mb: float
+    record_split_s: float
 
 
 class FeedforwardNode(Node):
@@ -87,8 +93,11 @@ class FeedforwardNode(Node):
         ConfigurationError: invalid parameters or model file (message says which and why).
     """
 
-    def __init__(self, node_name: str = "feedforward", **kwargs) -> None:
+    def __init__(self, node_name: str = "feedforward", *, message_info: bool = True, **kwargs) -> None:
+        """Args: message_info: ask for DDS message info (the source timestamp recorded as publish time).
+        rclpy 7.1's EventsExecutor cannot deliver it (SystemError in spin_once): pass False there."""
         super().__init__(node_name, **kwargs)
+        self._message_info = message_info
         try:
             self._declare_parameters()
         except rclpy.exceptions.ParameterException as exc:
@@ -121,6 +130,7 @@ class FeedforwardNode(Node):
         self._messages = TorqueMessages(joints)
         self.rejected = {"joint_states": 0, "joint_trajectory": 0}
         self.internal_errors = 0
+        self._record_dropped_reported = 0
         self._last_rejection = ""
         self._warned: dict[str, tuple[float, int]] = {}
         self._notes: dict[str, Level] = {}  # distinct problems seen in this diagnostics period
@@ -133,10 +143,19 @@ class FeedforwardNode(Node):
         self.torque_pub = self.create_publisher(JointState, "~/torques", COMMAND_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         overridable = QoSOverridingOptions.with_default_policies()
-        self.create_subscription(JointState, "joint_states", self._on_joint_state, STATE_QOS,
-                                 qos_overriding_options=overridable)
-        self.create_subscription(JointTrajectory, "~/joint_trajectory", self._on_trajectory, COMMAND_QOS,
-                                 qos_overriding_options=overridable)
+        self.recorder = self._start_recorder()
+        if self.recorder is None:
+            on_state, on_trajectory = self._on_joint_state, self._on_trajectory
+        elif not self._message_info:  # recorded publish time = receive time
+            on_state = lambda msg: self._on_joint_state(msg, {})  # noqa: E731
+            on_trajectory = lambda msg: self._on_trajectory(msg, {})  # noqa: E731
+        else:  # with the DDS message info, for the publish time of what is recorded
+            on_state = lambda msg, info: self._on_joint_state(msg, info)  # noqa: E731
+            on_trajectory = lambda msg, info: self._on_trajectory(msg, info)  # noqa: E731
+        self.state_sub = self.create_subscription(JointState, "joint_states", on_state, STATE_QOS,
+                                                  qos_overriding_options=overridable)
+        self.trajectory_sub = self.create_subscription(JointTrajectory, "~/joint_trajectory", on_trajectory,
+                                                       COMMAND_QOS, qos_overriding_options=overridable)
         if self.settings.trigger == "timer":
             self.create_timer(1.0 / self.settings.rate_hz, self._on_timer)
         self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics)
@@ -177,6 +196,15 @@ class FeedforwardNode(Node):
             description="also publish ~/<arm>/effort_commands, one per arm", read_only=True))
         self.declare_parameter("diagnostics_period", 1.0, d(
             description="period of /diagnostics [s]", floating_point_range=_range(0.05, 60.0), read_only=True))
+        self.declare_parameter("record_path", "", d(
+            description="MCAP file to record inputs, outputs and diagnostics to; empty = off. An existing "
+                        "file is never overwritten (a free name <stem>_<k>.mcap is used)", read_only=True))
+        self.declare_parameter("record_split_mb", 0.0, d(
+            description="start a new MCAP file after this many MB (0 = never)",
+            floating_point_range=_range(0.0, 1e6), read_only=True))
+        self.declare_parameter("record_split_s", 0.0, d(
+            description="start a new MCAP file after this many seconds (0 = never)",
+            floating_point_range=_range(0.0, 1e7), read_only=True))
 
     def _param(self, name: str):
         return self.get_parameter(name).value
@@ -190,7 +218,47 @@ class FeedforwardNode(Node):
         except rclpy.exceptions.ParameterUninitializedException:
             command_joints = []
         return NodeSettings(self._param("model_file"), trigger, float(self._param("rate_hz")), command_joints,
-                            bool(self._param("per_arm_commands")), float(self._param("diagnostics_period")))
+                            bool(self._param("per_arm_commands")), float(self._param("diagnostics_period")),
+                            str(self._param("record_path")), float(self._param("record_split_mb")),
+                            float(self._param("record_split_s")))
+
+    # --- recording ------------------------------------------------------------------------------------
+    def _start_recorder(self) -> TorqueRecorder | None:
+        if not self.settings.record_path:
+            return None
+        try:
+            recorder = TorqueRecorder(self.settings.record_path, split_bytes=int(self.settings.record_split_mb * 1e6),
+                                      split_seconds=self.settings.record_split_s)
+            outputs = [(self.command_pub, "std_msgs/msg/Float64MultiArray"), (self.torque_pub, "sensor_msgs/msg/JointState"),
+                       (self.diagnostics_pub, "diagnostic_msgs/msg/DiagnosticArray")]
+            outputs += [(pub, "std_msgs/msg/Float64MultiArray") for _, _, pub in self.arm_pubs]
+            for pub, type_name in outputs:
+                recorder.add_topic(pub.topic_name, type_name, qos_profiles_yaml([pub.qos_profile]))
+        except RecordingError as exc:
+            raise ConfigurationError(f"record_path: {exc}") from None
+        if recorder.renamed:
+            self.get_logger().warning(f"{self.settings.record_path} exists: recording to {recorder.path} instead")
+        else:
+            self.get_logger().info(f"recording to {recorder.path}")
+        return recorder
+
+    def _record_input(self, subscription, type_name: str, msg, info: dict, now: int) -> None:
+        topic = subscription.topic_name
+        if not self.recorder.has_topic(topic):  # the publishers' offered QoS, as rosbag2 records it
+            offered = [endpoint.qos_profile for endpoint in self.get_publishers_info_by_topic(topic)]
+            self.recorder.add_topic(topic, type_name, qos_profiles_yaml(offered))
+        data = (lambda: canonical_cdr(msg, type_name)) if needs_canonical_cdr(msg, type_name) else serialize_message(msg)
+        self.recorder.write(topic, data, now, info.get("source_timestamp") or now)
+
+    def _record_outputs(self, messages) -> None:
+        now = self._now_ns()
+        for pub, msg in messages:
+            self.recorder.write(pub.topic_name, serialize_message(msg), now, now)
+
+    def close(self) -> None:
+        """Finish the recording (summary and index). Idempotent."""
+        if self.recorder is not None:
+            self.recorder.close()
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         changes = {p.name: p.value for p in params if p.name in
@@ -205,25 +273,29 @@ class FeedforwardNode(Node):
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def _on_joint_state(self, msg: JointState) -> None:
+    def _on_joint_state(self, msg: JointState, info: dict | None = None) -> None:
         started = time.perf_counter_ns()
         now = self._now_ns()
         try:
             q, qd = joint_state_to_lists(msg, self._state_index)
         except StateError as exc:
             self._reject("joint_states", str(exc))
-            return
-        self.controller.set_measured(q, qd, now)
-        if self.settings.trigger == "joint_states":
-            self._run_cycle(now, started)
+        else:
+            self.controller.set_measured(q, qd, now)
+            if self.settings.trigger == "joint_states":
+                self._run_cycle(now, started)
+        if info is not None:
+            self._record_input(self.state_sub, "sensor_msgs/msg/JointState", msg, info, now)
 
-    def _on_trajectory(self, msg: JointTrajectory) -> None:
+    def _on_trajectory(self, msg: JointTrajectory, info: dict | None = None) -> None:
         now = self._now_ns()
         try:
             joints, trajectory = trajectory_from_msg(msg, self.controller, now)
             self.controller.activate(joints, trajectory, now)
         except StateError as exc:
             self._reject("joint_trajectory", str(exc))
+        if info is not None:
+            self._record_input(self.trajectory_sub, "trajectory_msgs/msg/JointTrajectory", msg, info, now)
 
     def _on_timer(self) -> None:
         started = time.perf_counter_ns()
@@ -247,10 +319,15 @@ class FeedforwardNode(Node):
 
     def _publish(self, out: CycleOutput) -> None:
         command = out.command if self._identity_command else [out.command[k] for k in self._command_pick]
-        self.command_pub.publish(self._messages.command(command))
+        sent = [(self.command_pub, self._messages.command(command))]
+        self.command_pub.publish(sent[0][1])
         for part, messages, pub in self.arm_pubs:
-            pub.publish(messages.command(out.command[part]))
-        self.torque_pub.publish(self._messages.torques(out.stamp_ns, out.q, out.qd, out.effort))
+            sent.append((pub, messages.command(out.command[part])))
+            pub.publish(sent[-1][1])
+        sent.append((self.torque_pub, self._messages.torques(out.stamp_ns, out.q, out.qd, out.effort)))
+        self.torque_pub.publish(sent[-1][1])
+        if self.recorder is not None:
+            self._record_outputs(sent)
 
     # --- reporting ------------------------------------------------------------------------------------
     def _reject(self, topic: str, reason: str) -> None:
@@ -288,7 +365,10 @@ class FeedforwardNode(Node):
         return ordered[0][1], "; ".join(text for text, _ in ordered)
 
     def _publish_diagnostics(self) -> None:
-        self.diagnostics_pub.publish(self._diagnostics_message(self._now_ns()))
+        msg = self._diagnostics_message(self._now_ns())
+        self.diagnostics_pub.publish(msg)
+        if self.recorder is not None:
+            self._record_outputs([(self.diagnostics_pub, msg)])
 
     def _diagnostics_message(self, now: int) -> DiagnosticArray:
         """The status of the period that ends now (and start a new period)."""
@@ -308,6 +388,17 @@ class FeedforwardNode(Node):
             "rejected_trajectories": self.rejected["joint_trajectory"], "last_rejection": self._last_rejection,
             "internal_errors": self.internal_errors,
         }
+        if self.recorder is not None:
+            rec = self.recorder.stats
+            values.update({"record_file": str(self.recorder.paths[-1]), "record_files": rec.files,
+                           "recorded_messages": rec.written, "record_dropped": rec.dropped,
+                           "record_error": self.recorder.error or ""})
+            if self.recorder.error:
+                level, message = Level.ERROR, f"recording failed: {self.recorder.error}; " + message
+            elif rec.dropped > self._record_dropped_reported:
+                level = max(level, Level.WARN)
+                message = f"recording dropped {rec.dropped - self._record_dropped_reported} messages; " + message
+            self._record_dropped_reported = rec.dropped
         status = DiagnosticStatus(level=bytes([int(level)]), name=f"{self.get_name()}: feedforward",
                                   message=message, hardware_id=self.device.name,
                                   values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
@@ -335,7 +426,7 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        node = FeedforwardNode()
+        node = FeedforwardNode(message_info=args.executor != "events")
     except ConfigurationError as exc:
         print(f"feedforward_node: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
@@ -353,6 +444,7 @@ def main(argv: list[str] | None = None) -> int:
         pass
     finally:
         executor.remove_node(node)
+        node.close()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

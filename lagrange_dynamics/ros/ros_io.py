@@ -4,11 +4,33 @@ from __future__ import annotations
 
 import array
 
+import yaml
+
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-__all__ = ["TorqueMessages", "effort_command", "ns_to_time"]
+__all__ = ["TorqueMessages", "effort_command", "ns_to_time", "qos_profiles_yaml"]
+
+_INFINITE = {"sec": 9223372036, "nsec": 854775807}  # rosbag2's spelling of "no limit" (2**63 - 1 ns)
+
+
+def _duration(value) -> dict[str, int]:
+    ns = value.nanoseconds
+    if ns <= 0 or ns >= 2 ** 63 - 1:
+        return dict(_INFINITE)
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def qos_profiles_yaml(profiles) -> str:
+    """rosbag2's ``offered_qos_profiles`` text (Jazzy form: policy names in lower case) of rclpy QoS profiles."""
+    return yaml.safe_dump([{
+        "history": p.history.name.lower(), "depth": int(p.depth),
+        "reliability": p.reliability.name.lower(), "durability": p.durability.name.lower(),
+        "deadline": _duration(p.deadline), "lifespan": _duration(p.lifespan),
+        "liveliness": p.liveliness.name.lower(), "liveliness_lease_duration": _duration(p.liveliness_lease_duration),
+        "avoid_ros_namespace_conventions": bool(p.avoid_ros_namespace_conventions),
+    } for p in profiles], sort_keys=False)
 
 
 def ns_to_time(ns: int) -> Time:

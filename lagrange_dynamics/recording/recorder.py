@@ -1,0 +1,224 @@
+"""MCAP torque logs that ``ros2 bag``, Foxglove, ``rosbags`` and ``mcap_ros2`` read.
+
+:class:`TorqueRecorder` takes already-serialised CDR messages and never blocks its caller: they
+go through a bounded queue to a writer thread (a full queue drops the message and counts it).
+The file follows rosbag2's MCAP layout (design.md §2): profile ``ros2``, message encoding
+``cdr``, ``ros2msg`` schemas from the installed ``.msg`` files, channel metadata
+``offered_qos_profiles``. Chunks are finished at least every ``flush_period`` seconds, so a killed
+process leaves everything up to the last flush readable (see :mod:`.recover`); :meth:`close`
+writes the summary and index. An existing file is never overwritten: a free name
+``<stem>_<k>.mcap`` is taken instead. Optional splitting by size or duration continues in
+``<stem>_<k>.mcap`` files. No rclpy here.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from mcap.writer import CompressionType, Writer
+
+from lagrange_dynamics.errors import RecordingError
+from lagrange_dynamics.recording.schemas import ros2msg_schema
+
+__all__ = ["RecorderStats", "TorqueRecorder", "free_path"]
+
+LIBRARY = "lagrange_dynamics"
+_STOP = object()
+
+
+def free_path(path: Path) -> Path:
+    """``path`` if no file is there, else the first free ``<stem>_<k><suffix>``."""
+    if not path.exists():
+        return path
+    k = 1
+    while (candidate := path.with_name(f"{path.stem}_{k}{path.suffix}")).exists():
+        k += 1
+    return candidate
+
+
+@dataclass
+class RecorderStats:
+    """Counts since start (read from any thread; updated by the writer thread)."""
+
+    queued: int = 0
+    written: int = 0
+    dropped: int = 0
+    files: int = 0
+
+
+@dataclass(frozen=True)
+class _Topic:
+    name: str
+    type_name: str
+    offered_qos_profiles: str
+
+
+class TorqueRecorder:
+    """Threaded MCAP writer of serialised ROS 2 messages.
+
+    Args:
+        path: the file to write (``.mcap``); taken as given unless a file is there already.
+        flush_period: finish the open chunk at least this often [s].
+        queue_size: messages waiting for the writer before new ones are dropped.
+        split_bytes: start a new file after this many bytes (0: never).
+        split_seconds: start a new file after this much log time [s] (0: never).
+        chunk_size: bytes of one chunk before it is finished (smaller = less lost on a kill).
+
+    Raises:
+        RecordingError: the file cannot be created.
+    """
+
+    def __init__(self, path: str | Path, *, flush_period: float = 1.0, queue_size: int = 100_000,
+                 split_bytes: int = 0, split_seconds: float = 0.0, chunk_size: int = 256 * 1024) -> None:
+        requested = Path(path)
+        self.path = free_path(requested)
+        self.renamed = self.path != requested
+        self.paths: list[Path] = []
+        self.stats = RecorderStats()
+        self.error: str | None = None
+        self._flush_period = flush_period
+        self._split_bytes = split_bytes
+        self._split_ns = int(split_seconds * 1e9)
+        self._chunk_size = chunk_size
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._topics: dict[str, _Topic] = {}
+        self._closed = False
+        self._lock = threading.Lock()
+        self._open(self.path)  # fail now, in the caller, if the file cannot be created
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+
+    # --- caller side ---------------------------------------------------------------------------------
+    def add_topic(self, topic: str, type_name: str, offered_qos_profiles: str = "") -> None:
+        """Declare a topic (``pkg/msg/Type``) before its first :meth:`write`.
+
+        Raises:
+            RecordingError: no ``.msg`` definition is installed for the type.
+        """
+        ros2msg_schema(type_name)  # check now, not in the writer thread
+        with self._lock:
+            self._topics.setdefault(topic, _Topic(topic, type_name, offered_qos_profiles))
+
+    def has_topic(self, topic: str) -> bool:
+        """Whether :meth:`add_topic` was called for ``topic``."""
+        return topic in self._topics
+
+    def write(self, topic: str, data: bytes | Callable[[], bytes], log_time_ns: int,
+              publish_time_ns: int | None = None) -> bool:
+        """Queue one serialised message (or a function that serialises it, run in the writer thread).
+
+        Returns False, and counts the message as dropped, if the queue is full or closed.
+        """
+        if self._closed or topic not in self._topics:
+            self.stats.dropped += 1
+            return False
+        try:
+            self._queue.put_nowait((topic, data, log_time_ns, publish_time_ns or log_time_ns))
+        except queue.Full:
+            self.stats.dropped += 1
+            return False
+        self.stats.queued += 1
+        return True
+
+    def close(self) -> None:
+        """Write what is queued, then the summary and index. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._queue.put(_STOP)
+        self._thread.join()
+
+    def __enter__(self) -> "TorqueRecorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- writer thread ---------------------------------------------------------------------------------
+    def _open(self, path: Path) -> None:
+        try:
+            self._stream = open(path, "xb")  # "x": never overwrite
+        except OSError as exc:
+            raise RecordingError(f"{path}: cannot create the recording: {exc.strerror or exc}") from None
+        self._writer = Writer(self._stream, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="ros2", library=LIBRARY)
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        self._file_start_ns: int | None = None
+        self.paths.append(path)
+        self.stats.files += 1
+
+    def _finish_file(self) -> None:
+        self._writer.finish()
+        self._stream.close()
+
+    def _channel(self, topic: str) -> int:
+        channel = self._channels.get(topic)
+        if channel is None:
+            spec = self._topics[topic]
+            schema = self._schemas.get(spec.type_name)
+            if schema is None:
+                schema = self._writer.register_schema(spec.type_name, "ros2msg",
+                                                      ros2msg_schema(spec.type_name).encode())
+                self._schemas[spec.type_name] = schema
+            channel = self._writer.register_channel(topic, "cdr", schema,
+                                                    {"offered_qos_profiles": spec.offered_qos_profiles})
+            self._channels[topic] = channel
+        return channel
+
+    def _maybe_split(self, log_time_ns: int) -> None:
+        if self._file_start_ns is None:
+            self._file_start_ns = log_time_ns
+        too_big = self._split_bytes and self._stream.tell() >= self._split_bytes
+        too_long = self._split_ns and log_time_ns - self._file_start_ns >= self._split_ns
+        if too_big or too_long:
+            self._finish_file()
+            self._open(free_path(self.path.with_name(f"{self.path.stem}_{len(self.paths)}{self.path.suffix}")))
+            self._file_start_ns = log_time_ns
+
+    def _run(self) -> None:
+        next_flush = time.monotonic() + self._flush_period
+        while True:
+            try:
+                item = self._queue.get(timeout=max(0.0, next_flush - time.monotonic()))
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                break
+            if item is not None and self.error is None:
+                topic, data, log_ns, pub_ns = item
+                try:
+                    if callable(data):
+                        data = data()
+                    self._maybe_split(log_ns)
+                    channel = self._channel(topic)
+                    sequence = self._sequence.get(topic, 0)
+                    self._sequence[topic] = sequence + 1
+                    self._writer.add_message(channel, log_time=log_ns, data=data, publish_time=pub_ns,
+                                             sequence=sequence)
+                    self.stats.written += 1
+                except Exception as exc:  # noqa: BLE001 - reported in diagnostics, the thread must go on
+                    self.error = f"{type(exc).__name__}: {exc}"
+            elif item is not None:
+                self.stats.dropped += 1
+            if time.monotonic() >= next_flush:
+                self._flush()
+                next_flush = time.monotonic() + self._flush_period
+        self._flush()
+        try:
+            self._finish_file()
+        except OSError as exc:
+            self.error = f"{type(exc).__name__}: {exc}"
+
+    def _flush(self) -> None:
+        if self.error is None:
+            try:
+                self._writer.flush()
+            except OSError as exc:
+                self.error = f"{type(exc).__name__}: {exc}"

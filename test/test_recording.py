@@ -1,0 +1,203 @@
+"""MCAP logs from the running node, read back by independent readers (rosbags, mcap_ros2)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.context import Context
+from ros_harness import InProcess, Peer, joint_state, make_trajectory
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from lagrange_dynamics.recording import TorqueRecorder, recover_mcap, ros2msg_schema
+from lagrange_dynamics.ros.canonical_cdr import canonical_cdr
+
+TOPICS = {"/joint_states", "/feedforward/joint_trajectory", "/feedforward/torques", "/feedforward/effort_commands",
+          "/diagnostics"}
+
+
+def read_with_rosbags(path: Path) -> dict[str, list]:
+    out: dict[str, list] = {}
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        for connection, log_time, raw in reader.messages():
+            out.setdefault(connection.topic, []).append((log_time, reader.deserialize(raw, connection.msgtype)))
+    return out
+
+
+@pytest.fixture
+def recorded(tmp_path):
+    """Run the node with recording on, exchange messages, stop it; return what was sent and received."""
+    path = tmp_path / "run.mcap"
+    ros = InProcess(record_path=str(path), diagnostics_period=0.2)
+    rng = np.random.default_rng(0)
+    q, qd, qdd = rng.uniform(-0.5, 0.5, (3, 12))
+    trajectory = make_trajectory(ros.names, [0.0], [q], [qd], [qdd])
+    ros.peer.trajectory_pub.publish(trajectory)
+    ros.peer.spin_for(0.3)
+    sent = []
+    for k in range(20):
+        q_m, qd_m = rng.uniform(-0.5, 0.5, (2, 12))
+        ros.peer.exchange(ros.names, q_m, qd_m)
+        sent.append((q_m, qd_m))
+    ros.peer.spin_for(0.5)
+    received = {"commands": list(ros.peer.commands), "torques": list(ros.peer.torques)}
+    ros.close()
+    return path, sent, received, ros
+
+
+def test_recording_has_every_topic_with_ros2_profile_schemas_and_qos(recorded):
+    path, _, _, _ = recorded
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        channels = {c.topic: c for c in summary.channels.values()}
+        assert TOPICS <= set(channels)
+        for channel in channels.values():
+            assert channel.message_encoding == "cdr"
+            schema = summary.schemas[channel.schema_id]
+            assert schema.encoding == "ros2msg"
+            assert schema.data.decode() == ros2msg_schema(schema.name)
+            qos = yaml.safe_load(channel.metadata["offered_qos_profiles"])
+            assert qos and {"history", "depth", "reliability", "durability", "deadline", "lifespan",
+                            "liveliness", "liveliness_lease_duration", "avoid_ros_namespace_conventions"} <= set(qos[0])
+        assert yaml.safe_load(channels["/feedforward/torques"].metadata["offered_qos_profiles"])[0]["reliability"] == "reliable"
+        assert summary.schemas[channels["/feedforward/torques"].schema_id].name == "sensor_msgs/msg/JointState"
+
+
+def test_recording_reads_back_field_by_field_with_rosbags(recorded):
+    path, sent, received, ros = recorded
+    log = read_with_rosbags(path)
+    states = [m for _, m in log["/joint_states"]]
+    inputs = states[-len(sent):]  # (earlier ones: the harness's warm-up)
+    for (q_m, qd_m), msg in zip(sent, inputs):
+        assert list(msg.name) == ros.names
+        np.testing.assert_array_equal(msg.position, q_m)
+        np.testing.assert_array_equal(msg.velocity, qd_m)
+    torques = [m for _, m in log["/feedforward/torques"]][-len(received["torques"]):]
+    assert len(torques) == len(received["torques"])
+    for live, logged in zip(received["torques"], torques):
+        assert list(logged.name) == list(live.name)
+        assert (logged.header.stamp.sec, logged.header.stamp.nanosec) == (live.header.stamp.sec, live.header.stamp.nanosec)
+        for field in ("position", "velocity", "effort"):
+            np.testing.assert_array_equal(getattr(logged, field), getattr(live, field))
+    commands = [list(m.data) for _, m in log["/feedforward/effort_commands"]][-len(received["commands"]):]
+    assert commands == received["commands"]
+    assert len(log["/feedforward/joint_trajectory"]) == 1
+    assert log["/diagnostics"][0][1].status[0].name == "feedforward: feedforward"
+
+
+def test_recording_reads_back_with_mcap_ros2_and_times_are_consistent(recorded):
+    path, sent, received, _ = recorded
+    decoded: dict[str, list] = {}
+    with open(path, "rb") as stream:
+        for _, channel, message, ros_msg in make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            decoded.setdefault(channel.topic, []).append((message, ros_msg))
+    assert TOPICS <= set(decoded)
+    torques = decoded["/feedforward/torques"][-len(received["torques"]):]
+    for (_, logged), live in zip(torques, received["torques"]):
+        assert list(logged.name) == list(live.name)
+        np.testing.assert_array_equal(logged.effort, live.effort)
+        np.testing.assert_array_equal(logged.position, live.position)
+    states = decoded["/joint_states"][-len(sent):]
+    for (_, logged), (q_m, qd_m) in zip(states, sent):
+        np.testing.assert_array_equal(logged.position, q_m)
+        np.testing.assert_array_equal(logged.velocity, qd_m)
+    for message, _ in decoded["/joint_states"]:
+        assert 0 < message.publish_time <= message.log_time  # DDS source time, then receipt
+    for message, ros_msg in decoded["/feedforward/torques"]:
+        assert ros_msg.header.stamp.sec * 10**9 + ros_msg.header.stamp.nanosec <= message.log_time
+
+
+def test_existing_file_is_never_overwritten(tmp_path):
+    path = tmp_path / "run.mcap"
+    path.write_bytes(b"keep me")
+    ros = InProcess(record_path=str(path))
+    ros.close()
+    assert path.read_bytes() == b"keep me"
+    assert ros.ff.recorder.path == tmp_path / "run_1.mcap"
+    assert read_with_rosbags(tmp_path / "run_1.mcap")
+
+
+def _fill(recorder: TorqueRecorder, count: int, start_ns: int = 1_000_000_000) -> None:
+    recorder.add_topic("/joint_states", "sensor_msgs/msg/JointState", "")
+    for k in range(count):
+        data = canonical_cdr(joint_state(["a"], [float(k)]), "sensor_msgs/msg/JointState")
+        recorder.write("/joint_states", data, start_ns + k * 1_000_000)
+
+
+def test_recorder_splits_by_size_into_readable_files(tmp_path):
+    recorder = TorqueRecorder(tmp_path / "split.mcap", split_bytes=20_000, chunk_size=4096)
+    _fill(recorder, 3000)
+    recorder.close()
+    assert len(recorder.paths) > 1 and recorder.stats.dropped == 0
+    positions = [m.position[0] for p in recorder.paths for _, m in read_with_rosbags(p)["/joint_states"]]
+    assert positions == [float(k) for k in range(3000)]
+
+
+def test_recorder_splits_by_duration(tmp_path):
+    recorder = TorqueRecorder(tmp_path / "split.mcap", split_seconds=1.0)
+    _fill(recorder, 2500)  # 2.5 s of log time
+    recorder.close()
+    assert [p.name for p in recorder.paths] == ["split.mcap", "split_1.mcap", "split_2.mcap"]
+
+
+def test_full_queue_drops_and_counts_without_blocking(tmp_path):
+    recorder = TorqueRecorder(tmp_path / "small.mcap", queue_size=5)
+    _fill(recorder, 5000)
+    recorder.close()
+    assert recorder.stats.dropped > 0
+    assert recorder.stats.written + recorder.stats.dropped == 5000
+    assert len(read_with_rosbags(tmp_path / "small.mcap")["/joint_states"]) == recorder.stats.written
+    recorder.close()  # idempotent
+
+
+def test_sigkill_mid_recording_leaves_everything_up_to_the_last_flush(tmp_path):
+    path = tmp_path / "killed.mcap"
+    process = subprocess.Popen([str(Path(sys.executable).parent / "feedforward_node"), "--ros-args",
+                                "-p", f"record_path:={path}"], stderr=subprocess.PIPE, text=True)
+    context = Context()
+    rclpy.init(context=context)
+    peer = Peer(context)
+    try:
+        peer.wait_connected(timeout=20)
+        names = [f"{side}_joint_{k}" for side in ("left", "right") for k in range(1, 7)]
+        sent_at = []
+        start = time.monotonic()
+        k = 0
+        while time.monotonic() - start < 3.0:
+            peer.state_pub.publish(joint_state(names, [float(k)] * 12))
+            sent_at.append(time.monotonic())
+            peer.spin_for(0.005)
+            k += 1
+        killed_at = time.monotonic()
+        process.send_signal(signal.SIGKILL)
+        process.wait(timeout=10)
+    finally:
+        peer.destroy()
+        rclpy.try_shutdown(context=context)
+    recovered = tmp_path / "recovered.mcap"
+    report = recover_mcap(path, recovered)
+    assert report.stopped_by is not None  # the file really was cut short
+    got = {int(m.position[0]) for _, m in read_with_rosbags(recovered)["/joint_states"]}
+    old_enough = [k for k, t in enumerate(sent_at) if killed_at - t > 1.5]  # flushed: > 1 s before the kill
+    assert old_enough and set(old_enough) <= got
+    assert report.per_topic["/feedforward/torques"] > 0
+
+
+def test_recovering_a_complete_file_keeps_every_message(recorded, tmp_path):
+    path, _, _, _ = recorded
+    report = recover_mcap(path, tmp_path / "copy.mcap")
+    assert report.stopped_by is None
+    original = read_with_rosbags(path)
+    copy = read_with_rosbags(tmp_path / "copy.mcap")
+    assert {t: len(v) for t, v in copy.items()} == {t: len(v) for t, v in original.items()}
