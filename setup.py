@@ -24,6 +24,7 @@ setup(
         "mcap>=1.2",  # MCAP logs (node recording, replay output)
         "rosbags>=0.10",  # reading rosbag2 bags (db3, mcap); canonical CDR for logs
         "matplotlib>=3.7",  # replay plots
+        "tqdm>=4.60",  # replay progress bar
     ],
     extras_require={
         # The ROS 2 Jazzy wheels from PyPI; a full ROS install brings its own rclpy instead.
@@ -44,6 +45,8 @@ setup(
         "console_scripts": [
             "lagrange-demo = lagrange_dynamics.cli.demo:main",
             "feedforward_node = lagrange_dynamics.ros.node:main",
+            "lagrange-replay = lagrange_dynamics.replay.cli:main",
+            "replay = lagrange_dynamics.replay.cli:main",
         ],
     },
 )

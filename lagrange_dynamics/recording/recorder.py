@@ -20,25 +20,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from mcap.writer import CompressionType, Writer
-
-from lagrange_dynamics.errors import RecordingError
+from lagrange_dynamics.recording.mcap_file import Ros2McapFile, free_path
 from lagrange_dynamics.recording.schemas import ros2msg_schema
 
-__all__ = ["RecorderStats", "TorqueRecorder", "free_path"]
+__all__ = ["RecorderStats", "TorqueRecorder"]
 
-LIBRARY = "lagrange_dynamics"
 _STOP = object()
-
-
-def free_path(path: Path) -> Path:
-    """``path`` if no file is there, else the first free ``<stem>_<k><suffix>``."""
-    if not path.exists():
-        return path
-    k = 1
-    while (candidate := path.with_name(f"{path.stem}_{k}{path.suffix}")).exists():
-        k += 1
-    return candidate
 
 
 @dataclass
@@ -141,44 +128,18 @@ class TorqueRecorder:
 
     # --- writer thread ---------------------------------------------------------------------------------
     def _open(self, path: Path) -> None:
-        try:
-            self._stream = open(path, "xb")  # "x": never overwrite
-        except OSError as exc:
-            raise RecordingError(f"{path}: cannot create the recording: {exc.strerror or exc}") from None
-        self._writer = Writer(self._stream, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile="ros2", library=LIBRARY)
-        self._channels: dict[str, int] = {}
-        self._schemas: dict[str, int] = {}
-        self._sequence: dict[str, int] = {}
+        self._file = Ros2McapFile(path, chunk_size=self._chunk_size)
         self._file_start_ns: int | None = None
         self.paths.append(path)
         self.stats.files += 1
 
-    def _finish_file(self) -> None:
-        self._writer.finish()
-        self._stream.close()
-
-    def _channel(self, topic: str) -> int:
-        channel = self._channels.get(topic)
-        if channel is None:
-            spec = self._topics[topic]
-            schema = self._schemas.get(spec.type_name)
-            if schema is None:
-                schema = self._writer.register_schema(spec.type_name, "ros2msg",
-                                                      ros2msg_schema(spec.type_name).encode())
-                self._schemas[spec.type_name] = schema
-            channel = self._writer.register_channel(topic, "cdr", schema,
-                                                    {"offered_qos_profiles": spec.offered_qos_profiles})
-            self._channels[topic] = channel
-        return channel
-
     def _maybe_split(self, log_time_ns: int) -> None:
         if self._file_start_ns is None:
             self._file_start_ns = log_time_ns
-        too_big = self._split_bytes and self._stream.tell() >= self._split_bytes
+        too_big = self._split_bytes and self._file.tell() >= self._split_bytes
         too_long = self._split_ns and log_time_ns - self._file_start_ns >= self._split_ns
         if too_big or too_long:
-            self._finish_file()
+            self._file.finish()
             self._open(free_path(self.path.with_name(f"{self.path.stem}_{len(self.paths)}{self.path.suffix}")))
             self._file_start_ns = log_time_ns
 
@@ -197,11 +158,10 @@ class TorqueRecorder:
                     if callable(data):
                         data = data()
                     self._maybe_split(log_ns)
-                    channel = self._channel(topic)
-                    sequence = self._sequence.get(topic, 0)
-                    self._sequence[topic] = sequence + 1
-                    self._writer.add_message(channel, log_time=log_ns, data=data, publish_time=pub_ns,
-                                             sequence=sequence)
+                    if not self._file.has_topic(topic):
+                        spec = self._topics[topic]
+                        self._file.add_topic(topic, spec.type_name, spec.offered_qos_profiles)
+                    self._file.write(topic, data, log_ns, pub_ns)
                     self.stats.written += 1
                 except Exception as exc:  # noqa: BLE001 - reported in diagnostics, the thread must go on
                     self.error = f"{type(exc).__name__}: {exc}"
@@ -212,13 +172,13 @@ class TorqueRecorder:
                 next_flush = time.monotonic() + self._flush_period
         self._flush()
         try:
-            self._finish_file()
+            self._file.finish()
         except OSError as exc:
             self.error = f"{type(exc).__name__}: {exc}"
 
     def _flush(self) -> None:
         if self.error is None:
             try:
-                self._writer.flush()
+                self._file.flush()
             except OSError as exc:
                 self.error = f"{type(exc).__name__}: {exc}"

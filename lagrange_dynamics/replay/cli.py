@@ -1,0 +1,192 @@
+"""``lagrange-replay``: torques for every joint state of a recorded bag, as tables, files and plots.
+
+    lagrange-replay BAG [--model M.yaml] [--state-source setpoint|measured] [--mcap OUT.mcap]
+                        [--csv OUT.csv] [--plot OUT.png]
+    lagrange-replay BAG.mcap --recover FIXED.mcap      # a killed recording → a complete file
+
+BAG is a rosbag2 directory (``.mcap`` or ``.db3``), a bare ``.mcap`` or a bare ``.db3``. Exit
+status: 0 done; 1 the bag broke off (what was read is reported and written); 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from lagrange_dynamics.dynamics.device import load_device
+from lagrange_dynamics.errors import LagrangeError, RecordingError, ReplayError
+from lagrange_dynamics.feedforward import STATE_SOURCES
+from lagrange_dynamics.recording import Ros2McapFile, recover_mcap
+from lagrange_dynamics.replay.bag import BagSource
+from lagrange_dynamics.replay.engine import ReplayCounts, ReplaySettings, replay_chunks
+from lagrange_dynamics.replay.joint_state_codec import JointStateEncoder
+from lagrange_dynamics.replay.plot import TorquePlot
+from lagrange_dynamics.replay.report import TorqueStatistics
+from lagrange_dynamics.resources import default_model_path
+
+__all__ = ["main"]
+
+# The node publishes ~/torques reliable, keep-last 10 (rosbag2's spelling of that QoS).
+TORQUES_QOS = """- history: keep_last
+  depth: 10
+  reliability: reliable
+  durability: volatile
+  deadline: {sec: 9223372036, nsec: 854775807}
+  lifespan: {sec: 9223372036, nsec: 854775807}
+  liveliness: automatic
+  liveliness_lease_duration: {sec: 9223372036, nsec: 854775807}
+  avoid_ros_namespace_conventions: false
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="lagrange-replay", description=__doc__.splitlines()[0])
+    p.add_argument("bag", help="rosbag2 directory, .mcap or .db3 file")
+    p.add_argument("--model", default=str(default_model_path()), help="device model YAML (default: %(default)s)")
+    p.add_argument("--state-source", choices=STATE_SOURCES, default="setpoint", help="as the node's parameter")
+    p.add_argument("--setpoint-timeout", type=float, default=0.1, help="as the node's parameter [s]")
+    p.add_argument("--joint-states-topic", default="/joint_states")
+    p.add_argument("--trajectory-topic", default="/feedforward/joint_trajectory",
+                   help="setpoints; a bag without it replays as gravity compensation")
+    p.add_argument("--output-topic", default="/feedforward/torques", help="topic name in the --mcap output")
+    p.add_argument("--mcap", type=Path, help="write the torques as sensor_msgs/JointState (the node's ~/torques)")
+    p.add_argument("--csv", type=Path, help="write time, torques, positions and velocities per joint")
+    p.add_argument("--plot", type=Path, help="write a PNG of torque over time per joint, extremes marked")
+    p.add_argument("--chunk", type=int, default=50_000, help="joint states per batch (memory bound)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+    p.add_argument("--recover", type=Path, metavar="OUT", help="copy the readable part of a cut-short MCAP to OUT")
+    return p
+
+
+def _new_file(path: Path, what: str):
+    try:
+        return open(path, "x", encoding="utf-8")
+    except FileExistsError:
+        raise ReplayError(f"{path}: exists, not overwritten (choose another --{what})") from None
+    except OSError as exc:
+        raise ReplayError(f"{path}: cannot create: {exc.strerror or exc}") from None
+
+
+class _Outputs:
+    """The files asked for, written chunk by chunk and always closed complete."""
+
+    def __init__(self, args, names: list[str]) -> None:
+        self.names = names
+        self.mcap = self.csv = None
+        self.written: list[Path] = []
+        if args.mcap is not None:
+            if args.mcap.exists():
+                raise ReplayError(f"{args.mcap}: exists, not overwritten (choose another --mcap)")
+            try:
+                self.mcap = Ros2McapFile(args.mcap)
+            except RecordingError as exc:
+                raise ReplayError(str(exc)) from None
+            self.mcap.add_topic(args.output_topic, "sensor_msgs/msg/JointState", TORQUES_QOS)
+            self.topic, self.encoder = args.output_topic, JointStateEncoder(names)
+            self.written.append(args.mcap)
+        if args.csv is not None:
+            self.csv = _new_file(args.csv, "csv")
+            header = ["time_s"] + [f"{j}.effort" for j in names] + [f"{j}.position" for j in names] + \
+                     [f"{j}.velocity" for j in names]
+            self.csv.write(",".join(header) + "\n")
+            self.written.append(args.csv)
+
+    def add(self, chunk, t0: int) -> None:
+        if self.mcap is not None:
+            for stamp, data in zip(chunk.stamp_ns.tolist(), self.encoder.encode(chunk.stamp_ns, chunk.q, chunk.qd,
+                                                                                  chunk.effort)):
+                self.mcap.write(self.topic, data, stamp, stamp)
+        if self.csv is not None:
+            table = np.column_stack([(chunk.stamp_ns - t0) * 1e-9, chunk.effort, chunk.q, chunk.qd])
+            np.savetxt(self.csv, table, delimiter=",", fmt="%.17g")  # round-trip exact
+
+    def close(self) -> None:
+        if self.mcap is not None:
+            self.mcap.finish()
+        if self.csv is not None:
+            self.csv.close()
+
+
+def _recover(args) -> int:
+    try:
+        report = recover_mcap(args.bag, args.recover)
+    except RecordingError as exc:
+        print(f"lagrange-replay: {exc}", file=sys.stderr)
+        return 2
+    topics = ", ".join(f"{t}: {c}" for t, c in sorted(report.per_topic.items())) or "none"
+    state = "complete" if report.stopped_by is None else f"cut short ({report.stopped_by})"
+    print(f"{args.bag}: {state}; recovered {report.messages} messages into {args.recover} ({topics})")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.recover is not None:
+        return _recover(args)
+    if args.chunk < 1:
+        print("lagrange-replay: --chunk must be ≥ 1", file=sys.stderr)
+        return 2
+    try:
+        device = load_device(args.model)
+        source = BagSource(args.bag)
+    except LagrangeError as exc:
+        print(f"lagrange-replay: {exc}", file=sys.stderr)
+        return 2
+    names = list(device.joint_names)
+    settings = ReplaySettings(args.state_source, args.setpoint_timeout, args.joint_states_topic,
+                              args.trajectory_topic, args.chunk)
+    counts = ReplayCounts()
+    stats = TorqueStatistics(names, device.effort_limit)
+    plot = TorquePlot(names, device.effort_limit, source.start_ns, source.end_ns) if args.plot else None
+    failure: ReplayError | None = None
+    try:
+        outputs = _Outputs(args, names)
+    except ReplayError as exc:
+        print(f"lagrange-replay: {exc}", file=sys.stderr)
+        return 2
+    total = source.topics.get(args.joint_states_topic)
+    from tqdm import tqdm
+    progress = tqdm(total=total.count if total else None, unit="states", disable=args.no_progress or not sys.stderr.isatty(),
+                    file=sys.stderr)
+    try:
+        for chunk in replay_chunks(source, device, settings, counts):
+            stats.add(chunk.stamp_ns, chunk.effort)
+            outputs.add(chunk, stats.first_ns or 0)
+            if plot is not None:
+                plot.add(chunk.stamp_ns, chunk.effort)
+            progress.update(len(chunk.stamp_ns))
+    except ReplayError as exc:
+        failure = exc
+    finally:
+        progress.close()
+        outputs.close()
+        source.close()
+    if stats.count and plot is not None:
+        outputs.written.append(plot.save(args.plot, stats, f"{Path(args.bag).name}: {args.state_source} mode, "
+                                                           f"model {device.name}"))
+    _report(args, source, counts, stats, outputs.written)
+    if failure is not None:
+        print(f"lagrange-replay: {failure}", file=sys.stderr)
+        if stats.count:
+            print(f"lagrange-replay: replayed {stats.count} joint states before that "
+                  f"({(stats.last_ns - stats.first_ns) * 1e-9:.3f} s); outputs hold them", file=sys.stderr)
+            return 1
+        return 2
+    return 0
+
+
+def _report(args, source: BagSource, counts: ReplayCounts, stats: TorqueStatistics, written: list[Path]) -> None:
+    if not stats.count:
+        return
+    span = (stats.last_ns - stats.first_ns) * 1e-9
+    rejected = ", ".join(f"{t}: {c}" for t, c in counts.rejected.items()) or "none"
+    print(f"{source.path}: {stats.count} joint states over {span:.3f} s, {counts.trajectories} trajectories, "
+          f"state_source {args.state_source}; rejected: {rejected}")
+    for reason in counts.reasons:
+        print(f"  rejected {reason}")
+    print(stats.table())
+    for path in written:
+        print(f"wrote {path}")

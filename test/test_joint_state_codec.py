@@ -1,0 +1,66 @@
+"""The bulk JointState codec agrees with rosbags and rclpy message by message."""
+
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import JointState
+
+from lagrange_dynamics.replay.joint_state_codec import JointStateEncoder, decode_joint_states
+from lagrange_dynamics.ros.canonical_cdr import canonical_cdr
+
+STORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def _messages(rng, count, names, velocity=True, effort=True):
+    for k in range(count):
+        msg = JointState(name=names, position=rng.normal(size=len(names)).tolist())
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 100 + k, 1000 * k
+        msg.header.frame_id = "base" if k % 7 == 0 else ""
+        if velocity:
+            msg.velocity = rng.normal(size=len(names)).tolist()
+        if effort:
+            msg.effort = rng.normal(size=len(names)).tolist()
+        yield msg
+
+
+@pytest.mark.parametrize("encoding", ["canonical", "fastcdr"])
+@pytest.mark.parametrize("velocity, effort", [(True, True), (True, False), (False, False)])
+def test_bulk_decode_equals_per_message_decode(encoding, velocity, effort):
+    rng = np.random.default_rng(0)
+    names = [f"j{i}" for i in range(7)]
+    msgs = list(_messages(rng, 300, names, velocity, effort))
+    msgs += list(_messages(rng, 20, ["a", "bb"], velocity, effort))  # a second layout, interleaved
+    rng.shuffle(msgs)
+    if encoding == "canonical":
+        raws = [canonical_cdr(m, "sensor_msgs/msg/JointState") for m in msgs]
+    else:
+        raws = [serialize_message(m) for m in msgs]
+    decoded = decode_joint_states(raws)
+    assert decoded.errors == [None] * len(msgs)
+    for k, msg in enumerate(msgs):
+        assert decoded.names[k] == tuple(msg.name)
+        assert decoded.stamp_ns[k] == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        np.testing.assert_array_equal(decoded.position[k], msg.position)
+        np.testing.assert_array_equal(decoded.velocity[k], msg.velocity)
+        np.testing.assert_array_equal(decoded.effort[k], msg.effort)
+
+
+def test_undecodable_message_is_reported_not_raised():
+    good = canonical_cdr(JointState(name=["a"], position=[1.0]), "sensor_msgs/msg/JointState")
+    decoded = decode_joint_states([good, b"\x00\x01\x00\x00\xff\xff"])
+    assert decoded.errors[0] is None and "cannot decode JointState" in decoded.errors[1]
+
+
+def test_bulk_encode_is_byte_identical_to_rosbags():
+    rng = np.random.default_rng(1)
+    names = [f"left_joint_{i}" for i in range(1, 7)]
+    encoder = JointStateEncoder(names)
+    stamps = rng.integers(0, 2**40, 50)
+    q, qd, p = rng.normal(size=(3, 50, 6))
+    for k, raw in enumerate(encoder.encode(stamps, q, qd, p)):
+        msg = JointState(name=names, position=q[k].tolist(), velocity=qd[k].tolist(), effort=p[k].tolist())
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamps[k]), 10**9)
+        assert raw == canonical_cdr(msg, "sensor_msgs/msg/JointState")
+        back = STORE.deserialize_cdr(raw, "sensor_msgs/msg/JointState")
+        np.testing.assert_array_equal(back.effort, p[k])

@@ -1,0 +1,231 @@
+"""Offline replay: the node's own recording gives back its torques; foreign bags; outputs; bad input."""
+
+from pathlib import Path
+
+import matplotlib.image
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+from ros_harness import InProcess, joint_state, make_trajectory
+
+from lagrange_dynamics import default_model_path, load_device
+from lagrange_dynamics.replay.cli import main as replay_main
+from lagrange_dynamics.replay.plot import TorquePlot
+from lagrange_dynamics.replay.report import TorqueStatistics
+
+STORE = get_typestore(Stores.ROS2_JAZZY)
+DEVICE = load_device(default_model_path())
+NAMES = list(DEVICE.joint_names)
+
+
+def read(path, topic):
+    with AnyReader([path], default_typestore=STORE) as reader:
+        connections = [c for c in reader.connections if c.topic == topic]
+        return [(t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages(connections=connections)]
+
+
+def _record_session(path, state_source):
+    """Drive the node through every setpoint situation while it records."""
+    ros = InProcess(record_path=str(path), state_source=state_source, setpoint_timeout=0.15)
+    rng = np.random.default_rng(7)
+    peer = ros.peer
+
+    def states(count):
+        for _ in range(count):
+            q, qd = rng.uniform(-0.6, 0.6, (2, 12))
+            peer.exchange(NAMES, q, qd if rng.random() < 0.8 else None)
+
+    states(3)  # no setpoint yet: gravity
+    q, qd, qdd = rng.uniform(-0.5, 0.5, (3, 12))
+    peer.trajectory_pub.publish(make_trajectory(NAMES, [0.0], [q], [qd], [qdd]))  # streaming
+    peer.spin_for(0.1)
+    states(5)
+    peer.spin_for(0.3)  # the streaming setpoint goes stale
+    states(2)
+    p, v, a = rng.uniform(-0.5, 0.5, (3, 3, 12))
+    start = peer.now_ns() - 500_000_000  # quintic, already running
+    peer.trajectory_pub.publish(make_trajectory(NAMES, [0.0, 1.0, 30.0], p, v, a, start_ns=start))
+    peer.spin_for(0.1)
+    states(6)
+    peer.trajectory_pub.publish(make_trajectory(NAMES[:6], [20.0], [p[0, :6]]))  # left only, from the current setpoint
+    peer.spin_for(0.1)
+    states(4)
+    peer.state_pub.publish(joint_state(NAMES[:5], [0.0] * 5))  # bad: rejected live and offline
+    peer.trajectory_pub.publish(make_trajectory(NAMES, [1.0, 0.5], p[:2]))  # bad
+    peer.spin_for(0.1)
+    states(3)
+    torques = list(peer.torques)
+    ros.close()
+    return torques
+
+
+@pytest.mark.parametrize("state_source", ["setpoint", "measured"])
+def test_replaying_the_nodes_recording_gives_the_torques_it_published(tmp_path, state_source):
+    recording = tmp_path / "run.mcap"
+    live = _record_session(recording, state_source)
+    out = tmp_path / "replayed.mcap"
+    assert replay_main([str(recording), "--state-source", state_source, "--setpoint-timeout", "0.15",
+                        "--mcap", str(out), "--no-progress"]) == 0
+    recorded = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(recording, "/feedforward/torques")}
+    replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(out, "/feedforward/torques")}
+    assert len(live) >= 23 and set(recorded) == set(replayed)
+    for key, node_msg in recorded.items():
+        again = replayed[key]
+        assert list(again.name) == list(node_msg.name)
+        np.testing.assert_allclose(again.effort, node_msg.effort, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(again.position, node_msg.position, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(again.velocity, node_msg.velocity, rtol=0, atol=1e-12)
+    with AnyReader([recording], default_typestore=STORE) as a, AnyReader([out], default_typestore=STORE) as b:
+        schema = lambda r: next(c.msgdef for c in r.connections if c.topic == "/feedforward/torques")  # noqa: E731
+        assert schema(a) == schema(b)  # the same schema as the node's
+
+
+def _foreign_bag(tmp_path, storage, rng):
+    """A bag as another tool writes it: rosbags' Writer, JointStates and a streaming setpoint."""
+    path = tmp_path / f"foreign_{storage.name.lower()}"
+    JointState, Header, Time = (STORE.types[t] for t in ("sensor_msgs/msg/JointState", "std_msgs/msg/Header",
+                                                         "builtin_interfaces/msg/Time"))
+    Trajectory, Point, Duration = (STORE.types[t] for t in ("trajectory_msgs/msg/JointTrajectory",
+                                                            "trajectory_msgs/msg/JointTrajectoryPoint",
+                                                            "builtin_interfaces/msg/Duration"))
+    q_d, qd_d, qdd_d = rng.uniform(-0.5, 0.5, (3, 12))
+    states = rng.uniform(-0.7, 0.7, (2, 40, 12))
+    with Writer(path, version=9, storage_plugin=storage) as writer:
+        js = writer.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=STORE)
+        tr = writer.add_connection("/feedforward/joint_trajectory", "trajectory_msgs/msg/JointTrajectory",
+                                   typestore=STORE)
+        t0 = 1_700_000_000_000_000_000
+        order = rng.permutation(12)
+        for k in range(40):
+            t = t0 + k * 5_000_000
+            if k == 10:
+                point = Point(positions=q_d, velocities=qd_d, accelerations=qdd_d, effort=np.empty(0),
+                              time_from_start=Duration(sec=0, nanosec=0))
+                msg = Trajectory(header=Header(stamp=Time(sec=0, nanosec=0), frame_id=""), joint_names=NAMES,
+                                 points=[point])
+                writer.write(tr, t - 1, STORE.serialize_cdr(msg, "trajectory_msgs/msg/JointTrajectory"))
+            msg = JointState(header=Header(stamp=Time(sec=k, nanosec=0), frame_id=""), name=[NAMES[i] for i in order],
+                             position=states[0, k, order], velocity=states[1, k, order], effort=np.empty(0))
+            writer.write(js, t, STORE.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+    return path, states, (q_d, qd_d, qdd_d)
+
+
+@pytest.mark.parametrize("storage", [StoragePlugin.MCAP, StoragePlugin.SQLITE3])
+@pytest.mark.parametrize("bare", [False, True])
+def test_bag_written_by_rosbags_replays_correctly(tmp_path, storage, bare):
+    rng = np.random.default_rng(3)
+    path, states, (q_d, qd_d, qdd_d) = _foreign_bag(tmp_path, storage, rng)
+    target = next(path.glob("*.mcap" if storage == StoragePlugin.MCAP else "*.db3")) if bare else path
+    csv = tmp_path / "out.csv"
+    assert replay_main([str(target), "--state-source", "measured", "--setpoint-timeout", "1.0",
+                        "--csv", str(csv), "--no-progress"]) == 0
+    table = np.loadtxt(csv, delimiter=",", skiprows=1)
+    assert table.shape == (40, 1 + 36)
+    q, qd = states
+    expected = np.vstack([DEVICE.gravity_forces(q[:10]),  # before the setpoint
+                          DEVICE.inverse_dynamics(q[10:], qd[10:], np.broadcast_to(qdd_d, (30, 12)))])
+    np.testing.assert_allclose(table[:, 1:13], expected, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(table[:, 13:25], q, rtol=0, atol=1e-9)
+
+
+def test_chunk_size_does_not_change_the_result(tmp_path):
+    rng = np.random.default_rng(4)
+    path, _, _ = _foreign_bag(tmp_path, StoragePlugin.MCAP, rng)
+    outs = []
+    for chunk in (3, 100_000):
+        csv = tmp_path / f"chunk_{chunk}.csv"
+        assert replay_main([str(path), "--chunk", str(chunk), "--csv", str(csv), "--no-progress"]) == 0
+        outs.append(np.loadtxt(csv, delimiter=",", skiprows=1))
+    np.testing.assert_array_equal(outs[0], outs[1])
+
+
+def test_plot_is_a_png_with_one_panel_per_joint_and_marked_extremes(tmp_path, capsys):
+    rng = np.random.default_rng(5)
+    path, _, _ = _foreign_bag(tmp_path, StoragePlugin.MCAP, rng)
+    png = tmp_path / "torques.png"
+    assert replay_main([str(path), "--plot", str(png), "--no-progress"]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    image = matplotlib.image.imread(png)
+    assert image.shape[0] > 300 and image.shape[1] > 300
+    stats = TorqueStatistics(NAMES, DEVICE.effort_limit)
+    stamps = np.arange(100) * 10**7
+    effort = rng.normal(size=(100, 12))
+    stats.add(stamps, effort)
+    plot = TorquePlot(NAMES, DEVICE.effort_limit, 0, stamps[-1])
+    plot.add(stamps, effort)
+    fig = plot.figure(stats)
+    panels = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(panels) == 12
+    assert all(any("max" in t.get_text() for t in ax.texts) and any("min" in t.get_text() for t in ax.texts)
+               for ax in panels)
+    out = capsys.readouterr().out
+    assert "left_joint_1" in out and "RMS" in out and "at limit" in out
+
+
+def test_statistics_over_chunks_equal_whole_arrays():
+    rng = np.random.default_rng(6)
+    stamps = np.sort(rng.integers(0, 10**10, 1000))
+    effort = rng.normal(size=(1000, 3)) * 10
+    limits = np.array([5.0, np.inf, 15.0])
+    stats = TorqueStatistics(["a", "b", "c"], limits)
+    for start in range(0, 1000, 128):
+        stats.add(stamps[start:start + 128], effort[start:start + 128])
+    np.testing.assert_array_equal(stats.max, effort.max(0))
+    np.testing.assert_array_equal(stats.t_min, stamps[effort.argmin(0)])
+    np.testing.assert_allclose(stats.rms, np.sqrt((effort ** 2).mean(0)))
+    np.testing.assert_allclose(stats.share_at_limit, (np.abs(effort) >= limits).mean(0))
+
+
+# --- bad input -------------------------------------------------------------------------------------------
+def test_missing_bag_is_refused(tmp_path, capsys):
+    assert replay_main([str(tmp_path / "nothing.mcap")]) == 2
+    assert "no such file or directory" in capsys.readouterr().err
+
+
+def test_bag_without_the_topic_lists_what_it_has(tmp_path, capsys):
+    rng = np.random.default_rng(8)
+    path, _, _ = _foreign_bag(tmp_path, StoragePlugin.MCAP, rng)
+    assert replay_main([str(path), "--joint-states-topic", "/robot/joint_states"]) == 2
+    err = capsys.readouterr().err
+    assert "no topic /robot/joint_states" in err and "/joint_states (sensor_msgs/msg/JointState)" in err
+
+
+def test_joints_missing_from_the_model_are_named(capsys):
+    bag = str(Path(__file__).resolve().parents[2] / "shared/data/bags/iiwa14_sim_effort_jointspace")
+    assert replay_main([bag, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "missing required joints ['left_joint_1'" in err and "joint_a1" in err
+
+
+def test_corrupt_file_is_refused(tmp_path, capsys):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + bytes(range(256)) * 4)
+    assert replay_main([str(bad)]) == 2
+    assert str(bad) in capsys.readouterr().err
+
+
+def test_truncated_recording_reports_what_was_read_and_exits_non_zero(tmp_path, capsys):
+    recording = tmp_path / "run.mcap"
+    _record_session(recording, "setpoint")
+    data = recording.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    code = replay_main([str(cut), "--no-progress", "--csv", str(tmp_path / "cut.csv")])
+    err = capsys.readouterr().err
+    assert code in (1, 2) and str(cut) in err
+    assert "truncated or corrupt" in err or "cannot open" in err
+    fixed = tmp_path / "fixed.mcap"
+    assert replay_main([str(cut), "--recover", str(fixed)]) == 0
+    assert "cut short" in capsys.readouterr().out
+    assert replay_main([str(fixed), "--no-progress"]) == 0
+
+
+def test_existing_output_is_not_overwritten(tmp_path, capsys):
+    rng = np.random.default_rng(9)
+    path, _, _ = _foreign_bag(tmp_path, StoragePlugin.MCAP, rng)
+    csv = tmp_path / "out.csv"
+    csv.write_text("keep")
+    assert replay_main([str(path), "--csv", str(csv)]) == 2
+    assert csv.read_text() == "keep" and "not overwritten" in capsys.readouterr().err
