@@ -70,9 +70,14 @@ class Peer:
         self.arm_commands: dict[str, list[list[float]]] = {}
         self.node.create_subscription(Float64MultiArray, f"{base}/effort_commands",
                                       lambda m: self.commands.append(list(m.data)), RELIABLE)
-        self.node.create_subscription(JointState, f"{base}/torques", self.torques.append, RELIABLE)
+        self.torque_times: list[float] = []  # time.monotonic() at receipt of each torques message
+        self.node.create_subscription(JointState, f"{base}/torques", self._on_torques, RELIABLE)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, RELIABLE)
         self._base = base
+
+    def _on_torques(self, msg: JointState) -> None:
+        self.torques.append(msg)
+        self.torque_times.append(time.monotonic())
 
     def listen_arm(self, arm: str) -> None:
         self.arm_commands[arm] = []

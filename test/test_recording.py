@@ -171,17 +171,17 @@ def test_sigkill_mid_recording_leaves_everything_up_to_the_last_flush(tmp_path):
     try:
         peer.wait_connected(timeout=20)
         names = [f"{side}_joint_{k}" for side in ("left", "right") for k in range(1, 7)]
-        sent_at = []
         start = time.monotonic()
         k = 0
         while time.monotonic() - start < 3.0:
             peer.state_pub.publish(joint_state(names, [float(k)] * 12))
-            sent_at.append(time.monotonic())
             peer.spin_for(0.005)
             k += 1
         killed_at = time.monotonic()
         process.send_signal(signal.SIGKILL)
         process.wait(timeout=10)
+        # states the node answered (its ~/torques carry the measured q: no setpoint, gravity mode)
+        answered = [(int(m.position[0]), t) for m, t in zip(peer.torques, peer.torque_times)]
     finally:
         peer.destroy()
         rclpy.try_shutdown(context=context)
@@ -189,8 +189,8 @@ def test_sigkill_mid_recording_leaves_everything_up_to_the_last_flush(tmp_path):
     report = recover_mcap(path, recovered)
     assert report.stopped_by is not None  # the file really was cut short
     got = {int(m.position[0]) for _, m in read_with_rosbags(recovered)["/joint_states"]}
-    old_enough = [k for k, t in enumerate(sent_at) if killed_at - t > 1.5]  # flushed: > 1 s before the kill
-    assert old_enough and set(old_enough) <= got
+    old_enough = {k for k, t in answered if killed_at - t > 1.5}  # flushed: more than a period before the kill
+    assert len(old_enough) > 50 and old_enough <= got
     assert report.per_topic["/feedforward/torques"] > 0
 
 
