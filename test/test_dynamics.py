@@ -165,3 +165,12 @@ def test_mismatched_sample_counts_are_refused():
     chain = Chain.from_dict(random_arm(np.random.default_rng(1), 3), [0, 0, -9.81])
     with pytest.raises(StateError, match="different numbers of samples"):
         chain.inverse_dynamics(np.zeros((4, 3)), np.zeros((5, 3)), np.zeros((4, 3)))
+
+
+def test_empty_trajectory_gives_empty_results():
+    _, _, _, chain = _random_chain(2)
+    empty = np.zeros((0, chain.n))
+    assert chain.inverse_dynamics(empty, empty, empty).shape == (0, chain.n)
+    assert chain.gravity_forces(empty).shape == (0, chain.n)
+    assert chain.mass_matrix(empty).shape == (0, chain.n, chain.n)
+    assert chain.bias_forces(empty, empty).shape == (0, chain.n)

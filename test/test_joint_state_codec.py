@@ -37,19 +37,23 @@ def test_bulk_decode_equals_per_message_decode(encoding, velocity, effort):
     else:
         raws = [serialize_message(m) for m in msgs]
     decoded = decode_joint_states(raws)
-    assert decoded.errors == [None] * len(msgs)
+    assert decoded.errors == {}
+    assert sum(len(g.rows) for g in decoded.groups) == len(msgs)
+    assert len(decoded.groups) <= 6  # the bulk path took (almost) everything
     for k, msg in enumerate(msgs):
-        assert decoded.names[k] == tuple(msg.name)
-        assert decoded.stamp_ns[k] == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-        np.testing.assert_array_equal(decoded.position[k], msg.position)
-        np.testing.assert_array_equal(decoded.velocity[k], msg.velocity)
-        np.testing.assert_array_equal(decoded.effort[k], msg.effort)
+        names, stamp, position, velocity, effort = decoded.row(k)
+        assert names == tuple(msg.name)
+        assert stamp == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        np.testing.assert_array_equal(position, msg.position)
+        np.testing.assert_array_equal(velocity, msg.velocity)
+        np.testing.assert_array_equal(effort, msg.effort)
 
 
 def test_undecodable_message_is_reported_not_raised():
     good = canonical_cdr(JointState(name=["a"], position=[1.0]), "sensor_msgs/msg/JointState")
     decoded = decode_joint_states([good, b"\x00\x01\x00\x00\xff\xff"])
-    assert decoded.errors[0] is None and "cannot decode JointState" in decoded.errors[1]
+    assert list(decoded.errors) == [1] and "cannot decode JointState" in decoded.errors[1]
+    assert decoded.row(0)[2].tolist() == [1.0]
 
 
 def test_bulk_encode_is_byte_identical_to_rosbags():

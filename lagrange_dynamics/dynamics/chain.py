@@ -91,18 +91,22 @@ class Chain:
         for start in range(0, count, chunk):
             yield tuple(a[start:start + chunk] for a in arrays)
 
+    def _stack(self, parts: list[np.ndarray], *shape: int) -> np.ndarray:
+        """Concatenate per-block results; an empty trajectory gives an empty (0, …) array."""
+        return np.concatenate(parts) if parts else np.empty((0, *shape))
+
     def mass_matrix(self, q: Any) -> np.ndarray:
         """M(q) = Σ m_i B_iᵀ B_i + C_iᵀ J̃_i C_i: (n, n) or (N, n, n), symmetric positive definite."""
         q, single = as_states("q", q, self.n)
-        out = np.concatenate([lagrange.mass_matrix(self.params, lagrange.jacobians(self.params, qb))
-                              for (qb,) in self._blocks(q, chunk=_LAGRANGE_CHUNK)])
+        out = self._stack([lagrange.mass_matrix(self.params, lagrange.jacobians(self.params, qb))
+                           for (qb,) in self._blocks(q, chunk=_LAGRANGE_CHUNK)], self.n, self.n)
         return out[0] if single else out
 
     def mass_matrix_derivatives(self, q: Any) -> np.ndarray:
         """∂M/∂q: (n, n, n) or (N, n, n, n), index [j, k, s] = ∂M_jk/∂q_s."""
         q, single = as_states("q", q, self.n)
-        out = np.concatenate([lagrange.mass_matrix_derivatives(self.params, lagrange.jacobians(self.params, qb))
-                              for (qb,) in self._blocks(q, chunk=_LAGRANGE_CHUNK)])
+        out = self._stack([lagrange.mass_matrix_derivatives(self.params, lagrange.jacobians(self.params, qb))
+                           for (qb,) in self._blocks(q, chunk=_LAGRANGE_CHUNK)], self.n, self.n, self.n)
         return out[0] if single else out
 
     def bias_forces(self, q: Any, qd: Any) -> np.ndarray:
@@ -110,8 +114,8 @@ class Chain:
         q, single = as_states("q", q, self.n)
         qd, _ = as_states("qd", qd, self.n)
         self._same_length(q, qd)
-        out = np.concatenate([lagrange.bias_forces(self.params, lagrange.jacobians(self.params, qb), qdb)
-                              for qb, qdb in self._blocks(q, qd, chunk=_LAGRANGE_CHUNK)])
+        out = self._stack([lagrange.bias_forces(self.params, lagrange.jacobians(self.params, qb), qdb)
+                           for qb, qdb in self._blocks(q, qd, chunk=_LAGRANGE_CHUNK)], self.n)
         return out[0] if single else out
 
     def kinetic_energy(self, q: Any, qd: Any) -> np.ndarray | float:
@@ -132,15 +136,15 @@ class Chain:
         qd, _ = as_states("qd", qd, self.n)
         qdd, _ = as_states("qdd", qdd, self.n)
         self._same_length(q, qd, qdd)
-        return np.concatenate([self.generated.inverse_dynamics_batch(*block)
-                               for block in self._blocks(q, qd, qdd, chunk=_RNEA_CHUNK)])
+        return self._stack([self.generated.inverse_dynamics_batch(*block)
+                            for block in self._blocks(q, qd, qdd, chunk=_RNEA_CHUNK)], self.n)
 
     def gravity_forces(self, q: Any) -> np.ndarray:
         """U(q, 0) = −Y(q, 0): the torque that holds the arm still, (n,) or (N, n) [N m | N]."""
         if np.ndim(q) == 1:
             return np.array(self.generated.gravity_list(_single_list("q", q, self.n)))
         q, _ = as_states("q", q, self.n)
-        return np.concatenate([self.generated.gravity_batch(qb) for (qb,) in self._blocks(q, chunk=_RNEA_CHUNK)])
+        return self._stack([self.generated.gravity_batch(qb) for (qb,) in self._blocks(q, chunk=_RNEA_CHUNK)], self.n)
 
     def forward_dynamics(self, q: Any, qd: Any, effort: Any) -> np.ndarray:
         """q̈ = M⁻¹ (P − U) by a linear solve (eq. 4): (n,) or (N, n) [rad/s² | m/s²]."""

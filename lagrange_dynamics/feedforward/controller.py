@@ -23,6 +23,8 @@ import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
+import numpy as np
+
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.trajectory import Setpoint, Trajectory
@@ -203,6 +205,16 @@ class FeedforwardController:
         """The arm's trajectory if it is fresh at ``now_ns``, else None (gravity compensation)."""
         active = self._active.get(arm)
         return active if active is not None and self._fresh(active, now_ns) else None
+
+    def active_trajectories(self) -> dict[str, ActiveTrajectory]:
+        """The current setpoint source of each arm that has one (fresh or not)."""
+        return dict(self._active)
+
+    def fresh_mask(self, active: ActiveTrajectory, now_ns: np.ndarray) -> np.ndarray:
+        """For node times (N,) [ns]: whether ``active`` is fresh then (the vector form of the cycle's test)."""
+        if active.trajectory.streaming:
+            return (np.asarray(now_ns) - active.received_ns) <= self._setpoint_timeout_ns
+        return np.ones(np.shape(now_ns), dtype=bool)
 
     def _fresh(self, active: ActiveTrajectory, now_ns: int) -> bool:
         if active.trajectory.streaming:

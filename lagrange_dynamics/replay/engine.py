@@ -74,46 +74,56 @@ class ReplayCounts:
             self.reasons.append(text)
 
 
-def _state_rows(device: Device, raws: list[bytes], topic: str, counts: ReplayCounts):
-    """Decode and validate a batch of JointStates like the node: rows of (q, qd or None), or None if rejected."""
+@dataclass
+class _States:
+    """A chunk's valid joint states, device order: valid (N,) mask over the chunk's states; q, qd (N, n);
+    has_qd (N,): the message carried velocities."""
+
+    valid: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    has_qd: np.ndarray
+
+
+def _decode_states(device: Device, raws: list[bytes], topic: str, counts: ReplayCounts) -> _States:
+    """Decode and check a chunk of JointStates like the node (by name; lengths; finite values), per layout group."""
+    count, n = len(raws), device.n
+    out = _States(np.zeros(count, dtype=bool), np.zeros((count, n)), np.zeros((count, n)), np.zeros(count, dtype=bool))
     decoded = decode_joint_states(raws)
+    for reason in decoded.errors.values():
+        counts.reject(topic, reason)
     joints = list(device.joint_names)
-    index_cache: dict[tuple[str, ...], list[int] | str] = {}
-    rows: list[tuple[np.ndarray, np.ndarray | None] | None] = []
-    for k in range(len(raws)):
-        if decoded.errors[k] is not None:
-            counts.reject(topic, decoded.errors[k])
-            rows.append(None)
-            continue
-        names = decoded.names[k]
-        index = index_cache.get(names)
-        if index is None:
-            position = {name: i for i, name in enumerate(names)}
-            missing = [j for j in joints if j not in position]
-            index = (f"name: missing required joints {missing} (the message names {list(names)})" if missing else
-                     "name: duplicate joint names" if len(position) != len(names) else [position[j] for j in joints])
-            index_cache[names] = index
-        pos, vel, eff = decoded.position[k], decoded.velocity[k], decoded.effort[k]
+    for group in decoded.groups:
+        names, rows = group.names, group.rows
+        position = {name: i for i, name in enumerate(names)}
+        missing = [j for j in joints if j not in position]
+        width = len(names)
         reason = None
-        if isinstance(index, str):
-            reason = index
-        elif len(pos) != len(names):
-            reason = f"position: {len(pos)} values for {len(names)} names"
-        elif len(vel) not in (0, len(names)):
-            reason = f"velocity: {len(vel)} values for {len(names)} names"
-        elif len(eff) not in (0, len(names)):
-            reason = f"effort: {len(eff)} values for {len(names)} names"
-        if reason is None:
-            q = pos[index]
-            qd = vel[index] if len(vel) else None
-            if not np.isfinite(q).all() or (qd is not None and not np.isfinite(qd).all()):
-                reason = "non-finite position or velocity"
+        if missing:
+            reason = f"name: missing required joints {missing} (the message names {list(names)})"
+        elif len(position) != width:
+            reason = "name: duplicate joint names"
+        elif group.position.shape[1] != width:
+            reason = f"position: {group.position.shape[1]} values for {width} names"
+        elif group.velocity.shape[1] not in (0, width):
+            reason = f"velocity: {group.velocity.shape[1]} values for {width} names"
+        elif group.effort.shape[1] not in (0, width):
+            reason = f"effort: {group.effort.shape[1]} values for {width} names"
         if reason is not None:
-            counts.reject(topic, reason)
-            rows.append(None)
+            for _ in rows:
+                counts.reject(topic, reason)
             continue
-        rows.append((q, qd))
-    return rows
+        index = [position[j] for j in joints]
+        q = group.position[:, index]
+        has_qd = group.velocity.shape[1] > 0
+        qd = group.velocity[:, index] if has_qd else np.zeros_like(q)
+        finite = np.isfinite(q).all(axis=1) & np.isfinite(qd).all(axis=1)
+        for _ in range(int((~finite).sum())):
+            counts.reject(topic, "non-finite position or velocity")
+        good = rows[finite]
+        out.valid[good] = True
+        out.q[good], out.qd[good], out.has_qd[good] = q[finite], qd[finite], has_qd
+    return out
 
 
 def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
@@ -150,51 +160,60 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
 
 def _compute(events, device: Device, controller: FeedforwardController, settings: ReplaySettings,
              counts: ReplayCounts) -> Iterator[ReplayChunk]:
-    state_events = [(t, raw) for topic, t, raw in events if topic == settings.joint_states_topic]
-    rows = iter(_state_rows(device, [raw for _, raw in state_events], settings.joint_states_topic, counts))
-    n = device.n
-    times, q_rows, qd_rows, has_qd = [], [], [], []
-    active_rows: dict[str, list] = {name: [] for name in device.arms}
-    for topic, t, raw in events:
-        if topic == settings.joint_states_topic:
-            row = next(rows)
-            if row is None:
-                continue
-            q, qd = row
-            controller.set_measured(q.tolist(), None if qd is None else qd.tolist(), t)
-            times.append(t)
-            q_rows.append(q)
-            qd_rows.append(qd if qd is not None else np.zeros(n))
-            has_qd.append(qd is not None)
-            for name in device.arms:
-                active_rows[name].append(controller.setpoint_for(name, t))
-        else:
-            try:
-                msg = _deserialize_trajectory(raw)
-                joints, trajectory = trajectory_from_msg(msg, controller, t)
-                controller.activate(joints, trajectory, t)
-                counts.trajectories += 1
-            except StateError as exc:
-                counts.reject(topic, str(exc))
-    if not times:
+    is_state = [topic == settings.joint_states_topic for topic, _, _ in events]
+    states = _decode_states(device, [raw for (_, _, raw), s in zip(events, is_state) if s],
+                            settings.joint_states_topic, counts)
+    times_all = np.asarray([t for (_, t, _), s in zip(events, is_state) if s], dtype=np.int64)
+    # Between two trajectory messages every arm keeps one setpoint source: walk only the trajectories.
+    segments: list[tuple[int, dict]] = [(0, controller.active_trajectories())]  # (first state, sources)
+    seen = 0
+    for (topic, t, raw), state in zip(events, is_state):
+        if state:
+            seen += 1
+            continue
+        valid_before = np.nonzero(states.valid[:seen])[0]
+        if valid_before.size:  # the node's measured state when the trajectory arrived (its start state)
+            last = valid_before[-1]
+            controller.set_measured(states.q[last].tolist(),
+                                    states.qd[last].tolist() if states.has_qd[last] else None, int(times_all[last]))
+        try:
+            joints, trajectory = trajectory_from_msg(_deserialize_trajectory(raw), controller, t)
+            controller.activate(joints, trajectory, t)
+            counts.trajectories += 1
+        except StateError as exc:
+            counts.reject(topic, str(exc))
+            continue
+        segments.append((seen, controller.active_trajectories()))
+    valid = np.nonzero(states.valid)[0]
+    last = valid[-1] if valid.size else None
+    if last is not None:
+        controller.set_measured(states.q[last].tolist(), states.qd[last].tolist() if states.has_qd[last] else None,
+                                int(times_all[last]))
+    if not valid.size:
         return
-    counts.states += len(times)
-    stamp = np.asarray(times, dtype=np.int64)
-    q_all, qd_all = np.vstack(q_rows), np.vstack(qd_rows)
-    measured_velocity = np.asarray(has_qd)
+    counts.states += int(valid.size)
+    stamp, q_all, qd_all, measured_velocity = times_all[valid], states.q[valid], states.qd[valid], states.has_qd[valid]
+    segment_of = np.searchsorted([first for first, _ in segments], valid, side="right") - 1
     q_used, qd_used, effort = q_all.copy(), np.where(measured_velocity[:, None], qd_all, 0.0), np.empty_like(q_all)
     for name, chain in device.arms.items():
         part = device.slices[name]
-        actives = active_rows[name]
-        groups: dict[int, list[int]] = {}
-        for k, active in enumerate(actives):
-            groups.setdefault(-1 if active is None else id(active), []).append(k)
-        for key, members in groups.items():
-            idx = np.asarray(members)
-            if key == -1:
-                effort[idx, part] = chain.gravity_forces(q_all[idx, part])
+        source = np.full(valid.size, -1)  # per state: index into `actives`, −1 = gravity compensation
+        actives = []
+        for s, (_, sources) in enumerate(segments):
+            active = sources.get(name)
+            members = np.nonzero(segment_of == s)[0]
+            if active is None or not members.size:
                 continue
-            active = actives[members[0]]
+            fresh = members[controller.fresh_mask(active, stamp[members])]
+            if not fresh.size:
+                continue
+            source[fresh] = len(actives)
+            actives.append(active)
+        gravity = np.nonzero(source == -1)[0]
+        if gravity.size:
+            effort[gravity, part] = chain.gravity_forces(q_all[gravity, part])
+        for k, active in enumerate(actives):
+            idx = np.nonzero(source == k)[0]
             sq, sqd, sqdd = active.trajectory.sample_many(stamp[idx])
             pick = active.picks[name]
             q_d, qd_d, qdd_d = sq[:, pick], sqd[:, pick], sqdd[:, pick]

@@ -20,7 +20,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from lagrange_dynamics.errors import ReplayError
 
-__all__ = ["DecodedStates", "JointStateEncoder", "decode_joint_states"]
+__all__ = ["DecodedStates", "JointStateEncoder", "StateGroup", "decode_joint_states"]
 
 TYPE = "sensor_msgs/msg/JointState"
 _STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -72,21 +72,33 @@ def _layout(names: Sequence[str], frame_id: str, counts: tuple[int, int, int], p
 
 
 @dataclass
-class DecodedStates:
-    """A batch of JointStates as arrays.
+class StateGroup:
+    """Messages of one layout: rows (G,) into the batch; names; stamp_ns (G,); position, velocity,
+    effort: (G, m) arrays (width 0 where the messages had none)."""
 
-    Attributes:
-        names: per row, the joint names (a shared tuple for a group).
-        stamp_ns: (N,) header stamps. position: list of (m,) arrays, velocity/effort likewise
-        (empty arrays where the message had none). errors: per row, None or the decode error text.
-    """
-
-    names: list[tuple[str, ...]]
+    rows: np.ndarray
+    names: tuple[str, ...]
     stamp_ns: np.ndarray
-    position: list[np.ndarray]
-    velocity: list[np.ndarray]
-    effort: list[np.ndarray]
-    errors: list[str | None]
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+@dataclass
+class DecodedStates:
+    """A decoded batch: groups of equal layout, and ``errors``: {row: why it could not be decoded}."""
+
+    groups: list[StateGroup]
+    errors: dict[int, str]
+
+    def row(self, k: int) -> tuple[tuple[str, ...], int, np.ndarray, np.ndarray, np.ndarray]:
+        """(names, stamp_ns, position, velocity, effort) of one row (for tests and errors)."""
+        for g in self.groups:
+            hit = np.nonzero(g.rows == k)[0]
+            if hit.size:
+                j = hit[0]
+                return g.names, int(g.stamp_ns[j]), g.position[j], g.velocity[j], g.effort[j]
+        raise KeyError(k)
 
 
 def _decode_one(raw: bytes) -> Any:
@@ -106,10 +118,7 @@ def _decode_one(raw: bytes) -> Any:
 
 def decode_joint_states(raws: Sequence[bytes]) -> DecodedStates:
     """Decode a batch of serialised JointStates (see the module docstring for the fast path)."""
-    count = len(raws)
-    empty = np.empty(0)
-    out = DecodedStates([()] * count, np.zeros(count, dtype=np.int64), [empty] * count, [empty] * count,
-                        [empty] * count, [None] * count)
+    out = DecodedStates([], {})
     by_length: dict[int, list[int]] = {}
     for k, raw in enumerate(raws):
         by_length.setdefault(len(raw), []).append(k)
@@ -119,56 +128,51 @@ def decode_joint_states(raws: Sequence[bytes]) -> DecodedStates:
     return out
 
 
-def _decode_slow(raws: Sequence[bytes], k: int, out: DecodedStates) -> Any:
-    try:
-        msg = _decode_one(raws[k])
-    except ReplayError as exc:
-        out.errors[k] = str(exc)
-        return None
-    out.names[k] = tuple(msg.name)
-    out.stamp_ns[k] = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-    out.position[k] = np.asarray(msg.position, float)
-    out.velocity[k] = np.asarray(msg.velocity, float)
-    out.effort[k] = np.asarray(msg.effort, float)
-    return msg
+def _single(k: int, msg: Any) -> StateGroup:
+    stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    return StateGroup(np.array([k]), tuple(msg.name), np.array([stamp], dtype=np.int64),
+                      *(np.asarray(a, float).reshape(1, -1) for a in (msg.position, msg.velocity, msg.effort)))
 
 
 def _decode_group(raws: Sequence[bytes], rows: list[int], length: int, out: DecodedStates) -> list[int]:
     """Decode every row that shares the first row's layout; return the rows left over."""
     first = rows[0]
-    msg = _decode_slow(raws, first, out)
-    if msg is None or len(rows) == 1:
+    try:
+        msg = _decode_one(raws[first])
+    except ReplayError as exc:
+        out.errors[first] = str(exc)
         return rows[1:]
-    counts = (len(out.position[first]), len(out.velocity[first]), len(out.effort[first]))
+    single = _single(first, msg)
+    if len(rows) == 1:
+        out.groups.append(single)
+        return []
+    counts = (single.position.shape[1], single.velocity.shape[1], single.effort.shape[1])
     for pad_empty in (False, True):  # canonical CDR, then Fast CDR's variant
-        layout = _layout(out.names[first], msg.header.frame_id, counts, pad_empty)
-        if layout.length <= length and _matches(raws[first], layout, out, first):
+        layout = _layout(single.names, msg.header.frame_id, counts, pad_empty)
+        if layout.length <= length and _matches(raws[first], layout, single):
             break
     else:
-        return rows[1:]  # this one decodes only the slow way; the next row tries again
+        out.groups.append(single)  # this one decodes only the slow way; the next row tries again
+        return rows[1:]
     mask = np.zeros(length, dtype=bool)
     mask[:layout.length] = layout.significant  # trailing final padding may hold anything
     block = np.frombuffer(b"".join(raws[k] for k in rows), dtype=np.uint8).reshape(len(rows), length)
     same = (block[:, mask] == block[0, mask]).all(axis=1)
-    fast_block = block[same]
-    sec = fast_block[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
-    nanosec = fast_block[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
-    arrays = [fast_block[:, offset:offset + 8 * count].copy().view("<f8") if count
-              else np.empty((fast_block.shape[0], 0)) for count, offset in zip(layout.counts, layout.data_offsets)]
-    fast_rows = [k for k, ok in zip(rows, same) if ok]
-    stamp_ns = sec * 1_000_000_000 + nanosec
-    for j, k in enumerate(fast_rows):
-        out.names[k] = layout.names
-        out.position[k], out.velocity[k], out.effort[k] = arrays[0][j], arrays[1][j], arrays[2][j]
-    out.stamp_ns[np.asarray(fast_rows)] = stamp_ns
-    return [k for k, ok in zip(rows, same) if not ok]
+    fast = block[same]
+    sec = fast[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+    nanosec = fast[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+    arrays = [fast[:, offset:offset + 8 * count].copy().view("<f8") if count else np.empty((fast.shape[0], 0))
+              for count, offset in zip(layout.counts, layout.data_offsets)]
+    row_index = np.asarray(rows)
+    out.groups.append(StateGroup(row_index[same], layout.names, sec * 1_000_000_000 + nanosec, *arrays))
+    return row_index[~same].tolist()
 
 
-def _matches(raw: bytes, layout: _Layout, out: DecodedStates, k: int) -> bool:
+def _matches(raw: bytes, layout: _Layout, single: StateGroup) -> bool:
     """The offsets reproduce rosbags' (or rclpy's) decoding of this message exactly."""
     row = np.frombuffer(raw, dtype=np.uint8)
     for count, offset, values in zip(layout.counts, layout.data_offsets,
-                                     (out.position[k], out.velocity[k], out.effort[k])):
+                                     (single.position[0], single.velocity[0], single.effort[0])):
         if count and not np.array_equal(row[offset:offset + 8 * count].copy().view("<f8"), values):
             return False
     return True
