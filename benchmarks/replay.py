@@ -82,6 +82,14 @@ def main() -> int:
     if done.returncode != 0:
         print(done.stdout[-2000:], done.stderr[-2000:])
         return 1
+    print(f"# replay benchmark — Python {platform.python_version()}, numpy {np.__version__}, pinocchio "
+          f"{pin.__version__}, {platform.machine()}")
+    print(f"generated {samples:,} JointState messages ({samples / 3.6e6:.2f} h at 1 kHz, {bag.stat().st_size / 1e6:.0f} MB) "
+          f"in {gen_s:.1f} s")
+    print("| step | wall s | samples/s | peak memory MiB |")
+    print("|---|---|---|---|")
+    print(f"| lagrange-replay (read, compute both arms, write MCAP) | {wall:.1f} | {samples / wall:,.0f} | {peak_mib:.0f} |",
+          flush=True)
     # Pinocchio over the same decoded samples, in a Python loop (decoding not counted).
     raw = yaml.safe_load(default_model_path().read_text())
     models = [pinocchio_model(arm, raw["gravity"]) for arm in raw["arms"]]
@@ -97,13 +105,6 @@ def main() -> int:
                 raws = []
         if raws:
             pin_s += _pinocchio_block(raws, models, datas, qdd)
-    print(f"# replay benchmark — Python {platform.python_version()}, numpy {np.__version__}, pinocchio "
-          f"{pin.__version__}, {platform.machine()}")
-    print(f"generated {samples:,} JointState messages ({samples / 3.6e6:.2f} h at 1 kHz, {bag.stat().st_size / 1e6:.0f} MB) "
-          f"in {gen_s:.1f} s")
-    print("| step | wall s | samples/s | peak memory MiB |")
-    print("|---|---|---|---|")
-    print(f"| lagrange-replay (read, compute both arms, write MCAP) | {wall:.1f} | {samples / wall:,.0f} | {peak_mib:.0f} |")
     print(f"| Pinocchio rnea loop, 2 arms, same samples (compute only) | {pin_s:.1f} | {samples / pin_s:,.0f} | - |")
     print(f"\nreplay output {out.stat().st_size / 1e6:.0f} MB; target: replay < 60 s, memory < 1 GiB")
     return 0
@@ -111,8 +112,8 @@ def main() -> int:
 
 def _pinocchio_block(raws, models, datas, qdd) -> float:
     decoded = decode_joint_states(raws)
-    q = np.vstack(decoded.position)
-    qd = np.vstack(decoded.velocity)
+    q = np.vstack([g.position for g in decoded.groups])
+    qd = np.vstack([g.velocity for g in decoded.groups])
     left, right = (np.ascontiguousarray(a) for a in (q[:, :6], q[:, 6:]))
     vl, vr = np.ascontiguousarray(qd[:, :6]), np.ascontiguousarray(qd[:, 6:])
     al, ar = qdd[:6].copy(), qdd[6:].copy()
