@@ -47,6 +47,8 @@ setup(
             "feedforward_node = lagrange_dynamics.ros.node:main",
             "lagrange-replay = lagrange_dynamics.replay.cli:main",
             "replay = lagrange_dynamics.replay.cli:main",
+            "device_sim = lagrange_dynamics.demo.sim_node:main",
+            "setpoint_source = lagrange_dynamics.demo.setpoint_node:main",
         ],
     },
 )

@@ -34,7 +34,7 @@ def test_colcon_build_installs_data_files_and_scripts(tmp_path):
     # Run it as a sourced ROS workspace would: the installed package and its installed model file.
     site = next(prefix.glob("lib/python*/site-packages"))
     run_env = dict(os.environ, AMENT_PREFIX_PATH=str(prefix), PYTHONPATH=str(site))
-    out = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=run_env, capture_output=True,
+    out = subprocess.run([sys.executable, str(script), "--print-torques"], cwd=tmp_path, env=run_env, capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert str(share / "config" / "master_arm.yaml") in out.stdout

@@ -1,12 +1,17 @@
-"""``lagrange-demo``: load a device model and print its torques for a sample state.
+"""``lagrange-demo``: the closed-loop demo of the dual-arm master device, no robot needed.
 
-(The closed-loop demo over ROS replaces this body in a later step; the command stays.)
+Runs the simulated device, a setpoint source and the feedforward node over DDS for ``--duration``
+seconds, then the same with feedforward off, and reports the tracking error of both
+(:mod:`lagrange_dynamics.demo.run`). ``--print-torques`` only loads the model and prints its
+torques for a sample state.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 
@@ -19,24 +24,52 @@ def sample_state(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return 0.4 * np.sin(k + 1.0), 0.5 * np.cos(k + 0.5), 1.0 * np.sin(2.0 * k + 0.3)
 
 
+def print_torques(device, model: str) -> None:
+    q, qd, qdd = sample_state(device.n)
+    gravity = device.gravity_forces(q)
+    effort = device.inverse_dynamics(q, qd, qdd)
+    print(f"device '{device.name}' from {model}: arms {', '.join(device.arms)}, {device.n} joints")
+    print(f"{'joint':16} {'q':>9} {'qd':>9} {'qdd':>9} {'U(q,0)':>11} {'P':>11} {'limit':>8}")
+    for k, name in enumerate(device.joint_names):
+        print(f"{name:16} {q[k]:9.4f} {qd[k]:9.4f} {qdd[k]:9.4f} {gravity[k]:11.5f} {effort[k]:11.5f} "
+              f"{device.effort_limit[k]:8.1f}")
+    print("units: rad, rad/s, rad/s² and N m (m, m/s, m/s² and N for prismatic joints); P = M(q) q̈ + U(q, q̇)")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="lagrange-demo", description=__doc__.splitlines()[0])
     parser.add_argument("--model", default=str(default_model_path()), help="device model YAML (default: %(default)s)")
+    parser.add_argument("--duration", type=float, default=10.0, help="seconds of motion per run (default 10)")
+    parser.add_argument("--out", type=Path, help="output folder (default: ./lagrange_demo_<date-time>)")
+    parser.add_argument("--no-feedforward", action="store_true", help="only the PD-only run")
+    parser.add_argument("--mass-error", type=float, default=0.1, help="plant masses = model × (1 + this)")
+    parser.add_argument("--payload", type=float, default=0.05, help="point mass on each end link [kg]")
+    parser.add_argument("--state-source", choices=("setpoint", "measured"), default="setpoint")
+    parser.add_argument("--print-torques", action="store_true", help="print the model's torques for a sample state")
     args = parser.parse_args(argv)
     try:
         device = load_device(args.model)
     except LagrangeError as exc:
         print(f"lagrange-demo: {exc}", file=sys.stderr)
         return 2
-    q, qd, qdd = sample_state(device.n)
-    gravity = device.gravity_forces(q)
-    effort = device.inverse_dynamics(q, qd, qdd)
-    print(f"device '{device.name}' from {args.model}: arms {', '.join(device.arms)}, {device.n} joints")
-    print(f"{'joint':16} {'q':>9} {'qd':>9} {'qdd':>9} {'U(q,0)':>11} {'P':>11} {'limit':>8}")
-    for k, name in enumerate(device.joint_names):
-        print(f"{name:16} {q[k]:9.4f} {qd[k]:9.4f} {qdd[k]:9.4f} {gravity[k]:11.5f} {effort[k]:11.5f} "
-              f"{device.effort_limit[k]:8.1f}")
-    print("units: rad, rad/s, rad/s² and N m (m, m/s, m/s² and N for prismatic joints); P = M(q) q̈ + U(q, q̇)")
+    if args.print_torques:
+        print_torques(device, args.model)
+        return 0
+    if args.duration <= 1.0:
+        print("lagrange-demo: --duration must be more than 1 s", file=sys.stderr)
+        return 2
+    from lagrange_dynamics.demo.run import DemoOptions, report, run_demo
+    out = args.out or Path(f"lagrange_demo_{time.strftime('%Y%m%d-%H%M%S')}")
+    options = DemoOptions(str(Path(args.model).resolve()), out.resolve(), args.duration, not args.no_feedforward,
+                          args.mass_error, args.payload, args.state_source)
+    try:
+        summary = run_demo(options, device)
+    except RuntimeError as exc:
+        print(f"lagrange-demo: {exc}", file=sys.stderr)
+        return 1
+    print(report(summary))
+    for what, path in summary["files"].items():
+        print(f"{what}: {path}")
     return 0
 
 

@@ -140,13 +140,14 @@ def _scaled_vec(values: Sequence[float], name_term: Lin) -> Vec:
 
 
 def generate_rnea_source(params: ChainParameters, *, with_velocity: bool = True,
-                         with_acceleration: bool = True, name: str = "rnea") -> str:
+                         with_acceleration: bool = True, with_gravity: bool = True, name: str = "rnea") -> str:
     """Python source of ``name(q, qd, qdd)`` (or fewer arguments) returning P as a list.
 
     Args:
         params: the chain.
         with_velocity: False folds q̇ = 0 (e.g. for gravity torques U(q, 0)).
         with_acceleration: False folds q̈ = 0.
+        with_gravity: False folds g = 0 and drops friction (with q̇ = 0 too: M(q) q̈ alone).
         name: the function name.
     """
     n = params.n
@@ -174,7 +175,7 @@ def generate_rnea_source(params: ChainParameters, *, with_velocity: bool = True,
     # Forward pass.
     omega: Vec = [{}, {}, {}]
     omega_dot: Vec = [{}, {}, {}]
-    accel_point = _const_vec(-(params.base_rotation.T @ params.gravity))
+    accel_point = _const_vec(-(params.base_rotation.T @ params.gravity) if with_gravity else np.zeros(3))
     forces, moments, offsets = [], [], []
     for i in range(n):
         u = params.axis[i]
@@ -272,6 +273,9 @@ class GeneratedDynamics:
         self._rnea_array = _compile(self.source, "rnea", dict(array_ns))
         self._gravity_scalar = _compile(gravity_source, "gravity", dict(scalar_ns))
         self._gravity_array = _compile(gravity_source, "gravity", dict(array_ns))
+        inertial_source = generate_rnea_source(params, with_velocity=False, with_gravity=False, name="inertial")
+        self._inertial_scalar = _compile(inertial_source, "inertial", dict(scalar_ns))
+        self._unit = [[1.0 if j == k else 0.0 for j in range(self.n)] for k in range(self.n)]
 
     def inverse_dynamics_list(self, q: list[float], qd: list[float], qdd: list[float]) -> list[float]:
         """P for one state given as Python float lists (the fastest call)."""
@@ -280,6 +284,11 @@ class GeneratedDynamics:
     def gravity_list(self, q: list[float]) -> list[float]:
         """U(q, 0) for one state given as a Python float list."""
         return self._gravity_scalar(q)
+
+    def mass_matrix_list(self, q: list[float]) -> list[list[float]]:
+        """M(q) for one state, column k = M(q) e_k from the recursion with g = q̇ = 0 (rows = columns: M is symmetric)."""
+        inertial = self._inertial_scalar
+        return [inertial(q, unit) for unit in self._unit]
 
     def inverse_dynamics_batch(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """P for (N, n) arrays → (N, n)."""

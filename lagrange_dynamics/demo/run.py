@@ -1,0 +1,262 @@
+"""The closed-loop demo: simulated device + setpoint source (+ feedforward node), twice, over DDS.
+
+Run A: ``device_sim``, ``setpoint_source`` and ``feedforward_node`` (recording an MCAP) as
+processes; run B: the same without the feedforward node (the device's PD loop alone). A monitor
+in this process records the device's joint states; the tracking error is q − q_d(t) against the
+analytic motion. Then a report per joint (RMS and max error, both runs, the factor), a JSON
+summary and a PNG (tracking error and torque per joint).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lagrange_dynamics.demo.setpoints import SumOfSines
+from lagrange_dynamics.demo.sim_node import HOME
+from lagrange_dynamics.dynamics.device import Device
+
+__all__ = ["DemoOptions", "RunRecord", "run_demo"]
+
+LEAD_S = 2.0  # discovery and start-up before the motion starts
+SETTLE_S = 0.5  # the first half second of motion is not scored (fade-in)
+
+
+@dataclass
+class DemoOptions:
+    """What the demo runs (see ``lagrange-demo --help``)."""
+
+    model_file: str
+    out: Path
+    duration: float = 10.0
+    feedforward: bool = True
+    mass_error: float = 0.1
+    payload_kg: float = 0.05
+    state_source: str = "setpoint"
+
+
+@dataclass
+class RunRecord:
+    """What the monitor saw in one run: stamps (N,) [ns], q (N, n), applied torque (N, n)."""
+
+    name: str
+    stamp_ns: list[int] = field(default_factory=list)
+    q: list[list[float]] = field(default_factory=list)
+    applied: list[list[float]] = field(default_factory=list)
+    commands: list[tuple[int, list[float]]] = field(default_factory=list)
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))  # apart from other runs on this machine
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return env
+
+
+def _executable(name: str) -> str:
+    candidate = Path(sys.executable).parent / name
+    return str(candidate) if candidate.exists() else name
+
+
+def _spawn(name: str, params: dict, remaps: dict, env: dict, log: Path) -> subprocess.Popen:
+    args = [_executable(name), "--ros-args"]
+    for key, value in params.items():
+        args += ["-p", f"{key}:={value}"]
+    for src, dst in remaps.items():
+        args += ["-r", f"{src}:={dst}"]
+    return subprocess.Popen(args, stdout=log.open("w"), stderr=subprocess.STDOUT, env=env)
+
+
+def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict) -> tuple[RunRecord, int, Path | None]:
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.experimental import EventsExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(f"demo_monitor_{name}", context=context)
+    start_ns = node.get_clock().now().nanoseconds + int(LEAD_S * 1e9)
+    record = RunRecord(name)
+
+    def on_state(msg: JointState) -> None:
+        record.stamp_ns.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        record.q.append(list(msg.position))
+        record.applied.append(list(msg.effort))
+
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(JointState, "/joint_states", on_state, qos)
+    common = {"model_file": options.model_file}
+    trajectory_topic = "/feedforward/joint_trajectory"
+    processes = [
+        _spawn("device_sim", {**common, "mass_error": options.mass_error, "payload_kg": options.payload_kg},
+               {"effort_commands": "/feedforward/effort_commands", "joint_trajectory": trajectory_topic}, env,
+               options.out / f"{name}_device_sim.log"),
+        _spawn("setpoint_source", {**common, "start_ns": start_ns}, {"joint_trajectory": trajectory_topic}, env,
+               options.out / f"{name}_setpoint_source.log"),
+    ]
+    recording = None
+    if with_feedforward:
+        recording = options.out / "recording.mcap"
+        processes.append(_spawn("feedforward_node", {**common, "record_path": str(recording),
+                                                     "state_source": options.state_source},
+                                {}, env, options.out / f"{name}_feedforward.log"))
+    executor = EventsExecutor(context=context)
+    executor.add_node(node)
+    end_ns = start_ns + int(options.duration * 1e9)
+    try:
+        while node.get_clock().now().nanoseconds < end_ns:
+            executor.spin_once(timeout_sec=0.05)
+            if any(p.poll() is not None for p in processes):
+                break
+    finally:
+        failed = [p for p in processes if p.poll() is not None]
+        for p in processes:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in processes:
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    if failed:
+        raise RuntimeError(f"{len(failed)} demo process(es) stopped early (exit {[p.returncode for p in failed]}); "
+                           f"see {options.out}/{name}_*.log")
+    return record, start_ns, recording
+
+
+def _recorded_commands(path: Path) -> list[tuple[int, list[float]]]:
+    """(log time, command) of every ~/effort_commands message in the node's recording."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        connections = [c for c in reader.connections if c.topic == "/feedforward/effort_commands"]
+        return [(t, reader.deserialize(raw, c.msgtype).data.tolist()) for c, t, raw in reader.messages(connections)]
+
+
+def _errors(record: RunRecord, start_ns: int, motion: SumOfSines, duration: float) -> tuple[np.ndarray, np.ndarray]:
+    stamp = np.asarray(record.stamp_ns, dtype=np.int64)
+    t = (stamp - start_ns) * 1e-9
+    keep = (t >= SETTLE_S) & (t <= duration)
+    if keep.sum() < 10:
+        raise RuntimeError(f"run {record.name}: only {int(keep.sum())} joint states in the scored window")
+    q = np.asarray(record.q)[keep]
+    q_d, _, _ = motion(t[keep])
+    return t[keep], q - q_d
+
+
+def run_demo(options: DemoOptions, device: Device) -> dict:
+    """Run the demo, write the outputs into ``options.out``, return the summary (also as JSON)."""
+    options.out.mkdir(parents=True, exist_ok=True)
+    env = _env()
+    motion = SumOfSines(device, HOME(device))
+    runs = [("feedforward", True), ("pd_only", False)] if options.feedforward else [("pd_only", False)]
+    results = {}
+    for name, with_ff in runs:
+        print(f"run {name}: {options.duration:g} s of motion"
+              f"{' (device PD + feedforward node)' if with_ff else ' (device PD alone)'} ...", flush=True)
+        record, start_ns, recording = _one_run(options, name, with_ff, env)
+        if recording is not None:
+            record.commands = _recorded_commands(recording)
+        t, error = _errors(record, start_ns, motion, options.duration)
+        results[name] = {"record": record, "start_ns": start_ns, "t": t, "error": error, "recording": recording}
+    summary = _summary(options, device, results)
+    (options.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    png = _plot(options, device, results, motion)
+    summary["files"] = {"summary": str(options.out / "summary.json"), "plot": str(png)}
+    for name, result in results.items():
+        if result["recording"] is not None:
+            summary["files"]["recording"] = str(result["recording"])
+    (options.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _summary(options: DemoOptions, device: Device, results: dict) -> dict:
+    joints = {}
+    for k, joint in enumerate(device.joint_names):
+        entry = {}
+        for name, result in results.items():
+            e = result["error"][:, k]
+            entry[name] = {"rms": float(np.sqrt((e ** 2).mean())), "max": float(np.abs(e).max())}
+        if "feedforward" in entry:
+            entry["factor"] = entry["pd_only"]["rms"] / max(entry["feedforward"]["rms"], 1e-300)
+        joints[joint] = entry
+    overall = {name: float(np.sqrt((r["error"] ** 2).mean())) for name, r in results.items()}
+    summary = {"duration_s": options.duration, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
+               "state_source": options.state_source, "samples": {n: int(len(r["t"])) for n, r in results.items()},
+               "joints": joints, "overall_rms": overall}
+    if "feedforward" in overall:
+        summary["overall_factor"] = overall["pd_only"] / overall["feedforward"]
+    return summary
+
+
+def report(summary: dict) -> str:
+    """The printed table."""
+    both = "overall_factor" in summary
+    lines = [f"tracking error over {summary['duration_s']:g} s (plant: masses +{100 * summary['mass_error']:.0f} %, "
+             f"{1000 * summary['payload_kg']:.0f} g payload per end link) [rad | m]"]
+    head = f"{'joint':16} {'PD only RMS':>12} {'max':>10}"
+    if both:
+        head += f" {'PD+FF RMS':>12} {'max':>10} {'factor':>8}"
+    lines += [head, "-" * len(head)]
+    for joint, entry in summary["joints"].items():
+        line = f"{joint:16} {entry['pd_only']['rms']:12.5f} {entry['pd_only']['max']:10.5f}"
+        if both:
+            line += f" {entry['feedforward']['rms']:12.5f} {entry['feedforward']['max']:10.5f} {entry['factor']:7.1f}x"
+        lines.append(line)
+    if both:
+        lines.append(f"all joints: RMS {summary['overall_rms']['pd_only']:.5f} → {summary['overall_rms']['feedforward']:.5f}"
+                     f", feedforward reduces tracking error {summary['overall_factor']:.1f}×")
+    return "\n".join(lines)
+
+
+def _plot(options: DemoOptions, device: Device, results: dict, motion: SumOfSines) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = device.n
+    fig, axes = plt.subplots(n, 2, figsize=(13, 1.5 * n + 1), sharex=True, squeeze=False)
+    colours = {"feedforward": "tab:blue", "pd_only": "tab:orange"}
+    for name, result in results.items():
+        record, start_ns = result["record"], result["start_ns"]
+        t_all = (np.asarray(record.stamp_ns) - start_ns) * 1e-9
+        applied = np.asarray(record.applied)
+        for k in range(n):
+            axes[k][0].plot(result["t"], result["error"][:, k], lw=0.7, color=colours[name], label=name)
+            axes[k][1].plot(t_all, applied[:, k], lw=0.6, color=colours[name], label=f"applied ({name})")
+        if record.commands:
+            tc = (np.asarray([c[0] for c in record.commands]) - start_ns) * 1e-9
+            cmd = np.asarray([c[1] for c in record.commands])
+            for k in range(n):
+                axes[k][1].plot(tc, cmd[:, k], lw=0.6, color="tab:green", ls="--", label="feedforward command")
+    for k, joint in enumerate(device.joint_names):
+        axes[k][0].set_ylabel(f"{joint}\nerror", fontsize=7)
+        axes[k][1].set_ylabel("torque [N m | N]", fontsize=7)
+        for ax in axes[k]:
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+            ax.set_xlim(0, options.duration)
+    axes[0][0].legend(fontsize=7, loc="upper right")
+    axes[0][1].legend(fontsize=7, loc="upper right")
+    axes[-1][0].set_xlabel("time [s]", fontsize=8)
+    axes[-1][1].set_xlabel("time [s]", fontsize=8)
+    fig.suptitle("lagrange_dynamics demo: tracking error (left) and torque (right) per joint", fontsize=10)
+    fig.tight_layout()
+    path = options.out / "demo.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

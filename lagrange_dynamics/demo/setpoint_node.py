@@ -1,0 +1,69 @@
+"""``setpoint_source``: the demo's sum-of-sines motion as short JointTrajectory windows.
+
+Every 1/``rate_hz`` s it publishes a trajectory stamped now with ``points`` points ``spacing`` s
+apart (positions, velocities, accelerations: quintic segments), which each consumer samples at its
+own cycle time, as joint_trajectory_controller is fed; a new window replaces the last. The
+motion starts at ``start_ns`` (node time; 0 = when the node starts) and holds q0 before that.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from builtin_interfaces.msg import Duration
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from lagrange_dynamics.demo.setpoints import SumOfSines
+from lagrange_dynamics.demo.sim_node import HOME, run_node
+from lagrange_dynamics.dynamics.device import load_device
+from lagrange_dynamics.resources import default_model_path
+
+__all__ = ["SetpointSourceNode", "main"]
+
+
+class SetpointSourceNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("setpoint_source", **kwargs)
+        d = ParameterDescriptor
+        self.declare_parameter("model_file", str(default_model_path()), d(read_only=True))
+        self.declare_parameter("rate_hz", 20.0, d(read_only=True, description="windows per second"))
+        self.declare_parameter("points", 51, d(read_only=True, description="points per window (0.5 s look-ahead: "
+                                                                           "a stalled consumer still has setpoints)"))
+        self.declare_parameter("spacing", 0.01, d(read_only=True, description="time between points [s]"))
+        self.declare_parameter("start_ns", 0, d(read_only=True, description="when the motion starts [ns, node time]"))
+        self.declare_parameter("amplitude", 0.5, d(read_only=True, description="revolute amplitude [rad]"))
+        self.declare_parameter("seed", 0, d(read_only=True))
+        p = lambda name: self.get_parameter(name).value  # noqa: E731
+        device = load_device(p("model_file"))
+        self.motion = SumOfSines(device, HOME(device), amplitude=p("amplitude"), seed=p("seed"))
+        self.start_ns = p("start_ns") or self.get_clock().now().nanoseconds
+        self.pub = self.create_publisher(JointTrajectory, "joint_trajectory",
+                                         QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self._names = list(device.joint_names)
+        self._offsets = [k * p("spacing") for k in range(p("points"))]
+        self.create_timer(1.0 / p("rate_hz"), self._tick)
+        self._tick()
+
+    def _tick(self) -> None:
+        now = self.get_clock().now()
+        t = (now.nanoseconds - self.start_ns) * 1e-9
+        msg = JointTrajectory(joint_names=self._names)
+        msg.header.stamp = now.to_msg()
+        for offset in self._offsets:
+            q, qd, qdd = self.motion(max(0.0, t + offset))
+            ns = int(round(offset * 1e9))
+            msg.points.append(JointTrajectoryPoint(positions=q.tolist(), velocities=qd.tolist(),
+                                                   accelerations=qdd.tolist(),
+                                                   time_from_start=Duration(sec=ns // 10**9, nanosec=ns % 10**9)))
+        self.pub.publish(msg)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(SetpointSourceNode, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,170 @@
+"""``device_sim``: the simulated device over ROS, like a ros2_control effort interface.
+
+Integrates the plant (:mod:`.simulator`, RK4 at ``rate_hz``) on a timer; publishes
+``joint_states`` (position, velocity, effort = applied torque) every step; takes feedforward on
+``effort_commands`` (std_msgs/Float64MultiArray, model joint order, held until the next one) and
+setpoints for its own PD loop on ``joint_trajectory``, sampled each step exactly as the feedforward
+node samples them (the same trajectory code). The plant differs from the model by ``mass_error`` and a ``payload_kg`` on each end link.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+import signal
+import sys
+import threading
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from lagrange_dynamics.demo.plant import perturbed_spec
+from lagrange_dynamics.demo.simulator import DeviceSimulator, default_gains
+from lagrange_dynamics.dynamics.device import Device
+from lagrange_dynamics.errors import LagrangeError, StateError
+from lagrange_dynamics.feedforward import FeedforwardController
+from lagrange_dynamics.feedforward.messages import trajectory_from_msg
+from lagrange_dynamics.model import read_device_file
+from lagrange_dynamics.resources import default_model_path
+
+__all__ = ["DeviceSimNode", "HOME", "main"]
+
+QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def HOME(device: Device) -> np.ndarray:
+    """The demo's start pose: every arm's second joint at 0.3 rad, the rest at 0."""
+    q = np.zeros(device.n)
+    for name in device.arms:
+        q[device.slices[name].start + 1] = 0.3
+    return q
+
+
+class DeviceSimNode(Node):
+    """Raises ValueError/LagrangeError on bad parameters or model."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("device_sim", **kwargs)
+        d = ParameterDescriptor
+        self.declare_parameter("model_file", str(default_model_path()), d(read_only=True, description="device model YAML"))
+        self.declare_parameter("rate_hz", 1000.0, d(read_only=True, floating_point_range=[
+            FloatingPointRange(from_value=10.0, to_value=5000.0, step=0.0)], description="integration and publish rate"))
+        self.declare_parameter("mass_error", 0.1, d(read_only=True, description="plant masses/inertias = model × (1 + this)"))
+        self.declare_parameter("payload_kg", 0.05, d(read_only=True, description="point mass on each end link [kg]"))
+        self.declare_parameter("payload_offset", [0.0, 0.0, 0.03], d(read_only=True, description="from the end link COM [m]"))
+        self.declare_parameter("bandwidth_hz", 4.0, d(read_only=True, description="PD loop bandwidth (0: no PD)"))
+        self.declare_parameter("damping", 0.7, d(read_only=True, description="PD damping ratio"))
+        self.declare_parameter("wait_for_command", False, d(
+            read_only=True, description="hold the state frozen until the first effort command arrives"))
+        p = lambda name: self.get_parameter(name).value  # noqa: E731
+        spec = read_device_file(p("model_file"))
+        model = Device(spec)
+        self.plant = Device(perturbed_spec(spec, p("mass_error"), p("payload_kg"), p("payload_offset")))
+        q0 = HOME(model)
+        kp, kd = default_gains(model, q0, max(p("bandwidth_hz"), 1e-9), p("damping"))
+        if p("bandwidth_hz") <= 0:
+            kp, kd = np.zeros_like(kp), np.zeros_like(kd)
+        self.sim = DeviceSimulator(self.plant, q0, kp, kd, 1.0 / p("rate_hz"))
+        self.names = list(model.joint_names)
+        self.feedforward = np.zeros(model.n)
+        self.setpoints = FeedforwardController(model)  # trajectory bookkeeping and sampling only
+        self.model = model
+        self.q0 = q0
+        self._frozen = bool(p("wait_for_command"))
+        self._dt_ns = int(1e9 / p("rate_hz"))
+        self._sim_ns: int | None = None  # node time the simulation has reached
+        self.pub = self.create_publisher(JointState, "joint_states", QOS)
+        self.create_subscription(Float64MultiArray, "effort_commands", self._on_command, QOS)
+        self.create_subscription(JointTrajectory, "joint_trajectory", self._on_setpoint, QOS)
+        self._msg = JointState()
+        self._msg.name = self.names
+        self.create_timer(1.0 / p("rate_hz"), self._tick)
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        if len(msg.data) == len(self.names) and all(map(math.isfinite, msg.data)):
+            self.feedforward = np.asarray(msg.data, float)
+            self._frozen = False
+        else:
+            self.get_logger().warning(f"effort_commands: {len(msg.data)} values for {len(self.names)} joints, "
+                                      "or non-finite: ignored", throttle_duration_sec=1.0)
+
+    def _on_setpoint(self, msg: JointTrajectory) -> None:
+        now = self.get_clock().now().nanoseconds
+        try:
+            joints, trajectory = trajectory_from_msg(msg, self.setpoints, now)
+            self.setpoints.activate(joints, trajectory, now)
+        except StateError as exc:
+            self.get_logger().warning(f"joint_trajectory rejected: {exc}", throttle_duration_sec=1.0)
+
+    def _setpoint(self, now: int) -> tuple[np.ndarray, np.ndarray]:
+        """The PD target: each arm's trajectory where it has one, else the start pose at rest."""
+        q_d, qd_d = self.q0.copy(), np.zeros(self.model.n)
+        for name in self.model.arms:
+            active = self.setpoints.setpoint_for(name, now)
+            if active is None:
+                continue
+            sp = active.trajectory.sample(now)
+            part = self.model.slices[name]
+            pick = active.picks[name]
+            q_d[part], qd_d[part] = np.asarray(sp.q)[pick], np.asarray(sp.qd)[pick]
+        return q_d, qd_d
+
+    def _tick(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        if self._sim_ns is None or self._frozen:
+            self._sim_ns = now
+        # Keep simulated time on the wall clock: as many steps as time has passed (a late tick catches up).
+        steps = min(max((now - self._sim_ns) // self._dt_ns, 0), 20)
+        for _ in range(steps):
+            self._sim_ns += self._dt_ns
+            q_d, qd_d = self._setpoint(self._sim_ns)
+            self.sim.step(self.feedforward, q_d, qd_d)
+        if now - self._sim_ns > 20 * self._dt_ns:
+            self._sim_ns = now  # more than 20 steps behind: drop the rest rather than spiral
+        self.setpoints.set_measured(self.sim.q.tolist(), self.sim.qd.tolist(), now)
+        msg = self._msg
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.position = array.array("d", self.sim.q.tolist())
+        msg.velocity = array.array("d", self.sim.qd.tolist())
+        msg.effort = array.array("d", self.sim.applied.tolist())
+        self.pub.publish(msg)
+
+
+def run_node(factory, argv: list[str] | None = None) -> int:
+    """Run one node until SIGINT/SIGTERM (exit 0), or exit 2 with the reason if it cannot start."""
+    rclpy.init(args=argv if argv is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        node = factory()
+    except (LagrangeError, ValueError, rclpy.exceptions.ParameterException) as exc:
+        print(f"{factory.__name__}: error: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    from rclpy.experimental import EventsExecutor
+    executor = EventsExecutor()
+    executor.add_node(node)
+    try:
+        while rclpy.ok() and not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(DeviceSimNode, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,128 @@
+"""The closed-loop demo: simulator physics, the model error, and the whole demo over DDS."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from rclpy.context import Context
+from ros_harness import Peer
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from lagrange_dynamics import Device, default_model_path, load_device
+from lagrange_dynamics.demo.plant import perturbed_spec, with_point_mass
+from lagrange_dynamics.demo.setpoints import SumOfSines
+from lagrange_dynamics.demo.sim_node import HOME
+from lagrange_dynamics.demo.simulator import DeviceSimulator
+from lagrange_dynamics.model import device_from_dict, read_device_file
+
+BIN = Path(sys.executable).parent
+
+
+def test_simulator_conserves_energy_with_zero_torque_and_no_gravity():
+    data = yaml.safe_load(default_model_path().read_text())
+    data["gravity"] = [0.0, 0.0, 0.0]
+    device = Device(device_from_dict(data))
+    rng = np.random.default_rng(0)
+    sim = DeviceSimulator(device, rng.uniform(-0.5, 0.5, 12), np.zeros(12), np.zeros(12), dt=1e-3)
+    sim.qd = rng.uniform(-1.0, 1.0, 12) * np.where(np.arange(12) % 6 == 2, 0.1, 1.0)
+    energy0 = sim.kinetic_energy()
+    worst = 0.0
+    for _ in range(10_000):  # 10 s
+        sim.step(np.zeros(12))
+        worst = max(worst, abs(sim.kinetic_energy() - energy0) / energy0)
+    print(f"relative energy drift over 10 s (RK4, 1 kHz): {worst:.2e}")
+    assert worst < 1e-6
+
+
+def test_point_mass_is_combined_exactly():
+    link = read_device_file(default_model_path()).arms[0].links[5]
+    r = np.array([0.01, -0.02, 0.03])
+    heavy = with_point_mass(link, 0.2, r)
+    shift = np.asarray(link.r_a) - np.asarray(heavy.r_a)  # old COM → new COM
+    np.testing.assert_allclose(shift, 0.2 * r / (link.mass + 0.2))
+    np.testing.assert_allclose(np.asarray(link.r_e) - np.asarray(heavy.r_e), shift)
+    about = lambda m, d: m * (d @ d * np.eye(3) - np.outer(d, d))  # noqa: E731
+    # inertia about the old COM, computed both ways
+    np.testing.assert_allclose(np.asarray(heavy.inertia) + about(heavy.mass, shift),
+                               np.asarray(link.inertia) + about(0.2, r), atol=1e-15)
+
+
+def test_plant_differs_from_the_model_as_configured():
+    spec = read_device_file(default_model_path())
+    plant = perturbed_spec(spec, 0.1, 0.05)
+    for arm, perturbed in zip(spec.arms, plant.arms):
+        for a, b in zip(arm.links[:-1], perturbed.links[:-1]):
+            assert b.mass == pytest.approx(1.1 * a.mass)
+        assert perturbed.links[-1].mass == pytest.approx(1.1 * arm.links[-1].mass + 0.05)
+
+
+def test_setpoint_motion_derivatives_are_exact():
+    device = load_device(default_model_path())
+    motion = SumOfSines(device, HOME(device))
+    t = np.linspace(0.0, 8.0, 801)
+    q, qd, qdd = motion(t)
+    h = 1e-6
+    np.testing.assert_allclose((motion(t + h)[0] - motion(t - h)[0]) / (2 * h), qd, atol=1e-6)
+    np.testing.assert_allclose((motion(t + h)[1] - motion(t - h)[1]) / (2 * h), qdd, atol=1e-5)
+    np.testing.assert_allclose(q[0], HOME(device))
+    np.testing.assert_allclose(qd[0], 0.0)
+
+
+def test_gravity_only_feedforward_holds_the_simulated_device_still():
+    """Exact plant, no PD, no setpoint: the node's gravity compensation alone must hold the arms."""
+    env = dict(os.environ)
+    sim = subprocess.Popen([str(BIN / "device_sim"), "--ros-args", "-p", "mass_error:=0.0", "-p", "payload_kg:=0.0",
+                            "-p", "bandwidth_hz:=0.0", "-p", "wait_for_command:=true",
+                            "-r", "effort_commands:=/feedforward/effort_commands"], env=env, stderr=subprocess.PIPE)
+    node = subprocess.Popen([str(BIN / "feedforward_node")], env=env, stderr=subprocess.PIPE)
+    context = Context()
+    rclpy.init(context=context)
+    peer = Peer(context)
+    states: list[np.ndarray] = []
+    from sensor_msgs.msg import JointState
+    from ros_harness import RELIABLE
+    peer.node.create_subscription(JointState, "/joint_states", lambda m: states.append(np.asarray(m.position)), RELIABLE)
+    try:
+        assert peer.spin_until(lambda: len(peer.commands) > 10, timeout=30), "no feedforward reached the device"
+        q0 = HOME(load_device(default_model_path()))
+        start = len(states)
+        peer.spin_for(2.0)
+        moved = np.abs(np.asarray(states[start:]) - q0).max()
+    finally:
+        for p in (sim, node):
+            p.send_signal(signal.SIGINT)
+            p.wait(timeout=15)
+        peer.destroy()
+        rclpy.try_shutdown(context=context)
+    print(f"largest drift from the start pose in 2 s under gravity compensation: {moved:.2e} rad|m")
+    assert len(states) - start > 500
+    assert moved < 1e-3
+    gravity = load_device(default_model_path()).gravity_forces(q0)
+    assert np.abs(gravity).max() > 5.0  # holding the pose takes real torque (9.6 N m on joint 1)…
+    np.testing.assert_allclose(peer.commands[-1], gravity, rtol=0, atol=1e-9)  # …and the node sent it
+
+
+def test_demo_runs_end_to_end_and_feedforward_cuts_tracking_error(tmp_path):
+    out = tmp_path / "demo"
+    done = subprocess.run([str(BIN / "lagrange-demo"), "--duration", "3", "--out", str(out)], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    print(done.stdout)
+    summary = json.loads((out / "summary.json").read_text())
+    print(f"measured: feedforward reduces RMS tracking error {summary['overall_factor']:.1f}x")
+    # the plant is 10 % heavier than the model: feedforward leaves ~10 % of the torque to the PD loop
+    assert summary["overall_factor"] >= 3.0
+    assert "feedforward reduces tracking error" in done.stdout
+    assert (out / "demo.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with AnyReader([out / "recording.mcap"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        topics = {c.topic for c in reader.connections}
+    assert {"/joint_states", "/feedforward/torques", "/feedforward/effort_commands"} <= topics
