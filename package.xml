@@ -20,6 +20,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>urdfdom_py</exec_depend>
   <!-- mcap and rosbags have no rosdep keys: installed with pip (setup.py install_requires) -->
 
   <test_depend>python3-pytest</test_depend>

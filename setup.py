@@ -25,6 +25,7 @@ setup(
         "rosbags>=0.10",  # reading rosbag2 bags (db3, mcap); canonical CDR for logs
         "matplotlib>=3.7",  # replay plots
         "tqdm>=4.60",  # replay progress bar
+        "urdf-parser-py>=0.0.4",  # ROS's URDF parser (urdfdom_py), for robot_description models
     ],
     extras_require={
         # The ROS 2 Jazzy wheels from PyPI; a full ROS install brings its own rclpy instead.

@@ -84,6 +84,12 @@ class LinkSpec:
     effort_limit: float = math.inf
     viscous_friction: float = 0.0
     coulomb_friction: float = 0.0
+    origin_rotation: Mat3 | None = None  # exact matrix (from URDF), used instead of origin_rpy when set
+
+    @property
+    def origin_matrix(self) -> np.ndarray:
+        """The fixed rotation of joint i's frame relative to link i−1, (3, 3)."""
+        return np.asarray(self.origin_rotation) if self.origin_rotation is not None else rpy_to_matrix(self.origin_rpy)
 
     @property
     def is_revolute(self) -> bool:
@@ -100,6 +106,12 @@ class ArmSpec:
     base_xyz: Vec3 = _ZERO3
     base_rpy: Vec3 = _ZERO3
     gravity: Vec3 = (0.0, 0.0, -9.81)
+    base_rotation: Mat3 | None = None  # exact matrix (from URDF), used instead of base_rpy when set
+
+    @property
+    def base_matrix(self) -> np.ndarray:
+        """R_0, the arm base orientation in the device frame, (3, 3)."""
+        return np.asarray(self.base_rotation) if self.base_rotation is not None else rpy_to_matrix(self.base_rpy)
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -294,17 +306,50 @@ def device_from_dict(data: Any, source: str = "<dict>") -> DeviceSpec:
     return DeviceSpec(name=name, arms=arms, gravity=gravity, source=source)  # type: ignore[arg-type]
 
 
+_URDF_DEVICE_KEYS = {"name", "gravity", "urdf", "arms"}
+_URDF_ARM_KEYS = {"name", "base_link", "tip_link"}
+
+
 def read_device_file(path: str | Path) -> DeviceSpec:
-    """Read and validate a device YAML file.
+    """Read and validate a device model: a YAML file (the seed's form, or ``urdf:`` + arms) or a ``.urdf``.
+
+    A YAML with ``urdf: file.urdf`` (relative to the YAML) takes its chains from the URDF:
+    ``arms: [{name, base_link, tip_link}, …]`` (without arms: the URDF's single chain).
 
     Raises:
-        ModelError: the file is missing, not YAML, or invalid (the message names the file).
+        ModelError: the file is missing, not YAML/URDF, or invalid (the message names the file).
     """
     path = Path(path)
+    if path.suffix.lower() == ".urdf":
+        from lagrange_dynamics.urdf import device_from_urdf
+        return device_from_urdf(path)
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ModelError(f"{path}: cannot read model file: {exc.strerror or exc}") from None
     except yaml.YAMLError as exc:
         raise ModelError(f"{path}: not valid YAML: {exc}") from None
+    if isinstance(data, Mapping) and "urdf" in data:
+        return _device_from_urdf_yaml(data, path)
     return device_from_dict(data, source=str(path))
+
+
+def _device_from_urdf_yaml(data: Mapping[str, Any], path: Path) -> DeviceSpec:
+    from lagrange_dynamics.urdf import device_from_urdf
+    where = _Where(str(path))
+    _check_keys(data, _URDF_DEVICE_KEYS, where, "device")
+    urdf = data["urdf"]
+    if not isinstance(urdf, str) or not urdf:
+        raise where.error("urdf", f"expected a URDF file name, got {urdf!r}")
+    gravity = _vector(data.get("gravity", [0.0, 0.0, -9.81]), where, "gravity")
+    arms = []
+    for k, arm in enumerate(data.get("arms") or []):
+        label = arm.get("name", f"#{k + 1}") if isinstance(arm, Mapping) else f"#{k + 1}"
+        arm_where = where.at(arm=str(label))
+        _check_keys(arm, _URDF_ARM_KEYS, arm_where, "arm")
+        for key in ("base_link", "tip_link"):
+            if not isinstance(arm.get(key), str):
+                raise arm_where.error(key, "missing (the URDF link where the chain starts / ends)")
+        arms.append((str(arm.get("name", arm["tip_link"])), arm["base_link"], arm["tip_link"]))
+    return device_from_urdf((path.parent / urdf).resolve(), arms or None, gravity,
+                            name=data.get("name") if isinstance(data.get("name"), str) else None)

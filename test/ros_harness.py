@@ -135,7 +135,11 @@ class InProcess:
         self.context = Context()
         rclpy.init(context=self.context)
         overrides = [Parameter(k, value=v) for k, v in params.items()]
-        self.ff = FeedforwardNode(context=self.context, parameter_overrides=overrides)
+        try:
+            self.ff = FeedforwardNode(context=self.context, parameter_overrides=overrides)
+        except Exception:
+            rclpy.try_shutdown(context=self.context)
+            raise
         self.peer = Peer(self.context, extra_nodes=[self.ff])
         self.peer.wait_connected()
         self.device = self.ff.device

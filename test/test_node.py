@@ -6,6 +6,8 @@ import pytest
 from rclpy.parameter import Parameter
 from ros_harness import InProcess, interpolation_reference, joint_state, make_trajectory, status_values
 
+from lagrange_dynamics import default_model_path, load_device
+
 TOL = 1e-9
 
 
@@ -295,3 +297,35 @@ def test_runtime_parameter_changes_are_vetted(ros):
     assert not results[0].successful and "read-only" in results[0].reason
     assert ros.ff.set_parameters([Parameter("state_source", value="measured")])[0].successful
     assert ros.ff.controller.state_source == "measured"
+
+
+def _seed_urdf_params():
+    from lagrange_dynamics.model import read_device_file
+    from lagrange_dynamics.urdf import spec_to_urdf
+    return {"robot_description": spec_to_urdf(read_device_file(default_model_path())),
+            "arm_names": ["left", "right"], "arm_base_links": ["world", "world"],
+            "arm_tip_links": ["left_link_6", "right_link_6"]}
+
+
+def test_node_takes_its_model_from_robot_description():
+    ros = InProcess(**_seed_urdf_params())
+    try:
+        q, qd, qdd = moderate_state(30)
+        send_trajectory(ros, streaming(ros.names, q, qd, qdd))
+        command, _ = ros.peer.exchange(ros.names, q, qd)
+        yaml_device = load_device(default_model_path())
+        np.testing.assert_allclose(command, yaml_device.inverse_dynamics(q, qd, qdd), rtol=0, atol=TOL)
+        assert ros.names == list(yaml_device.joint_names)
+    finally:
+        ros.close()
+
+
+def test_bad_robot_description_is_a_configuration_error():
+    from lagrange_dynamics.ros.node import ConfigurationError
+    params = _seed_urdf_params()
+    params["arm_tip_links"] = ["left_link_6", "nowhere"]
+    with pytest.raises(ConfigurationError, match="robot_description: .*tip_link 'nowhere': no such link"):
+        InProcess(**params)
+    params["arm_tip_links"] = ["left_link_6"]
+    with pytest.raises(ConfigurationError, match="one of each per arm"):
+        InProcess(**params)

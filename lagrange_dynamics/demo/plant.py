@@ -41,5 +41,5 @@ def perturbed_spec(spec: DeviceSpec, mass_error: float = 0.1, payload_kg: float 
                          inertia=tuple(tuple(v * (1.0 + mass_error) for v in row) for row in link.inertia))
                  for link in arm.links]
         links[-1] = with_point_mass(links[-1], payload_kg, payload_offset)
-        arms.append(ArmSpec(arm.name, tuple(links), arm.base_xyz, arm.base_rpy, arm.gravity))
+        arms.append(replace(arm, links=tuple(links)))
     return DeviceSpec(spec.name + "_plant", tuple(arms), spec.gravity, spec.source)

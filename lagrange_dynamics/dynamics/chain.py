@@ -9,6 +9,7 @@ q [rad | m], q̇ [rad/s | m/s], q̈ [rad/s² | m/s²], P and U [N m | N]. Formul
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -81,6 +82,13 @@ class Chain:
     def from_dict(cls, arm: Mapping[str, Any], gravity: Sequence[float] = (0.0, 0.0, -9.81)) -> "Chain":
         """Build from one arm mapping (the YAML schema of one entry of ``arms``)."""
         return cls(arm_from_dict(arm, gravity))
+
+    @classmethod
+    def from_urdf(cls, text_or_path: str | Path, base_link: str, tip_link: str,
+                  gravity: Sequence[float] = (0.0, 0.0, -9.81)) -> "Chain":
+        """The serial chain from ``base_link`` to ``tip_link`` of a URDF (text or file; see :mod:`lagrange_dynamics.urdf`)."""
+        from lagrange_dynamics.urdf import arm_from_urdf
+        return cls(arm_from_urdf(text_or_path, base_link, tip_link, gravity=gravity))
 
     def __repr__(self) -> str:
         return f"Chain({self.name!r}, n={self.n}, joints={list(self.joint_names)})"

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lagrange_dynamics.model import ArmSpec, rpy_to_matrix
+from lagrange_dynamics.model import ArmSpec
 
 __all__ = ["ChainParameters"]
 
@@ -61,12 +61,12 @@ class ChainParameters:
         return cls(
             revolute=_frozen([1.0 if link.is_revolute else 0.0 for link in links]),
             axis=_frozen([link.axis for link in links]),
-            origin=_frozen([rpy_to_matrix(link.origin_rpy) for link in links]),
+            origin=_frozen([link.origin_matrix for link in links]),
             mass=_frozen([link.mass for link in links]),
             inertia=_frozen([link.inertia for link in links]),
             r_a=_frozen([link.r_a for link in links]),
             r_e=_frozen([link.r_e for link in links]),
-            base_rotation=_frozen(rpy_to_matrix(spec.base_rpy)),
+            base_rotation=_frozen(spec.base_matrix),
             gravity=_frozen(spec.gravity),
             viscous=_frozen([link.viscous_friction for link in links]),
             coulomb=_frozen([link.coulomb_friction for link in links]),

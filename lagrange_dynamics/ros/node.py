@@ -103,10 +103,7 @@ class FeedforwardNode(Node):
         except rclpy.exceptions.ParameterException as exc:
             raise ConfigurationError(f"invalid parameter: {exc}") from None
         self.settings = self._read_settings()
-        try:
-            self.device: Device = load_device(self.settings.model_file)
-        except LagrangeError as exc:
-            raise ConfigurationError(f"model_file: {exc}") from None
+        self.device: Device = self._load_model()
         try:
             self.controller = FeedforwardController(
                 self.device,
@@ -171,7 +168,16 @@ class FeedforwardNode(Node):
     def _declare_parameters(self) -> None:
         d = ParameterDescriptor
         self.declare_parameter("model_file", str(default_model_path()), d(
-            description="device model YAML (see README 'Model file')", read_only=True))
+            description="device model: YAML (see README 'Model file') or .urdf", read_only=True))
+        self.declare_parameter("robot_description", "", d(
+            description="URDF text, as robot_state_publisher publishes it; used instead of model_file when set",
+            read_only=True))
+        for key, what in (("arm_names", "names"), ("arm_base_links", "base links"), ("arm_tip_links", "tip links")):
+            self.declare_parameter(key, Parameter.Type.STRING_ARRAY, d(
+                description=f"with robot_description: the arms' {what}, one per arm (unset: the URDF's single chain)",
+                read_only=True))
+        self.declare_parameter("gravity", [0.0, 0.0, -9.81], d(
+            description="with robot_description: gravity in the URDF root frame [m/s²]", read_only=True))
         self.declare_parameter("trigger", "joint_states", d(
             description="what starts a cycle: each joint_states message (lowest latency) or a timer at rate_hz",
             additional_constraints="one of: " + ", ".join(TRIGGERS), read_only=True))
@@ -208,6 +214,31 @@ class FeedforwardNode(Node):
 
     def _param(self, name: str):
         return self.get_parameter(name).value
+
+    def _string_list(self, name: str) -> list[str]:
+        try:
+            return list(self._param(name))
+        except rclpy.exceptions.ParameterUninitializedException:
+            return []
+
+    def _load_model(self) -> Device:
+        """The model: ``robot_description`` (URDF text) with its arms when set, else ``model_file``."""
+        description = self._param("robot_description")
+        if not description:
+            try:
+                return load_device(self.settings.model_file)
+            except LagrangeError as exc:
+                raise ConfigurationError(f"model_file: {exc}") from None
+        names, bases, tips = (self._string_list(k) for k in ("arm_names", "arm_base_links", "arm_tip_links"))
+        if not (len(names) == len(bases) == len(tips)):
+            raise ConfigurationError(f"arm_names, arm_base_links, arm_tip_links: {len(names)}, {len(bases)} and "
+                                     f"{len(tips)} entries; give one of each per arm")
+        from lagrange_dynamics.urdf import device_from_urdf
+        try:
+            return Device(device_from_urdf(description, list(zip(names, bases, tips)) or None,
+                                           gravity=list(self._param("gravity"))))
+        except LagrangeError as exc:
+            raise ConfigurationError(f"robot_description: {exc}") from None
 
     def _read_settings(self) -> NodeSettings:
         trigger = self._param("trigger")

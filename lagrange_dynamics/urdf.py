@@ -1,0 +1,308 @@
+"""Serial chains from URDF (``robot_description``): the same Lagrangian model, from ROS's own format.
+
+Parsing uses ``urdf_parser_py``, ROS's Python URDF parser (what ``urdfdom_py`` ships in a ROS
+install): it checks joint types and element structure and names the element of an error; its
+warnings about tags it does not model (``ros2_control``, ``gazebo``) are collected, not printed.
+
+Mapping, for a chain from ``base_link`` to ``tip_link`` (URDF frames: a child link's frame is its
+joint's frame after the motion; ``<inertial>`` gives the COM and inertia in the link frame):
+
+* each movable joint i (``revolute``, ``continuous`` → revolute; ``prismatic``) is one of our links;
+  its body is the child link plus every link rigidly attached to it by ``fixed`` joints (merged
+  exactly: total mass, combined COM, inertia by the parallel-axis theorem);
+* ``axis`` = the URDF joint axis; the fixed rotation from our link i−1 frame to joint i's frame
+  (the joint ``<origin rpy>`` composed with any fixed joints between) = ``origin_rotation``;
+* ``r_a`` = −(COM of body i) and ``r_e`` = (position of joint i+1) − (COM of body i), both in the
+  child link frame of joint i; ``inertia`` = the body's inertia about its COM in that frame;
+* the base pose (root → joint 1's frame, through fixed joints only) = the arm's base; gravity is
+  in the URDF root frame; ``<limit effort>`` → ``effort_limit`` (absent or 0: none).
+
+Refused, with the joint or link named: ``floating`` and ``planar`` joints on the chain, a movable
+joint branching off between base and tip (model it as its own arm), a base not rigidly fixed to
+the root, a tip not below the base, unknown links. Movable joints below the tip are not part of
+the chain.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from lagrange_dynamics.errors import ModelError
+from lagrange_dynamics.model import ArmSpec, DeviceSpec, LinkSpec, rpy_to_matrix
+
+__all__ = ["arm_from_urdf", "device_from_urdf", "read_urdf", "spec_to_urdf"]
+
+MOVABLE = {"revolute": "revolute", "continuous": "revolute", "prismatic": "prismatic"}
+
+
+def read_urdf(source: str | Path):
+    """Parse URDF text or a file (``urdf_parser_py`` Robot); returns (robot, where-text).
+
+    Raises:
+        ModelError: unreadable file or invalid URDF (naming the element).
+    """
+    import urdf_parser_py.xml_reflection.core as core
+    from urdf_parser_py.urdf import URDF
+
+    text, where = _text(source)
+    warnings: list[str] = []
+    previous = core.on_error
+    core.on_error = warnings.append
+    try:
+        robot = URDF.from_xml_string(text)
+    except Exception as exc:  # noqa: BLE001 - the parser raises ParseError, AssertionError, lxml errors
+        raise ModelError(f"{where}: not a valid URDF: {exc}") from None
+    finally:
+        core.on_error = previous
+    return robot, where
+
+
+def _text(source: str | Path) -> tuple[str, str]:
+    if isinstance(source, Path) or not str(source).lstrip().startswith("<"):
+        path = Path(source)
+        try:
+            return path.read_text(encoding="utf-8"), str(path)
+        except OSError as exc:
+            raise ModelError(f"{path}: cannot read URDF: {exc.strerror or exc}") from None
+    return str(source), "robot_description"
+
+
+def _transform(origin) -> np.ndarray:
+    T = np.eye(4)
+    if origin is not None:
+        T[:3, :3] = rpy_to_matrix(origin.rpy or (0.0, 0.0, 0.0))
+        T[:3, 3] = origin.xyz or (0.0, 0.0, 0.0)
+    return T
+
+
+def _inertial(link, where: str) -> tuple[float, np.ndarray, np.ndarray]:
+    """(mass, COM (3,), inertia about the COM (3, 3)) of one link, in its own frame."""
+    inertial = link.inertial
+    if inertial is None:
+        return 0.0, np.zeros(3), np.zeros((3, 3))
+    mass = float(inertial.mass or 0.0)
+    if mass < 0 or not math.isfinite(mass):
+        raise ModelError(f"{where}: link '{link.name}': field 'inertial/mass': must be ≥ 0, got {mass}")
+    frame = _transform(inertial.origin)
+    i = inertial.inertia
+    tensor = np.zeros((3, 3)) if i is None else np.array([[i.ixx, i.ixy, i.ixz], [i.ixy, i.iyy, i.iyz],
+                                                          [i.ixz, i.iyz, i.izz]], float)
+    return mass, frame[:3, 3], frame[:3, :3] @ tensor @ frame[:3, :3].T
+
+
+def _check_inertia(tensor: np.ndarray, where: str, link: str) -> None:
+    principal = np.linalg.eigvalsh(tensor)
+    scale = max(float(np.abs(principal).max()), 1e-300)
+    if principal[0] < -1e-9 * scale:
+        raise ModelError(f"{where}: link '{link}': field 'inertial/inertia': not positive semi-definite "
+                         f"(principal moments {principal.tolist()})")
+    if principal[2] > principal[0] + principal[1] + 1e-9 * scale:
+        raise ModelError(f"{where}: link '{link}': field 'inertial/inertia': violates the triangle inequality "
+                         f"(principal moments {principal.tolist()})")
+
+
+class _Tree:
+    def __init__(self, robot, where: str) -> None:
+        self.robot, self.where = robot, where
+        self.links = {link.name: link for link in robot.links}
+        self.parent_joint = {j.child: j for j in robot.joints}
+        self.children: dict[str, list] = {}
+        for j in robot.joints:
+            self.children.setdefault(j.parent, []).append(j)
+
+    def need(self, link: str, role: str) -> None:
+        if link not in self.links:
+            raise ModelError(f"{self.where}: {role} '{link}': no such link (links: {sorted(self.links)})")
+
+    def path(self, base: str, tip: str) -> list:
+        """Joints from base to tip, in order."""
+        joints, link = [], tip
+        while link != base:
+            joint = self.parent_joint.get(link)
+            if joint is None:
+                raise ModelError(f"{self.where}: tip_link '{tip}' is not below base_link '{base}'")
+            joints.append(joint)
+            link = joint.parent
+        return joints[::-1]
+
+    def root_to(self, link: str) -> np.ndarray:
+        """Pose of ``link`` in the root frame, through fixed joints only."""
+        T = np.eye(4)
+        while link in self.parent_joint:
+            joint = self.parent_joint[link]
+            if joint.type != "fixed":
+                raise ModelError(f"{self.where}: base_link is not fixed to the root: joint '{joint.name}' "
+                                 f"({joint.type}) lies between them")
+            T = _transform(joint.origin) @ T
+            link = joint.parent
+        return T
+
+    def rigid_body(self, link: str, frame: np.ndarray, skip: set[str], tip: bool,
+                   mass_points: list) -> None:
+        """Collect (mass, COM, inertia) of ``link`` and everything fixed to it, in the body frame."""
+        m, c, J = _inertial(self.links[link], self.where)
+        if m > 0:
+            _check_inertia(J, self.where, link)
+            R = frame[:3, :3]
+            mass_points.append((m, frame[:3, :3] @ c + frame[:3, 3], R @ J @ R.T))
+        for joint in self.children.get(link, []):
+            if joint.child in skip:
+                continue
+            if joint.type == "fixed":
+                self.rigid_body(joint.child, frame @ _transform(joint.origin), skip, tip, mass_points)
+            elif not tip:
+                raise ModelError(f"{self.where}: link '{link}' branches: {joint.type} joint '{joint.name}' "
+                                 "leads off the chain between base and tip (make it an arm of its own, or fix it)")
+
+
+def _combine(points: list) -> tuple[float, np.ndarray, np.ndarray]:
+    mass = sum(m for m, _, _ in points)
+    if mass == 0.0:
+        return 0.0, np.zeros(3), np.zeros((3, 3))
+    com = sum(m * c for m, c, _ in points) / mass
+    inertia = np.zeros((3, 3))
+    for m, c, J in points:
+        d = c - com
+        inertia += J + m * (d @ d * np.eye(3) - np.outer(d, d))
+    return mass, com, 0.5 * (inertia + inertia.T)
+
+
+def _mat(matrix: np.ndarray):
+    return tuple(tuple(float(v) for v in row) for row in matrix)
+
+
+def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None,
+                  gravity: Sequence[float] = (0.0, 0.0, -9.81), robot=None) -> ArmSpec:
+    """The serial chain from ``base_link`` to ``tip_link`` as an :class:`ArmSpec` (see the module docstring).
+
+    Raises:
+        ModelError: naming the joint, link or field that cannot be modelled.
+    """
+    if robot is None:
+        robot, where = read_urdf(source)
+    else:
+        where = source if isinstance(source, str) and not source.lstrip().startswith("<") else "robot_description"
+    tree = _Tree(robot, where)
+    tree.need(base_link, "base_link")
+    tree.need(tip_link, "tip_link")
+    path = tree.path(base_link, tip_link)
+    for joint in path:
+        if joint.type not in MOVABLE and joint.type != "fixed":
+            raise ModelError(f"{where}: joint '{joint.name}': type {joint.type} is not supported "
+                             "(serial chains of revolute, continuous, prismatic and fixed joints)")
+    movable = [k for k, j in enumerate(path) if j.type in MOVABLE]
+    if not movable:
+        raise ModelError(f"{where}: no movable joint between '{base_link}' and '{tip_link}'")
+    on_path = {j.child for j in path} | {base_link}
+    # Base: root → base_link → fixed joints → joint 1's frame (its origin, before the motion).
+    base = tree.root_to(base_link)
+    for joint in path[:movable[0] + 1]:
+        base = base @ _transform(joint.origin)
+    links: list[LinkSpec] = []
+    rotation_into = np.eye(3)  # from our previous link's frame into this joint's frame (joint 1: in the base)
+    for n_index, k in enumerate(movable):
+        joint = path[k]
+        last = n_index == len(movable) - 1
+        stop = movable[n_index + 1] if not last else len(path)
+        # frames of the path links rigidly attached to this joint's child, relative to the child frame
+        frames = {joint.child: np.eye(4)}
+        for fixed in path[k + 1:stop]:
+            frames[fixed.child] = frames[fixed.parent] @ _transform(fixed.origin)
+        points: list = []
+        for link_name, frame in frames.items():
+            skip = on_path - {link_name}
+            tree.rigid_body(link_name, frame, skip, tip=last and link_name == tip_link, mass_points=points)
+        mass, com, inertia = _combine(points)
+        if last:
+            next_point, next_rotation = None, None
+        else:
+            nxt = path[stop]
+            to_next = frames[nxt.parent] @ _transform(nxt.origin)
+            next_point, next_rotation = to_next[:3, 3], to_next[:3, :3]
+        axis = np.asarray(joint.axis if joint.axis is not None else (1.0, 0.0, 0.0), float)
+        if np.linalg.norm(axis) < 1e-12:
+            raise ModelError(f"{where}: joint '{joint.name}': field 'axis' is zero")
+        effort = joint.limit.effort if joint.limit is not None and joint.limit.effort else math.inf
+        links.append(LinkSpec(
+            joint=joint.name, type=MOVABLE[joint.type], axis=tuple((axis / np.linalg.norm(axis)).tolist()),
+            mass=mass, inertia=_mat(inertia), r_a=tuple((-com).tolist()),
+            r_e=tuple((next_point - com).tolist()) if next_point is not None else (0.0, 0.0, 0.0),
+            effort_limit=float(effort), origin_rotation=_mat(rotation_into),
+        ))
+        rotation_into = next_rotation
+    return ArmSpec(name=name or tip_link, links=tuple(links), base_xyz=tuple(base[:3, 3].tolist()),
+                   base_rotation=_mat(base[:3, :3]), gravity=tuple(float(g) for g in gravity))
+
+
+def device_from_urdf(source, arms: Sequence[tuple[str, str, str]] | None = None,
+                     gravity: Sequence[float] = (0.0, 0.0, -9.81), name: str | None = None) -> DeviceSpec:
+    """A device of one or more chains of one URDF; ``arms``: (name, base_link, tip_link) each.
+
+    Without ``arms``: one chain from the root to the single leaf that movable joints lead to.
+    """
+    robot, where = read_urdf(source)
+    if not arms:
+        arms = [(robot.name or "arm", robot.get_root(), _single_tip(robot, where))]
+    specs = tuple(arm_from_urdf(where if where != "robot_description" else source, base, tip, arm_name, gravity,
+                                robot=robot) for arm_name, base, tip in arms)
+    joints = [j for s in specs for j in s.joint_names]
+    if len(set(joints)) != len(joints):
+        raise ModelError(f"{where}: arms share joints ({joints}): give each arm its own chain")
+    return DeviceSpec(name=name or robot.name or "robot", arms=specs, gravity=tuple(float(g) for g in gravity),
+                      source=where)
+
+
+def _single_tip(robot, where: str) -> str:
+    tree = _Tree(robot, where)
+    leaves = [link for link in tree.links if not tree.children.get(link)]
+    tips = {leaf for leaf in leaves if any(j.type in MOVABLE for j in tree.path(robot.get_root(), leaf))}
+    if len(tips) != 1:
+        raise ModelError(f"{where}: the URDF has {len(tips)} chain ends {sorted(tips)}: name the arms "
+                         "(base_link and tip_link of each)")
+    return tips.pop()
+
+
+def spec_to_urdf(spec: DeviceSpec) -> str:
+    """The device as URDF text (every arm under one root link ``world``): for RViz/Foxglove and tests."""
+    out = [f'<?xml version="1.0"?>', f'<robot name="{spec.name}">', '  <link name="world"/>']
+
+    def fmt(values) -> str:
+        return " ".join(repr(float(v)) for v in values)
+
+    def rpy(matrix: np.ndarray) -> tuple[float, float, float]:
+        pitch = math.asin(max(-1.0, min(1.0, -matrix[2, 0])))
+        if abs(math.cos(pitch)) > 1e-9:
+            return math.atan2(matrix[2, 1], matrix[2, 2]), pitch, math.atan2(matrix[1, 0], matrix[0, 0])
+        return 0.0, pitch, math.atan2(-matrix[0, 1], matrix[1, 1])
+
+    for arm in spec.arms:
+        parent, origin_xyz, origin_rot = "world", np.asarray(arm.base_xyz), arm.base_matrix
+        for k, link in enumerate(arm.links):
+            child = f"{arm.name}_link_{k + 1}"
+            rotation = origin_rot @ link.origin_matrix
+            kind = link.type
+            inertia = np.asarray(link.inertia)
+            out += [f'  <link name="{child}">', '    <inertial>',
+                    f'      <origin xyz="{fmt(-np.asarray(link.r_a))}" rpy="0 0 0"/>',
+                    f'      <mass value="{float(link.mass)!r}"/>',
+                    '      <inertia ' + " ".join(f'{key}="{float(inertia[a, b])!r}"' for key, a, b in (
+                        ("ixx", 0, 0), ("ixy", 0, 1), ("ixz", 0, 2), ("iyy", 1, 1), ("iyz", 1, 2), ("izz", 2, 2))) + '/>',
+                    '    </inertial>', '  </link>',
+                    f'  <joint name="{link.joint}" type="{kind}">',
+                    f'    <origin xyz="{fmt(origin_xyz)}" rpy="{fmt(rpy(rotation))}"/>',
+                    f'    <parent link="{parent}"/>', f'    <child link="{child}"/>',
+                    f'    <axis xyz="{fmt(link.axis)}"/>']
+            if math.isfinite(link.effort_limit):
+                out.append(f'    <limit effort="{float(link.effort_limit)!r}" lower="-1e9" upper="1e9" velocity="100"/>')
+            else:
+                out.append('    <limit effort="0" lower="-1e9" upper="1e9" velocity="100"/>')
+            out.append('  </joint>')
+            parent = child
+            origin_xyz = -np.asarray(link.r_a) + np.asarray(link.r_e)  # joint i+1 in link i's frame
+            origin_rot = np.eye(3)
+    out.append("</robot>")
+    return "\n".join(out) + "\n"

@@ -1,0 +1,189 @@
+"""URDF models: real arms against Pinocchio's URDF reader, fixed-joint merging, the seed arm as
+URDF, multi-arm URDFs and every refused construct."""
+
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from reference import assert_close
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from lagrange_dynamics import Chain, Device, ModelError, default_model_path, load_device
+from lagrange_dynamics.model import read_device_file
+from lagrange_dynamics.urdf import arm_from_urdf, device_from_urdf, spec_to_urdf
+
+DATA = Path(__file__).resolve().parent / "data"
+BAGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "bags"
+
+
+@pytest.fixture(scope="module")
+def iiwa_urdf() -> str:
+    """KUKA LBR iiwa 14 R820: the complete URDF with inertials that the robot published on
+    /robot_description in ../shared/data/bags/iiwa14_sim_effort_jointspace (origin: see that README)."""
+    with AnyReader([BAGS / "iiwa14_sim_effort_jointspace"], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
+        connections = [c for c in r.connections if c.topic == "/robot_description"]
+        return next(r.deserialize(raw, c.msgtype).data for c, _, raw in r.messages(connections=connections))
+
+
+def _pinocchio_agrees(chain: Chain, urdf_text: str, seed: int = 0, states: int = 40) -> None:
+    model = pin.buildModelFromXML(urdf_text)
+    data = model.createData()
+    names = [model.names[i] for i in range(1, model.njoints)]
+    idx = [names.index(j) for j in chain.joint_names]
+    rng = np.random.default_rng(seed)
+    for _ in range(states):
+        q_full, v_full, a_full = rng.uniform(-2, 2, (3, model.nq))
+        q, v, a = q_full[idx], v_full[idx], a_full[idx]
+        mass = pin.crba(model, data, q_full)
+        mass = (np.triu(mass) + np.triu(mass, 1).T)[np.ix_(idx, idx)]
+        assert_close(chain.mass_matrix(q), mass, what="M")
+        if model.nq == chain.n:
+            assert_close(chain.bias_forces(q, v), pin.nonLinearEffects(model, data, q_full, v_full), what="U")
+            assert_close(chain.inverse_dynamics(q, v, a), pin.rnea(model, data, q_full, v_full, a_full), what="P")
+
+
+def test_iiwa14_matches_pinocchio_urdf_reader(iiwa_urdf):
+    chain = Chain.from_urdf(iiwa_urdf, "world", "tool0")
+    assert chain.joint_names == tuple(f"joint_a{k}" for k in range(1, 8))
+    np.testing.assert_array_equal(chain.effort_limit, [320, 320, 176, 176, 110, 40, 40])
+    _pinocchio_agrees(chain, iiwa_urdf)
+
+
+def test_ur5e_matches_pinocchio_urdf_reader():
+    text = (DATA / "ur5e.urdf").read_text()
+    chain = Chain.from_urdf(DATA / "ur5e.urdf", "base_link", "tool0")
+    assert chain.n == 6 and chain.joint_names[0] == "shoulder_pan_joint"
+    _pinocchio_agrees(chain, text, seed=1)
+
+
+def _with_fixed_masses(text: str) -> str:
+    """UR5e plus a 1.5 kg tool fixed (rotated, offset) below tool0, a 0.4 kg camera fixed on the
+    forearm (a side branch) and a 0.7 kg fixed link between wrist_1 and wrist_2."""
+    extra = """
+  <link name="tool_mass"><inertial><origin xyz="0.01 -0.02 0.08" rpy="0.3 -0.2 0.5"/><mass value="1.5"/>
+    <inertia ixx="0.004" ixy="0.0001" ixz="0" iyy="0.005" iyz="0.0002" izz="0.003"/></inertial></link>
+  <joint name="tool0-tool_mass" type="fixed"><parent link="tool0"/><child link="tool_mass"/><origin xyz="0 0.01 0.05" rpy="0.1 0.2 -0.3"/></joint>
+  <link name="camera"><inertial><origin xyz="0.02 0 0.01" rpy="0 0 0"/><mass value="0.4"/>
+    <inertia ixx="0.0003" ixy="0" ixz="0" iyy="0.0004" iyz="0" izz="0.0002"/></inertial></link>
+  <joint name="forearm-camera" type="fixed"><parent link="forearm_link"/><child link="camera"/><origin xyz="-0.2 0.05 0.03" rpy="1.0 0 0.4"/></joint>
+</robot>"""
+    text = text.replace("</robot>", extra)
+    # a massive fixed link spliced between wrist_1_link and wrist_2_joint
+    text = text.replace('<joint name="wrist_2_joint" type="revolute"><parent link="wrist_1_link"/>',
+                        '<joint name="wrist_2_joint" type="revolute"><parent link="spacer"/>')
+    spacer = """  <link name="spacer"><inertial><origin xyz="0 -0.01 0.02" rpy="0 0.4 0"/><mass value="0.7"/>
+    <inertia ixx="0.0006" ixy="0" ixz="0.0001" iyy="0.0007" iyz="0" izz="0.0005"/></inertial></link>
+  <joint name="wrist_1-spacer" type="fixed"><parent link="wrist_1_link"/><child link="spacer"/><origin xyz="0 0.005 0.01" rpy="0.2 0 0.1"/></joint>
+"""
+    return text.replace('  <link name="flange"/>', spacer + '  <link name="flange"/>')
+
+
+def test_fixed_joints_merge_exactly_like_pinocchio():
+    text = _with_fixed_masses((DATA / "ur5e.urdf").read_text())
+    chain = Chain.from_urdf(text, "base_link", "tool0")
+    assert chain.n == 6
+    plain = Chain.from_urdf(DATA / "ur5e.urdf", "base_link", "tool0")
+    assert chain.spec.links[-1].mass == pytest.approx(plain.spec.links[-1].mass + 1.5)
+    assert chain.spec.links[2].mass == pytest.approx(plain.spec.links[2].mass + 0.4)
+    assert chain.spec.links[3].mass == pytest.approx(plain.spec.links[3].mass + 0.7)
+    _pinocchio_agrees(chain, text, seed=2)
+
+
+def test_seed_master_arm_as_urdf_gives_the_same_torques_as_its_yaml():
+    spec = read_device_file(default_model_path())
+    text = spec_to_urdf(spec)
+    from_urdf = Device(device_from_urdf(text, [("left", "world", "left_link_6"), ("right", "world", "right_link_6")],
+                                        gravity=spec.gravity))
+    from_yaml = Device(spec)
+    assert from_urdf.joint_names == from_yaml.joint_names
+    np.testing.assert_array_equal(from_urdf.effort_limit, from_yaml.effort_limit)
+    rng = np.random.default_rng(3)
+    q, qd, qdd = rng.uniform(-1.5, 1.5, (3, 50, 12))
+    assert_close(from_urdf.inverse_dynamics(q, qd, qdd), from_yaml.inverse_dynamics(q, qd, qdd), rel=1e-12)
+    for name in ("left", "right"):
+        assert_close(from_urdf.arms[name].mass_matrix(q[:, :6]), from_yaml.arms[name].mass_matrix(q[:, :6]), rel=1e-12)
+    # and Pinocchio reads our URDF the same way (a prismatic joint included)
+    _pinocchio_agrees(from_urdf.arms["left"], text, seed=4)
+
+
+def test_model_file_may_name_a_urdf_and_its_arms(tmp_path, iiwa_urdf):
+    (tmp_path / "iiwa.urdf").write_text(iiwa_urdf)
+    (tmp_path / "iiwa.yaml").write_text("urdf: iiwa.urdf\ngravity: [0.0, 0.0, 0.0]\n"
+                                        "arms:\n  - {name: iiwa, base_link: link_0, tip_link: tool0}\n")
+    device = load_device(tmp_path / "iiwa.yaml")
+    assert list(device.arms) == ["iiwa"] and device.n == 7
+    assert load_device(tmp_path / "iiwa.urdf").n == 7  # a bare URDF: its single chain
+    q = np.zeros(7)
+    np.testing.assert_allclose(device.gravity_forces(q), 0.0, atol=1e-12)  # gravity from the YAML
+
+
+def test_replay_takes_a_urdf_model(tmp_path, iiwa_urdf, capsys):
+    from lagrange_dynamics.replay.cli import main as replay_main
+    (tmp_path / "iiwa.urdf").write_text(iiwa_urdf)
+    bag = BAGS / "iiwa14_sim_effort_jointspace"
+    assert replay_main([str(bag), "--model", str(tmp_path / "iiwa.urdf"), "--state-source", "measured",
+                        "--no-progress", "--csv", str(tmp_path / "out.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "1945 joint states" in out and "joint_a7" in out
+    table = np.loadtxt(tmp_path / "out.csv", delimiter=",", skiprows=1)
+    chain = Chain.from_urdf(iiwa_urdf, "world", "tool0")
+    np.testing.assert_allclose(table[:, 1:8], chain.gravity_forces(table[:, 8:15]), rtol=0, atol=1e-9)
+
+
+# --- refused constructs ----------------------------------------------------------------------------------
+def _ur(replace_from: str, replace_to: str) -> str:
+    text = (DATA / "ur5e.urdf").read_text()
+    assert replace_from in text
+    return text.replace(replace_from, replace_to)
+
+
+@pytest.mark.parametrize("kind", ["floating", "planar"])
+def test_floating_and_planar_joints_are_refused(kind):
+    text = _ur('<joint name="elbow_joint" type="revolute">', f'<joint name="elbow_joint" type="{kind}">')
+    with pytest.raises(ModelError, match=f"joint 'elbow_joint': type {kind} is not supported"):
+        arm_from_urdf(text, "base_link", "tool0")
+
+
+def test_movable_branch_between_base_and_tip_is_refused():
+    text = _ur("</robot>", '<link name="finger"/><joint name="finger_joint" type="revolute"><parent link="forearm_link"/>'
+                           '<child link="finger"/><axis xyz="0 0 1"/><limit effort="1" lower="-1" upper="1" velocity="1"/>'
+                           '</joint></robot>')
+    with pytest.raises(ModelError, match="link 'forearm_link' branches: revolute joint 'finger_joint'"):
+        arm_from_urdf(text, "base_link", "tool0")
+
+
+def test_movable_joint_below_the_tip_is_not_part_of_the_chain():
+    text = _ur("</robot>", '<link name="finger"/><joint name="finger_joint" type="prismatic"><parent link="tool0"/>'
+                           '<child link="finger"/><axis xyz="1 0 0"/><limit effort="1" lower="0" upper="1" velocity="1"/>'
+                           '</joint></robot>')
+    assert arm_from_urdf(text, "base_link", "tool0").joint_names[-1] == "wrist_3_joint"
+
+
+@pytest.mark.parametrize("base, tip, message", [
+    ("base_link", "nowhere", "tip_link 'nowhere': no such link"),
+    ("nowhere", "tool0", "base_link 'nowhere': no such link"),
+    ("forearm_link", "shoulder_link", "tip_link 'shoulder_link' is not below base_link 'forearm_link'"),
+    ("upper_arm_link", "tool0", "base_link is not fixed to the root: joint 'shoulder_lift_joint'"),
+    ("flange", "tool0", "no movable joint between 'flange' and 'tool0'"),
+])
+def test_bad_chain_ends_are_named(base, tip, message):
+    with pytest.raises(ModelError, match=message):
+        arm_from_urdf(DATA / "ur5e.urdf", base, tip)
+
+
+def test_unphysical_inertia_and_bad_files_are_named(tmp_path):
+    text = _ur('ixx="0.01505885"', 'ixx="0.9"')
+    with pytest.raises(ModelError, match="link 'upper_arm_link': field 'inertial/inertia': violates the triangle"):
+        arm_from_urdf(text, "base_link", "tool0")
+    with pytest.raises(ModelError, match="cannot read URDF"):
+        arm_from_urdf(tmp_path / "missing.urdf", "a", "b")
+    with pytest.raises(ModelError, match="not a valid URDF"):
+        arm_from_urdf("<robot name='x'><joint name='j' type='wheel'/></robot>", "a", "b")
+
+
+def test_urdf_with_several_chains_needs_named_arms():
+    text = spec_to_urdf(read_device_file(default_model_path()))
+    with pytest.raises(ModelError, match="chain ends .*name the arms"):
+        device_from_urdf(text)
