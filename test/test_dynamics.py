@@ -174,3 +174,13 @@ def test_empty_trajectory_gives_empty_results():
     assert chain.gravity_forces(empty).shape == (0, chain.n)
     assert chain.mass_matrix(empty).shape == (0, chain.n, chain.n)
     assert chain.bias_forces(empty, empty).shape == (0, chain.n)
+
+
+@pytest.mark.parametrize("seed", range(0, N_CHAINS, 5))
+def test_generated_mass_matrix_equals_the_seed_construction(seed):
+    rng, _, _, chain = _random_chain(seed)
+    q, qd, effort = random_state(rng, chain.n)
+    assert_close(np.array(chain.generated.mass_matrix_list(q.tolist())), chain.mass_matrix(q))
+    # single-state forward dynamics (generated M) equals the batched one (A/B/C M)
+    assert_close(chain.forward_dynamics(q, qd, effort), chain.forward_dynamics(q[None], qd[None], effort[None])[0],
+                 rel=1e-9)

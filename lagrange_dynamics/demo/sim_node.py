@@ -61,6 +61,12 @@ class DeviceSimNode(Node):
         self.declare_parameter("payload_offset", [0.0, 0.0, 0.03], d(read_only=True, description="from the end link COM [m]"))
         self.declare_parameter("bandwidth_hz", 4.0, d(read_only=True, description="PD loop bandwidth (0: no PD)"))
         self.declare_parameter("damping", 0.7, d(read_only=True, description="PD damping ratio"))
+        self.declare_parameter("kp", [0.0], d(read_only=True, description="PD stiffness per joint [N m/rad | N/m]; "
+                                                                            "[0.0] = from bandwidth_hz and the model"))
+        self.declare_parameter("kd", [0.0], d(read_only=True, description="PD damping per joint; [0.0] = from damping"))
+        self.declare_parameter("command_timeout", 0.05, d(
+            read_only=True, description="a feedforward command older than this is dropped to zero [s] (a driver's "
+                                        "watchdog: a stalled controller must not leave an old torque applied)"))
         self.declare_parameter("wait_for_command", False, d(
             read_only=True, description="hold the state frozen until the first effort command arrives"))
         p = lambda name: self.get_parameter(name).value  # noqa: E731
@@ -71,14 +77,25 @@ class DeviceSimNode(Node):
         kp, kd = default_gains(model, q0, max(p("bandwidth_hz"), 1e-9), p("damping"))
         if p("bandwidth_hz") <= 0:
             kp, kd = np.zeros_like(kp), np.zeros_like(kd)
+        for name, given in (("kp", p("kp")), ("kd", p("kd"))):
+            if list(given) != [0.0]:
+                if len(given) != model.n:
+                    raise ValueError(f"{name}: {len(given)} values for {model.n} joints")
+                if name == "kp":
+                    kp = np.asarray(given, float)
+                else:
+                    kd = np.asarray(given, float)
         self.sim = DeviceSimulator(self.plant, q0, kp, kd, 1.0 / p("rate_hz"))
         self.names = list(model.joint_names)
         self.feedforward = np.zeros(model.n)
+        self._no_command = np.zeros(model.n)
         self.setpoints = FeedforwardController(model)  # trajectory bookkeeping and sampling only
         self.model = model
         self.q0 = q0
         self._frozen = bool(p("wait_for_command"))
         self._dt_ns = int(1e9 / p("rate_hz"))
+        self._command_timeout_ns = int(p("command_timeout") * 1e9)
+        self._command_ns = 0
         self._sim_ns: int | None = None  # node time the simulation has reached
         self.pub = self.create_publisher(JointState, "joint_states", QOS)
         self.create_subscription(Float64MultiArray, "effort_commands", self._on_command, QOS)
@@ -90,6 +107,7 @@ class DeviceSimNode(Node):
     def _on_command(self, msg: Float64MultiArray) -> None:
         if len(msg.data) == len(self.names) and all(map(math.isfinite, msg.data)):
             self.feedforward = np.asarray(msg.data, float)
+            self._command_ns = self.get_clock().now().nanoseconds
             self._frozen = False
         else:
             self.get_logger().warning(f"effort_commands: {len(msg.data)} values for {len(self.names)} joints, "
@@ -125,7 +143,8 @@ class DeviceSimNode(Node):
         for _ in range(steps):
             self._sim_ns += self._dt_ns
             q_d, qd_d = self._setpoint(self._sim_ns)
-            self.sim.step(self.feedforward, q_d, qd_d)
+            fresh = self._sim_ns - self._command_ns <= self._command_timeout_ns
+            self.sim.step(self.feedforward if fresh else self._no_command, q_d, qd_d)
         if now - self._sim_ns > 20 * self._dt_ns:
             self._sim_ns = now  # more than 20 steps behind: drop the rest rather than spiral
         self.setpoints.set_measured(self.sim.q.tolist(), self.sim.qd.tolist(), now)

@@ -39,17 +39,14 @@ class DeviceSimulator:
         self.kp, self.kd, self.dt = np.asarray(kp, float), np.asarray(kd, float), dt
         self.time = 0.0
         self.applied = np.zeros(device.n)
-        self._parts = [(device.slices[name], chain.generated) for name, chain in device.arms.items()]
+        self._parts = [(device.slices[name], chain) for name, chain in device.arms.items()]
         self._limit = device.effort_limit
 
     def acceleration(self, q: np.ndarray, qd: np.ndarray, effort: np.ndarray) -> np.ndarray:
         """q̈ = M(q)⁻¹ (P − U(q, q̇)) for every arm (a linear solve per arm)."""
         out = np.empty(self.device.n)
-        for part, gen in self._parts:
-            ql, qdl = q[part].tolist(), qd[part].tolist()
-            mass = np.array(gen.mass_matrix_list(ql))
-            bias = np.array(gen.inverse_dynamics_list(ql, qdl, [0.0] * len(ql)))
-            out[part] = np.linalg.solve(mass, effort[part] - bias)
+        for part, chain in self._parts:
+            out[part] = chain.forward_dynamics(q[part], qd[part], effort[part])
         return out
 
     def step(self, feedforward: np.ndarray, q_d: np.ndarray | None = None, qd_d: np.ndarray | None = None) -> None:
