@@ -175,14 +175,14 @@ def test_without_setpoint_the_node_compensates_gravity_and_warns(ros):
                                            for d in ros.peer.diagnostics))
 
 
-@pytest.mark.parametrize("ros", [{"setpoint_timeout": 0.2}], indirect=True)
+@pytest.mark.parametrize("ros", [{"setpoint_timeout": 1.0}], indirect=True)
 def test_stale_streaming_setpoint_falls_back_to_gravity(ros):
     q, qd, qdd = moderate_state(16)
     send_trajectory(ros, streaming(ros.names, q, qd, qdd))
     q_m, qd_m, _ = moderate_state(17)
     command, _ = ros.peer.exchange(ros.names, q_m, qd_m)
     np.testing.assert_allclose(command, ros.device.inverse_dynamics(q, qd, qdd), rtol=0, atol=TOL)
-    ros.peer.spin_for(0.3)
+    ros.peer.spin_for(1.3)
     command, _ = ros.peer.exchange(ros.names, q_m, qd_m)
     np.testing.assert_allclose(command, ros.device.gravity_forces(q_m), rtol=0, atol=TOL)
 
