@@ -67,7 +67,7 @@ def key(values) -> tuple:
     return tuple(round(float(v), 7) for v in values[:4])
 
 
-def measure(target: str, samples: int, rate: float, device, names) -> dict:
+def measure(target: str, samples: int, rate: float, device, names, record: Path | None = None) -> dict:
     """Start the target, stream `samples` states at `rate`, return latency figures."""
     rng = np.random.default_rng(0)
     q = rng.uniform(-0.8, 0.8, (samples, 12))
@@ -79,6 +79,8 @@ def measure(target: str, samples: int, rate: float, device, names) -> dict:
     else:
         cmd = [str(Path(sys.executable).parent / "feedforward_node"), "--ros-args", "-p", "state_source:=measured",
                "-p", "setpoint_timeout:=3600.0", "-p", "state_timeout:=3600.0"]
+        if record is not None:
+            cmd += ["-p", f"record_path:={record}"]
         limit = device.effort_limit
         expected = np.clip(device.inverse_dynamics(q, qd, np.broadcast_to(qdd, q.shape)), -limit, limit)
     index = {key(row): k for k, row in enumerate(expected)}
@@ -154,6 +156,7 @@ def main() -> int:
     parser.add_argument("--samples", type=int, default=10_000)
     parser.add_argument("--rate", type=float, default=1000.0, help="JointState rate [Hz]")
     parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--record", action="store_true", help="also run the node recording an MCAP (record_path)")
     args = parser.parse_args()
     if args.echo:
         return echo_main()
@@ -161,6 +164,12 @@ def main() -> int:
     device = load_device(default_model_path())
     names = list(device.joint_names)
     results = [measure(t, args.samples, args.rate, device, names) for t in ("echo", "feedforward")]
+    if args.record:
+        import tempfile
+        folder = Path(tempfile.mkdtemp(prefix="lagrange_latency_"))
+        recorded = measure("feedforward", args.samples, args.rate, device, names, record=folder / "run.mcap")
+        recorded["target"] = "feedforward + recording"
+        results.append(recorded)
     print(f"# node latency — Python {platform.python_version()}, rclpy over Fast DDS (localhost), "
           f"{os.cpu_count()} cores, {args.samples} JointState at {args.rate:g} Hz, EventsExecutor on both ends")
     print("| target | replies | missed | p50 µs | p99 µs | max µs | target CPU % of one core | achieved Hz |")
@@ -172,7 +181,11 @@ def main() -> int:
         if r["missed"]:
             print(f"{r['target']}: missed samples (first 10) {r['missed_at']}")
         print(f"{r['target']}: slowest reply at sample {r['slowest_at']}")
-    echo, ff = results
+    echo, ff = results[:2]
+    if len(results) > 2:
+        rec = results[2]
+        print(f"with recording: p50 {rec['p50'] / echo['p50']:.2f}×, p99 {rec['p99'] / echo['p99']:.2f}× the floor, "
+              f"missed {rec['missed']}, CPU {rec['cpu']:.0f} %")
     print(f"\nratio feedforward/echo: p50 {ff['p50'] / echo['p50']:.2f} (target ≤ 1.25), "
           f"p99 {ff['p99'] / echo['p99']:.2f} (target ≤ 1.5); missed {ff['missed']} (target 0); "
           f"node CPU {ff['cpu']:.0f} % (target < 60 %)")
