@@ -34,7 +34,7 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from lagrange_dynamics import default_model_path, load_device  # noqa: E402
 from lagrange_dynamics.ros.node import COMMAND_QOS, STATE_QOS  # noqa: E402
-from lagrange_dynamics.ros.ros_io import effort_command  # noqa: E402
+from lagrange_dynamics.ros.ros_io import TorqueMessages  # noqa: E402
 
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 CLOCK_TICK = os.sysconf("SC_CLK_TCK")
@@ -45,7 +45,8 @@ def echo_main() -> int:
     rclpy.init()
     node = rclpy.create_node("feedforward")
     pub = node.create_publisher(Float64MultiArray, "~/effort_commands", COMMAND_QOS)
-    node.create_subscription(JointState, "joint_states", lambda m: pub.publish(effort_command(list(m.position))),
+    messages = TorqueMessages([])  # the node's own command builder: same message, same cost
+    node.create_subscription(JointState, "joint_states", lambda m: pub.publish(messages.command(list(m.position))),
                              STATE_QOS)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))

@@ -10,7 +10,7 @@ from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-__all__ = ["TorqueMessages", "effort_command", "ns_to_time", "qos_profiles_yaml"]
+__all__ = ["TorqueMessages", "ns_to_time", "qos_profiles_yaml"]
 
 _INFINITE = {"sec": 9223372036, "nsec": 854775807}  # rosbag2's spelling of "no limit" (2**63 - 1 ns)
 
@@ -36,13 +36,6 @@ def qos_profiles_yaml(profiles) -> str:
 def ns_to_time(ns: int) -> Time:
     """Integer nanoseconds → builtin_interfaces/Time."""
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def effort_command(values: list[float]) -> Float64MultiArray:
-    """A ForwardCommandController command (values in its ``joints`` order)."""
-    msg = Float64MultiArray()
-    msg.data = array.array("d", values)
-    return msg
 
 
 class TorqueMessages:
