@@ -190,9 +190,14 @@ def test_stale_streaming_setpoint_falls_back_to_gravity(ros):
 @pytest.mark.parametrize("ros", [{"trigger": "timer", "rate_hz": 200.0, "state_timeout": 0.1,
                                   "diagnostics_period": 0.2}], indirect=True)
 def test_stale_state_sends_zero_torques_once_then_nothing(ros):
+    # Let the harness's warm-up state go stale and its one zero command arrive, then start clean.
+    ros.peer.spin_for(0.3)
+    ros.peer.commands.clear()
+    zeros_before = ros.ff.controller.counters.zero_commands
     q_m, qd_m, _ = moderate_state(18)
     ros.peer.state_pub.publish(joint_state(ros.names, q_m, qd_m))
     assert ros.peer.spin_until(lambda: len(ros.peer.commands) > 3)
+    np.testing.assert_allclose(ros.peer.commands[0], ros.device.gravity_forces(q_m), rtol=0, atol=TOL)
     ros.peer.spin_for(0.6)  # the state is now stale
     zero_rows = [c for c in ros.peer.commands if not any(c)]
     assert len(zero_rows) == 1 and not any(ros.peer.commands[-1])
@@ -200,7 +205,7 @@ def test_stale_state_sends_zero_torques_once_then_nothing(ros):
     ros.peer.spin_for(0.3)
     assert len(ros.peer.commands) == count  # silence until a fresh state
     assert ros.peer.latest_status().level == b"\x02"
-    assert ros.ff.controller.counters.zero_commands - ros.zero_commands_at_start == 1
+    assert ros.ff.controller.counters.zero_commands - zeros_before == 1
     ros.peer.state_pub.publish(joint_state(ros.names, q_m, qd_m))
     assert ros.peer.spin_until(lambda: len(ros.peer.commands) > count + 2)
     np.testing.assert_allclose(ros.peer.commands[-1], ros.device.gravity_forces(q_m), rtol=0, atol=TOL)
