@@ -13,6 +13,9 @@ Conventions (design.md §1). A chain of n rigid links; link i is moved by joint 
   i−1, applied before the joint motion (URDF ``<origin rpy>``); zero gives the seed's model.
 * ``effort_limit`` [N m | N] (optional, default unlimited); ``friction`` (optional):
   ``{viscous: [N m s/rad], coulomb: [N m]}``, part of the non-drive forces Y.
+* plausibility limits (optional, default none): ``position_limits: [lower, upper]`` [rad | m],
+  ``velocity_limit`` [rad/s | m/s], ``acceleration_limit`` [rad/s² | m/s²]. The node and replay
+  reject measured states and setpoints outside them (widened by a margin) as bad input.
 
 Per arm: ``name``, ``base`` pose (``xyz`` [m], ``rpy`` [rad], R_0 = Rz(yaw)·Ry(pitch)·Rx(roll)),
 ``links``. Per device: ``gravity`` [m/s²] in the device frame and a list of ``arms``.
@@ -49,7 +52,7 @@ _NAMED_AXES: dict[str, Vec3] = {
 }
 _JOINT_TYPES = ("revolute", "prismatic")
 _LINK_KEYS = {"joint", "type", "axis", "mass", "inertia", "r_a", "r_e", "origin_rpy",
-              "effort_limit", "friction"}
+              "effort_limit", "friction", "position_limits", "velocity_limit", "acceleration_limit"}
 _LINK_REQUIRED = ("joint", "type", "axis", "mass", "inertia")
 _ARM_KEYS = {"name", "base", "links"}
 _BASE_KEYS = {"xyz", "rpy"}
@@ -85,6 +88,9 @@ class LinkSpec:
     viscous_friction: float = 0.0
     coulomb_friction: float = 0.0
     origin_rotation: Mat3 | None = None  # exact matrix (from URDF), used instead of origin_rpy when set
+    position_limits: tuple[float, float] = (-math.inf, math.inf)  # [rad | m], lower < upper
+    velocity_limit: float = math.inf  # [rad/s | m/s], |q̇| bound
+    acceleration_limit: float = math.inf  # [rad/s² | m/s²], |q̈| bound
 
     @property
     def origin_matrix(self) -> np.ndarray:
@@ -224,11 +230,15 @@ def _link(data: Any, where: _Where, index: int) -> LinkSpec:
     mass = _number(data["mass"], where, "mass")
     if mass <= 0.0:
         raise where.error("mass", f"must be > 0 kg, got {mass}")
-    limit = math.inf
-    if data.get("effort_limit") is not None:
-        limit = _number(data["effort_limit"], where, "effort_limit")
-        if limit <= 0.0:
-            raise where.error("effort_limit", f"must be > 0, got {limit}")
+    limit = _positive_limit(data, "effort_limit", where)
+    velocity_limit = _positive_limit(data, "velocity_limit", where)
+    acceleration_limit = _positive_limit(data, "acceleration_limit", where)
+    position_limits = (-math.inf, math.inf)
+    if data.get("position_limits") is not None:
+        lower, upper = _vector(data["position_limits"], where, "position_limits", (2,))
+        if not lower < upper:
+            raise where.error("position_limits", f"expected [lower, upper] with lower < upper, got {[lower, upper]}")
+        position_limits = (lower, upper)
     viscous = coulomb = 0.0
     if data.get("friction") is not None:
         friction = _check_keys(data["friction"], _FRICTION_KEYS, where, "friction")
@@ -248,7 +258,20 @@ def _link(data: Any, where: _Where, index: int) -> LinkSpec:
         effort_limit=limit,
         viscous_friction=viscous,
         coulomb_friction=coulomb,
+        position_limits=position_limits,
+        velocity_limit=velocity_limit,
+        acceleration_limit=acceleration_limit,
     )
+
+
+def _positive_limit(data: Mapping[str, Any], key: str, where: _Where) -> float:
+    """An optional limit > 0 (absent or null: none, +inf)."""
+    if data.get(key) is None:
+        return math.inf
+    value = _number(data[key], where, key)
+    if value <= 0.0:
+        raise where.error(key, f"must be > 0, got {value}")
+    return value
 
 
 def arm_from_dict(data: Mapping[str, Any], gravity: Sequence[float] = (0.0, 0.0, -9.81),
@@ -327,6 +350,8 @@ def read_device_file(path: str | Path) -> DeviceSpec:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ModelError(f"{path}: cannot read model file: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ModelError(f"{path}: not a text file (not UTF-8 at byte {exc.start})") from None
     except yaml.YAMLError as exc:
         raise ModelError(f"{path}: not valid YAML: {exc}") from None
     if isinstance(data, Mapping) and "urdf" in data:

@@ -15,7 +15,11 @@ joint's frame after the motion; ``<inertial>`` gives the COM and inertia in the 
 * ``r_a`` = −(COM of body i) and ``r_e`` = (position of joint i+1) − (COM of body i), both in the
   child link frame of joint i; ``inertia`` = the body's inertia about its COM in that frame;
 * the base pose (root → joint 1's frame, through fixed joints only) = the arm's base; gravity is
-  in the URDF root frame; ``<limit effort>`` → ``effort_limit`` (absent or 0: none).
+  in the URDF root frame; ``<limit effort>`` → ``effort_limit`` (absent or 0: none);
+  ``<limit velocity>`` → ``velocity_limit`` (absent or 0: none); ``<limit lower upper>`` of a
+  revolute or prismatic joint → ``position_limits`` (where lower < upper; else the
+  ``<safety_controller>`` soft limits where it has them; continuous joints have none). URDF has no
+  acceleration limit.
 
 Refused, with the joint or link named: ``floating`` and ``planar`` joints on the chain, a movable
 joint branching off between base and tip (model it as its own arm), a base not rigidly fixed to
@@ -68,6 +72,8 @@ def _text(source: str | Path) -> tuple[str, str]:
             return path.read_text(encoding="utf-8"), str(path)
         except OSError as exc:
             raise ModelError(f"{path}: cannot read URDF: {exc.strerror or exc}") from None
+        except UnicodeDecodeError as exc:
+            raise ModelError(f"{path}: not a text file (not UTF-8 at byte {exc.start})") from None
     return str(source), "robot_description"
 
 
@@ -227,15 +233,28 @@ def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None
         if np.linalg.norm(axis) < 1e-12:
             raise ModelError(f"{where}: joint '{joint.name}': field 'axis' is zero")
         effort = joint.limit.effort if joint.limit is not None and joint.limit.effort else math.inf
+        velocity = joint.limit.velocity if joint.limit is not None and joint.limit.velocity else math.inf
         links.append(LinkSpec(
             joint=joint.name, type=MOVABLE[joint.type], axis=tuple((axis / np.linalg.norm(axis)).tolist()),
             mass=mass, inertia=_mat(inertia), r_a=tuple((-com).tolist()),
             r_e=tuple((next_point - com).tolist()) if next_point is not None else (0.0, 0.0, 0.0),
             effort_limit=float(effort), origin_rotation=_mat(rotation_into),
+            position_limits=_position_limits(joint), velocity_limit=float(velocity),
         ))
         rotation_into = next_rotation
     return ArmSpec(name=name or tip_link, links=tuple(links), base_xyz=tuple(base[:3, 3].tolist()),
                    base_rotation=_mat(base[:3, :3]), gravity=tuple(float(g) for g in gravity))
+
+
+def _position_limits(joint) -> tuple[float, float]:
+    """``<limit lower upper>`` of a revolute/prismatic joint, else its ``<safety_controller>`` soft limits."""
+    if joint.type in ("revolute", "prismatic"):
+        limit, safety = joint.limit, getattr(joint, "safety_controller", None)
+        for lower, upper in ((getattr(limit, "lower", None), getattr(limit, "upper", None)),
+                             (getattr(safety, "soft_lower_limit", None), getattr(safety, "soft_upper_limit", None))):
+            if lower is not None and upper is not None and float(lower) < float(upper):
+                return float(lower), float(upper)
+    return -math.inf, math.inf
 
 
 def device_from_urdf(source, arms: Sequence[tuple[str, str, str]] | None = None,
@@ -296,10 +315,12 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
                     f'    <origin xyz="{fmt(origin_xyz)}" rpy="{fmt(rpy(rotation))}"/>',
                     f'    <parent link="{parent}"/>', f'    <child link="{child}"/>',
                     f'    <axis xyz="{fmt(link.axis)}"/>']
-            if math.isfinite(link.effort_limit):
-                out.append(f'    <limit effort="{float(link.effort_limit)!r}" lower="-1e9" upper="1e9" velocity="100"/>')
-            else:
-                out.append('    <limit effort="0" lower="-1e9" upper="1e9" velocity="100"/>')
+            lower, upper = link.position_limits
+            if not (math.isfinite(lower) and math.isfinite(upper)):
+                lower, upper = -1e9, 1e9  # URDF needs limits on revolute/prismatic joints: none in effect
+            effort = float(link.effort_limit) if math.isfinite(link.effort_limit) else 0.0
+            velocity = float(link.velocity_limit) if math.isfinite(link.velocity_limit) else 0.0
+            out.append(f'    <limit effort="{effort!r}" lower="{lower!r}" upper="{upper!r}" velocity="{velocity!r}"/>')
             out.append('  </joint>')
             parent = child
             origin_xyz = -np.asarray(link.r_a) + np.asarray(link.r_e)  # joint i+1 in link i's frame

@@ -19,6 +19,8 @@ class Device:
     Attributes:
         spec: the description. arms: ordered ``{name: Chain}``. joint_names: every joint,
         arm order then link order. n: total joint count. effort_limit: (n,).
+        position_limits: (n, 2) lower, upper [rad | m]; velocity_limit, acceleration_limit: (n,)
+        (±inf / inf where the model sets none: the plausibility bounds of the cycle policy).
         slices: ``{arm name: slice}`` into the device joint vector.
     """
 
@@ -34,6 +36,10 @@ class Device:
             self.slices[name] = slice(start, start + chain.n)
             start += chain.n
         self.effort_limit = np.concatenate([c.effort_limit for c in self.arms.values()])
+        links = [link for arm in spec.arms for link in arm.links]
+        self.position_limits = np.array([link.position_limits for link in links], float).reshape(self.n, 2)
+        self.velocity_limit = np.array([link.velocity_limit for link in links], float)
+        self.acceleration_limit = np.array([link.acceleration_limit for link in links], float)
         self._parts = [(self.slices[name], chain.generated) for name, chain in self.arms.items()]
 
     def __repr__(self) -> str:
