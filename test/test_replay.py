@@ -34,7 +34,7 @@ def _record_session(path, state_source):
 
     def states(count):
         for _ in range(count):
-            q, qd = rng.uniform(-0.6, 0.6, (2, 12))
+            q, qd = rng.uniform(-0.6, 0.6, (2, 12)) * np.where(np.arange(12) % 6 == 2, 0.5, 1.0)
             peer.exchange(NAMES, q, qd if rng.random() < 0.8 else None)
 
     states(3)  # no setpoint yet: gravity
@@ -68,7 +68,10 @@ def test_replaying_the_nodes_recording_gives_the_torques_it_published(tmp_path, 
     out = tmp_path / "replayed.mcap"
     assert replay_main([str(recording), "--state-source", state_source, "--setpoint-timeout", "0.15",
                         "--mcap", str(out), "--no-progress"]) == 0
-    recorded = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(recording, "/feedforward/torques")}
+    # Every cycle's torques; not the state watchdog's zero commands (sent on its timer between the
+    # states, where the peer paused longer than state_timeout), which replay does not reconstruct.
+    recorded = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(recording, "/feedforward/torques")
+                if np.any(m.effort)}
     replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(out, "/feedforward/torques")}
     assert len(live) >= 23 and set(recorded) == set(replayed)
     for key, node_msg in recorded.items():
@@ -91,7 +94,7 @@ def _foreign_bag(tmp_path, storage, rng):
                                                             "trajectory_msgs/msg/JointTrajectoryPoint",
                                                             "builtin_interfaces/msg/Duration"))
     q_d, qd_d, qdd_d = rng.uniform(-0.5, 0.5, (3, 12))
-    states = rng.uniform(-0.7, 0.7, (2, 40, 12))
+    states = rng.uniform(-0.7, 0.7, (2, 40, 12)) * np.where(np.arange(12) % 6 == 2, 0.5, 1.0)  # prismatic ≤ 0.35 m
     with Writer(path, version=9, storage_plugin=storage) as writer:
         js = writer.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=STORE)
         tr = writer.add_connection("/feedforward/joint_trajectory", "trajectory_msgs/msg/JointTrajectory",
@@ -122,7 +125,7 @@ def test_bag_written_by_rosbags_replays_correctly(tmp_path, storage, bare):
     assert replay_main([str(target), "--state-source", "measured", "--setpoint-timeout", "1.0",
                         "--csv", str(csv), "--no-progress"]) == 0
     table = np.loadtxt(csv, delimiter=",", skiprows=1)
-    assert table.shape == (40, 1 + 36)
+    assert table.shape == (40, 1 + 48)
     q, qd = states
     expected = np.vstack([DEVICE.gravity_forces(q[:10]),  # before the setpoint
                           DEVICE.inverse_dynamics(q[10:], qd[10:], np.broadcast_to(qdd_d, (30, 12)))])

@@ -29,8 +29,8 @@ from lagrange_dynamics.demo.plant import perturbed_spec
 from lagrange_dynamics.demo.simulator import DeviceSimulator, default_gains
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import LagrangeError, StateError
-from lagrange_dynamics.feedforward import FeedforwardController
-from lagrange_dynamics.feedforward.messages import trajectory_from_msg
+from lagrange_dynamics.feedforward.messages import apply_intake, trajectory_fields, trajectory_intake
+from lagrange_dynamics.feedforward.setpoints import SetpointStore
 from lagrange_dynamics.model import read_device_file
 from lagrange_dynamics.resources import default_model_path
 
@@ -89,7 +89,7 @@ class DeviceSimNode(Node):
         self.names = list(model.joint_names)
         self.feedforward = np.zeros(model.n)
         self._no_command = np.zeros(model.n)
-        self.setpoints = FeedforwardController(model)  # trajectory bookkeeping and sampling only
+        self.setpoints = SetpointStore(model)  # the same setpoint rules as the feedforward node
         self.model = model
         self.q0 = q0
         self._frozen = bool(p("wait_for_command"))
@@ -115,9 +115,10 @@ class DeviceSimNode(Node):
 
     def _on_setpoint(self, msg: JointTrajectory) -> None:
         now = self.get_clock().now().nanoseconds
+        measured = (self.sim.q.tolist(), self.sim.qd.tolist())
         try:
-            joints, trajectory = trajectory_from_msg(msg, self.setpoints, now)
-            self.setpoints.activate(joints, trajectory, now)
+            intake = trajectory_intake(trajectory_fields(msg), self.setpoints, now, measured=measured)
+            apply_intake(intake, self.setpoints, measured[0], now)
         except StateError as exc:
             self.get_logger().warning(f"joint_trajectory rejected: {exc}", throttle_duration_sec=1.0)
 
@@ -147,7 +148,6 @@ class DeviceSimNode(Node):
             self.sim.step(self.feedforward if fresh else self._no_command, q_d, qd_d)
         if now - self._sim_ns > 20 * self._dt_ns:
             self._sim_ns = now  # more than 20 steps behind: drop the rest rather than spiral
-        self.setpoints.set_measured(self.sim.q.tolist(), self.sim.qd.tolist(), now)
         msg = self._msg
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.position = array.array("d", self.sim.q.tolist())

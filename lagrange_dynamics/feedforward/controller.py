@@ -1,7 +1,11 @@
 """One feedforward cycle: measured state + setpoints → torque commands, with watchdogs.
 
 Plain Python (no ROS): the node feeds it and publishes what it returns, the way ``ros2 topic hz``
-keeps its math in a plain class. Joint vectors are lists in the device's joint order.
+keeps its math in a plain class. Joint vectors are lists in the device's joint order; times are
+node times in ns, passed in by the caller (so tests inject them). The rules themselves live in
+:mod:`lagrange_dynamics.feedforward.policy` (plausibility, staleness, modes, finite output, scale,
+clamp) and :mod:`lagrange_dynamics.feedforward.setpoints` (which setpoint drives each arm), shared
+with replay and the demo.
 
 Modes (``state_source``) for an arm with a fresh setpoint (q_d, q̇_d, q̈_d):
 
@@ -11,10 +15,11 @@ Modes (``state_source``) for an arm with a fresh setpoint (q_d, q̇_d, q̈_d):
 
 Watchdogs: an arm without a fresh setpoint (none yet, or a streaming setpoint older than
 ``setpoint_timeout``) gets gravity compensation at the measured state, U(q, 0), status WARN.
-Without a fresh measured state (none yet, or older than ``state_timeout``), one cycle returns zero
-torques and later cycles return nothing until a fresh state comes, status ERROR: the measured
-state is the sign of life of the robot in both modes. Commands are P · ``torque_scale`` clamped to
-the model's effort limits; a non-finite P never leaves as a command (zeros instead, ERROR).
+Without a usable measured state within ``state_timeout`` (none yet, none accepted since, or its
+stamp too old), :meth:`FeedforwardController.watchdog` — called by the node on a timer in every
+trigger mode, and by every cycle — returns zero torques once after the last command, and later
+cycles return nothing until a fresh state comes, status ERROR: the measured state is the robot's
+sign of life in both modes. Before the first command there is nothing to stop and nothing is sent. A non-finite P never leaves as a command (zeros instead, ERROR), and is never clamped.
 """
 
 from __future__ import annotations
@@ -23,15 +28,12 @@ import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
-import numpy as np
-
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import StateError
-from lagrange_dynamics.feedforward.trajectory import Setpoint, Trajectory
+from lagrange_dynamics.feedforward.policy import STATE_SOURCES, CyclePolicy, model_inputs
+from lagrange_dynamics.feedforward.setpoints import ActiveTrajectory, SetpointStore
 
 __all__ = ["ActiveTrajectory", "CycleOutput", "FeedforwardController", "Level", "STATE_SOURCES"]
-
-STATE_SOURCES = ("setpoint", "measured")
 
 
 class Level(IntEnum):
@@ -42,24 +44,6 @@ class Level(IntEnum):
     ERROR = 2
 
 
-@dataclass(frozen=True)
-class ActiveTrajectory:
-    """A trajectory and where its joints are in the device vector.
-
-    Attributes:
-        indices: device index of each trajectory joint. arms: the arms it covers.
-        picks: per arm, the trajectory positions of that arm's joints in device order (a slice
-            when they are contiguous and in order, the usual case).
-        received_ns: when it arrived [ns, node clock].
-    """
-
-    trajectory: Trajectory
-    indices: tuple[int, ...]
-    arms: tuple[str, ...]
-    picks: dict[str, slice | list[int]]
-    received_ns: int
-
-
 @dataclass
 class CycleOutput:
     """What one cycle produced (device joint order).
@@ -68,7 +52,8 @@ class CycleOutput:
         stamp_ns: the node time the setpoints were sampled at.
         q, qd: the joint state the model used. effort: the model's P [N m | N].
         command: P · torque_scale, clamped (what goes to the robot). level, message: status.
-        saturated: names of the joints clamped this cycle.
+        saturated: names of the joints clamped this cycle. zero: this is the watchdog's zero command.
+        non_finite: the model's P was not finite (the command is zeros).
     """
 
     stamp_ns: int
@@ -79,6 +64,8 @@ class CycleOutput:
     level: Level
     message: str
     saturated: list[str] = field(default_factory=list)
+    zero: bool = False
+    non_finite: bool = False
 
 
 @dataclass
@@ -91,6 +78,7 @@ class Counters:
     saturations: int = 0
     non_finite: int = 0
     gravity_only: int = 0
+    stale_states: int = 0
 
 
 class FeedforwardController:
@@ -98,205 +86,196 @@ class FeedforwardController:
 
     Args:
         device: the model. state_source: ``setpoint`` or ``measured``.
-        setpoint_timeout, state_timeout: [s], > 0. torque_scale: ≥ 0.
+        setpoint_timeout, state_timeout: [s], > 0. torque_scale: in [0, 2]. limit_margin: in [0, 1].
+        check_stamps: refuse states whose ``header.stamp`` is on the node's clock and too old.
     """
 
     def __init__(self, device: Device, state_source: str = "setpoint", setpoint_timeout: float = 0.1,
-                 state_timeout: float = 0.05, torque_scale: float = 1.0) -> None:
+                 state_timeout: float = 0.05, torque_scale: float = 1.0, limit_margin: float = 0.05,
+                 check_stamps: bool = True) -> None:
         self.device = device
+        self.policy = CyclePolicy(device, torque_scale=torque_scale, limit_margin=limit_margin,
+                                  state_timeout=state_timeout)
+        self.setpoints = SetpointStore(device, setpoint_timeout=setpoint_timeout)
+        self.check_stamps = bool(check_stamps)
         self.configure(state_source=state_source, setpoint_timeout=setpoint_timeout,
-                       state_timeout=state_timeout, torque_scale=torque_scale)
+                       state_timeout=state_timeout, torque_scale=torque_scale, limit_margin=limit_margin)
         self.counters = Counters()
-        self._arm_parts = [(name, device.slices[name], chain.generated, list(chain.joint_names))
-                           for name, chain in device.arms.items()]
-        self._arm_of_joint = {j: name for name, chain in device.arms.items() for j in chain.joint_names}
-        self._limits = device.effort_limit.tolist()
-        self._active: dict[str, ActiveTrajectory] = {}
+        self._arm_parts = [(name, device.slices[name], chain.generated) for name, chain in device.arms.items()]
         self._q: list[float] | None = None
         self._qd: list[float] | None = None
         self._state_ns = 0
-        self._zero_sent = False
+        self._stamp_ns = 0
+        self._zero_sent = True  # nothing commanded yet, so nothing to stop: no zero before the first command
 
     @staticmethod
     def check_settings(*, state_source: str | None = None, setpoint_timeout: float | None = None,
-                       state_timeout: float | None = None, torque_scale: float | None = None) -> None:
+                       state_timeout: float | None = None, torque_scale: float | None = None,
+                       limit_margin: float | None = None) -> None:
         """Raise ValueError naming the first invalid setting (None = not being changed)."""
         if state_source is not None and state_source not in STATE_SOURCES:
             raise ValueError(f"state_source: {state_source!r} is not one of {', '.join(STATE_SOURCES)}")
-        for name, value in (("setpoint_timeout", setpoint_timeout), ("state_timeout", state_timeout)):
-            if value is not None and not value > 0.0:
-                raise ValueError(f"{name}: must be > 0 s, got {value}")
-        if torque_scale is not None and not 0.0 <= torque_scale <= 2.0:
-            raise ValueError(f"torque_scale: must be in [0, 2], got {torque_scale}")
+        if setpoint_timeout is not None and not setpoint_timeout > 0.0:
+            raise ValueError(f"setpoint_timeout: must be > 0 s, got {setpoint_timeout}")
+        CyclePolicy.check_settings(torque_scale=torque_scale, limit_margin=limit_margin, state_timeout=state_timeout)
 
     def configure(self, *, state_source: str | None = None, setpoint_timeout: float | None = None,
-                  state_timeout: float | None = None, torque_scale: float | None = None) -> None:
+                  state_timeout: float | None = None, torque_scale: float | None = None,
+                  limit_margin: float | None = None) -> None:
         """Change settings, all or none (raises ValueError naming the invalid one)."""
         self.check_settings(state_source=state_source, setpoint_timeout=setpoint_timeout,
-                            state_timeout=state_timeout, torque_scale=torque_scale)
+                            state_timeout=state_timeout, torque_scale=torque_scale, limit_margin=limit_margin)
         if state_source is not None:
             self.state_source = state_source
         if setpoint_timeout is not None:
-            self.setpoint_timeout, self._setpoint_timeout_ns = float(setpoint_timeout), int(setpoint_timeout * 1e9)
+            self.setpoints.set_timeout(setpoint_timeout)
         if state_timeout is not None:
             self.state_timeout, self._state_timeout_ns = float(state_timeout), int(state_timeout * 1e9)
-        if torque_scale is not None:
-            self.torque_scale = float(torque_scale)
+        self.policy.configure(torque_scale=torque_scale, limit_margin=limit_margin, state_timeout=state_timeout)
+
+    @property
+    def torque_scale(self) -> float:
+        return self.policy.torque_scale
+
+    @property
+    def setpoint_timeout(self) -> float:
+        return self.setpoints.setpoint_timeout
 
     # --- inputs ------------------------------------------------------------------------------------
-    def set_measured(self, q: list[float], qd: list[float] | None, now_ns: int) -> None:
-        """Store the latest measured state (device order; qd None when the velocity is unknown)."""
-        self._q, self._qd, self._state_ns = q, qd, now_ns
+    def set_measured(self, q: list[float], qd: list[float] | None, now_ns: int, stamp_ns: int = 0) -> None:
+        """Take a measured state (device order; qd None when the velocity is unknown; ``stamp_ns`` its
+        header stamp, 0 = none).
+
+        Raises:
+            StateError: outside the model's limits, or stale by its stamp (the state is not taken).
+        """
+        self.policy.check_state(q, qd)
+        if self.check_stamps and stamp_ns > 0:
+            age = self.policy.stamp_age_ns(stamp_ns, now_ns)
+            if age is not None and age > self._state_timeout_ns:
+                self.counters.stale_states += 1
+                raise StateError(
+                    f"header.stamp: {age * 1e-9:.4f} s old at receipt, more than state_timeout "
+                    f"{self.state_timeout:g} s (a backlog, or a driver clock {age * 1e-9:.4f} s behind the "
+                    "node's: set check_state_stamps false if the driver's clock is not the node's)")
+        self._q, self._qd, self._state_ns, self._stamp_ns = q, qd, now_ns, stamp_ns
+
+    @property
+    def measured(self) -> tuple[list[float], list[float] | None] | None:
+        """The last accepted measured state (q, q̇ or None), None before the first."""
+        return None if self._q is None else (self._q, self._qd)
 
     def state_age(self, now_ns: int) -> float | None:
-        """Seconds since the last measured state, None if there was none."""
+        """Seconds since the last accepted measured state, None if there was none."""
         return None if self._q is None else (now_ns - self._state_ns) * 1e-9
 
     def setpoint_age(self, now_ns: int) -> float | None:
         """Seconds since the newest setpoint message, None if there was none."""
-        if not self._active:
-            return None
-        return (now_ns - max(a.received_ns for a in self._active.values())) * 1e-9
+        return self.setpoints.setpoint_age(now_ns)
 
     def arms_of(self, joints: list[str]) -> tuple[str, ...]:
         """The arms a joint list covers; raises StateError unless it names whole arms exactly once."""
-        unknown = [j for j in joints if j not in self._arm_of_joint]
-        if unknown:
-            raise StateError(f"joint_names: unknown joints {unknown}")
-        if len(set(joints)) != len(joints):
-            raise StateError("joint_names: duplicate joint names")
-        arms = tuple(name for name, _, _, names in self._arm_parts if set(names) & set(joints))
-        missing = [j for name, _, _, names in self._arm_parts if name in arms for j in names if j not in joints]
-        if missing:
-            raise StateError(f"joint_names: missing joints {missing} (a trajectory covers whole arms)")
-        return arms
+        return self.setpoints.arms_of(joints)
 
     def start_state(self, indices: tuple[int, ...], now_ns: int) -> tuple[list[float], list[float]] | None:
         """Where a new trajectory on these joints starts: the current setpoint, else the measured state."""
-        current: dict[int, tuple[float, float]] = {}
-        for active in {id(a): a for a in self._active.values()}.values():
-            if self._fresh(active, now_ns):
-                sp = active.trajectory.sample(now_ns)
-                current.update({i: (sp.q[k], sp.qd[k]) for k, i in enumerate(active.indices)})
-        if all(i in current for i in indices):
-            return [current[i][0] for i in indices], [current[i][1] for i in indices]
-        if self._q is not None:
-            qd = self._qd or [0.0] * len(self._q)
-            return [self._q[i] for i in indices], [qd[i] for i in indices]
-        return None
+        return self.setpoints.start_state(indices, now_ns, self.measured)
 
-    def activate(self, joints: list[str], trajectory: Trajectory, now_ns: int) -> ActiveTrajectory:
+    def activate(self, joints: list[str], trajectory, now_ns: int) -> ActiveTrajectory:
         """Make a trajectory on these joints the setpoint source of its arms (replacing older ones)."""
-        arms = self.arms_of(joints)
-        position = {j: k for k, j in enumerate(joints)}
-        index = {j: i for i, j in enumerate(self.device.joint_names)}
-        picks: dict[str, slice | list[int]] = {}
-        for name, _, _, names in self._arm_parts:
-            if name in arms:
-                pick = [position[j] for j in names]
-                contiguous = pick == list(range(pick[0], pick[0] + len(pick)))
-                picks[name] = slice(pick[0], pick[0] + len(pick)) if contiguous else pick
-        active = ActiveTrajectory(trajectory, tuple(index[j] for j in joints), arms, picks, now_ns)
-        for arm in arms:
-            self._active[arm] = active
-        return active
+        return self.setpoints.activate(joints, trajectory, now_ns)
+
+    def hold(self, arms: tuple[str, ...], now_ns: int) -> None:
+        """Stop these arms: hold the measured position at rest (an empty trajectory)."""
+        self.setpoints.hold(arms, self._q, now_ns)
 
     def setpoint_for(self, arm: str, now_ns: int) -> ActiveTrajectory | None:
         """The arm's trajectory if it is fresh at ``now_ns``, else None (gravity compensation)."""
-        active = self._active.get(arm)
-        return active if active is not None and self._fresh(active, now_ns) else None
+        return self.setpoints.setpoint_for(arm, now_ns)
 
     def active_trajectories(self) -> dict[str, ActiveTrajectory]:
         """The current setpoint source of each arm that has one (fresh or not)."""
-        return dict(self._active)
-
-    def fresh_mask(self, active: ActiveTrajectory, now_ns: np.ndarray) -> np.ndarray:
-        """For node times (N,) [ns]: whether ``active`` is fresh then (the vector form of the cycle's test)."""
-        if active.trajectory.streaming:
-            return (np.asarray(now_ns) - active.received_ns) <= self._setpoint_timeout_ns
-        return np.ones(np.shape(now_ns), dtype=bool)
-
-    def _fresh(self, active: ActiveTrajectory, now_ns: int) -> bool:
-        if active.trajectory.streaming:
-            return now_ns - active.received_ns <= self._setpoint_timeout_ns
-        return True  # a multi-point trajectory runs to its end and then holds its last point
+        return self.setpoints.active_trajectories()
 
     # --- the cycle ------------------------------------------------------------------------------------
+    def state_is_fresh(self, now_ns: int) -> bool:
+        """Whether an accepted measured state is younger than ``state_timeout`` at ``now_ns`` (by its
+        receipt, and by its stamp where that is on the node's clock)."""
+        if self._q is None or now_ns - self._state_ns > self._state_timeout_ns:
+            return False
+        return not (self.check_stamps and self.policy.is_stale(self._stamp_ns, now_ns))
+
+    def watchdog_deadline_ns(self) -> int | None:
+        """Node time at which the current state stops being fresh; None when there is nothing to stop
+        (no command since the last zero, or no state yet): what the node's watchdog thread sleeps until."""
+        if self._zero_sent or self._q is None:
+            return None
+        deadline = self._state_ns + self._state_timeout_ns
+        if self.check_stamps and 0 < self._stamp_ns <= self._state_ns:
+            deadline = min(deadline, self._stamp_ns + self._state_timeout_ns)
+        return deadline
+
+    def watchdog(self, now_ns: int) -> CycleOutput | None:
+        """The state watchdog alone: the zero command, once, when the state is not fresh; else None."""
+        if self.state_is_fresh(now_ns) or self._zero_sent:
+            return None
+        return self._zero_output(now_ns)
+
+    def _zero_output(self, now_ns: int) -> CycleOutput:
+        self._zero_sent = True
+        self.counters.zero_commands += 1
+        n = self.device.n
+        age = "never received" if self._q is None else f"{(now_ns - self._state_ns) * 1e-9:.3f} s old"
+        zeros = [0.0] * n
+        return CycleOutput(now_ns, list(self._q or zeros), list(self._qd or zeros), zeros, list(zeros),
+                           Level.ERROR, f"no fresh joint_states ({age}): zero torques sent, waiting", zero=True)
+
     def cycle(self, now_ns: int) -> CycleOutput | None:
         """Compute one cycle at node time ``now_ns``; None when nothing is to be published."""
-        n = self.device.n
-        if self._q is None or now_ns - self._state_ns > self._state_timeout_ns:
+        if not self.state_is_fresh(now_ns):
             if self._zero_sent:
                 self.counters.cycles_skipped += 1
                 return None
-            self._zero_sent = True
-            self.counters.zero_commands += 1
-            age = "never received" if self._q is None else f"{(now_ns - self._state_ns) * 1e-9:.3f} s old"
-            zeros = [0.0] * n
-            return CycleOutput(now_ns, list(self._q or zeros), list(self._qd or zeros), zeros, list(zeros),
-                               Level.ERROR, f"no fresh joint_states ({age}): zero torques sent, waiting")
+            return self._zero_output(now_ns)
         self._zero_sent = False
         self.counters.cycles_run += 1
         q, qd_measured = self._q, self._qd
-        samples: dict[int, Setpoint] = {}
+        cache: dict = {}
         q_used, qd_used, effort = [], [], []
         level, notes = Level.OK, []
-        measured_mode = self.state_source == "measured"
-        for name, part, gen, _ in self._arm_parts:
+        source = self.state_source
+        for name, part, gen in self._arm_parts:
             q_arm = q[part]
-            active = self.setpoint_for(name, now_ns)
-            if active is None:
-                qd_arm = qd_measured[part] if qd_measured is not None else [0.0] * len(q_arm)
+            qd_arm = qd_measured[part] if qd_measured is not None else None
+            setpoint = self.setpoints.sample_arm(name, now_ns, cache)
+            if setpoint is None:
                 effort += gen.gravity_list(q_arm)
                 q_used += q_arm
-                qd_used += qd_arm
+                qd_used += qd_arm if qd_arm is not None else [0.0] * len(q_arm)
                 level = Level.WARN
                 notes.append(f"{name}: no fresh setpoint, gravity compensation")
                 self.counters.gravity_only += 1
                 continue
-            sp = samples.get(id(active))
-            if sp is None:
-                sp = samples[id(active)] = active.trajectory.sample(now_ns)
-            pick = active.picks[name]
-            if type(pick) is slice:
-                q_d, qd_d, qdd_d = sp.q[pick], sp.qd[pick], sp.qdd[pick]
-            else:
-                q_d, qd_d, qdd_d = [sp.q[k] for k in pick], [sp.qd[k] for k in pick], [sp.qdd[k] for k in pick]
-            if measured_mode:
-                if qd_measured is not None:
-                    vel = qd_measured[part]
-                else:
-                    vel = qd_d
-                    level = max(level, Level.WARN)
-                    notes.append(f"{name}: velocity not measured, using the setpoint velocity")
-                effort += gen.inverse_dynamics_list(q_arm, vel, qdd_d)
-                q_used += q_arm
-                qd_used += vel
-            else:
-                effort += gen.inverse_dynamics_list(q_d, qd_d, qdd_d)
-                q_used += q_d
-                qd_used += qd_d
+            if source == "measured" and qd_arm is None:
+                level = max(level, Level.WARN)
+                notes.append(f"{name}: velocity not measured, using the setpoint velocity")
+            q_in, qd_in, qdd_in = model_inputs(source, q_arm, qd_arm, setpoint)
+            effort += gen.inverse_dynamics_list(q_in, qd_in, qdd_in)
+            q_used += q_in
+            qd_used += qd_in
         return self._finish(now_ns, q_used, qd_used, effort, level, notes)
 
     def _finish(self, now_ns: int, q_used, qd_used, effort, level: Level, notes: list[str]) -> CycleOutput:
-        scale = self.torque_scale
-        command = [p * scale for p in effort]
-        saturated = []
-        for k, limit in enumerate(self._limits):
-            value = command[k]
-            if value > limit:
-                command[k] = limit
-                saturated.append(self.device.joint_names[k])
-            elif value < -limit:
-                command[k] = -limit
-                saturated.append(self.device.joint_names[k])
-        if saturated:
-            self.counters.saturations += len(saturated)
-            level = max(level, Level.WARN)
-            notes.append(f"clamped to effort_limit: {', '.join(saturated)}")
-        if not all(map(math.isfinite, command)):
+        result = self.policy.command(effort)
+        if not result.finite:
             self.counters.non_finite += 1
-            command = [0.0] * len(command)
             level = Level.ERROR
-            notes.append("non-finite torque from the model: zero torques sent")
-        return CycleOutput(now_ns, q_used, qd_used, effort, command, level, "; ".join(notes) or "ok", saturated)
+            bad = [self.device.joint_names[k] for k, p in enumerate(effort) if not math.isfinite(p)]
+            notes.append(f"non-finite torque from the model ({', '.join(bad)}): zero torques sent")
+            effort = [0.0] * len(effort)  # ~/torques carries no non-finite number either
+        elif result.saturated:
+            self.counters.saturations += len(result.saturated)
+            level = max(level, Level.WARN)
+            notes.append(f"clamped to effort_limit: {', '.join(result.saturated)}")
+        return CycleOutput(now_ns, q_used, qd_used, effort, result.command, level, "; ".join(notes) or "ok",
+                           result.saturated, non_finite=not result.finite)

@@ -9,13 +9,19 @@ does not guarantee their order); extra joints are ignored.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any, Sequence
+
+import numpy as np
 
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.controller import FeedforwardController
+from lagrange_dynamics.feedforward.policy import CyclePolicy
+from lagrange_dynamics.feedforward.setpoints import SetpointStore
 from lagrange_dynamics.feedforward.trajectory import Trajectory
 
-__all__ = ["JointIndex", "joint_state_to_lists", "stamp_to_ns", "trajectory_from_msg"]
+__all__ = ["JointIndex", "TrajectoryFields", "TrajectoryIntake", "apply_intake", "joint_state_to_lists",
+           "stamp_to_ns", "take_fields", "take_trajectory", "trajectory_fields", "trajectory_intake"]
 
 
 def stamp_to_ns(stamp: Any) -> int:
@@ -75,39 +81,129 @@ def joint_state_to_lists(msg: Any, index: JointIndex) -> tuple[list[float], list
     return q, qd
 
 
-def trajectory_from_msg(msg: Any, controller: FeedforwardController,
-                        now_ns: int) -> tuple[list[str], Trajectory]:
-    """Validate a JointTrajectory and build the sampler (start: header.stamp, zero stamp = now)."""
+@dataclass
+class TrajectoryFields:
+    """A JointTrajectory as arrays: stamp_ns; joint_names (m,); times (K,) [s]; positions (K, m);
+    velocities, accelerations, effort (K, m) or (K, 0) where the points carry none; size: the bytes
+    the message used (without trailing bytes: what rosbags reads), 0 when not from bytes."""
+
+    stamp_ns: int
+    joint_names: list[str]
+    times: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    accelerations: np.ndarray
+    effort: np.ndarray
+    size: int = 0
+
+    @property
+    def count(self) -> int:
+        return int(self.times.shape[0])
+
+
+@dataclass
+class TrajectoryIntake:
+    """A validated trajectory message: the joints and arms it covers, and its sampler (None: an
+    empty trajectory, which stops those arms: hold the measured position)."""
+
+    joints: list[str]
+    arms: tuple[str, ...]
+    trajectory: Trajectory | None
+
+
+def trajectory_fields(msg: Any, max_points: int | None = None) -> TrajectoryFields:
+    """A JointTrajectory message (rclpy or rosbags) as arrays, checking every point's sizes."""
     joints = list(msg.joint_names)
-    if not joints:
-        raise StateError("joint_names: empty")
-    if not msg.points:
-        raise StateError("points: empty")
-    controller.arms_of(joints)  # unknown, duplicate or partial-arm joint names
+    points = msg.points
+    if max_points is not None and len(points) > max_points:
+        raise StateError(f"points: {len(points)} points, more than max_trajectory_points ({max_points})")
     m = len(joints)
-    first = msg.points[0]
-    has_vel, has_acc = len(first.velocities) > 0, len(first.accelerations) > 0
-    if has_acc and not has_vel:
-        raise StateError("points[0]: accelerations without velocities")
-    times, positions, velocities, accelerations = [], [], [], []
-    for k, point in enumerate(msg.points):
+    widths = [m, 0, 0, 0]
+    if points:
+        widths = [m, len(points[0].velocities), len(points[0].accelerations), len(points[0].effort)]
+    rows: list[list] = [[], [], [], []]
+    times = []
+    for k, point in enumerate(points):
         if len(point.positions) != m:
             raise StateError(f"points[{k}].positions: {len(point.positions)} values for {m} joint_names")
-        for fieldname, values, wanted in (("velocities", point.velocities, has_vel),
-                                          ("accelerations", point.accelerations, has_acc)):
-            expected = m if wanted else 0
-            if len(values) != expected:
-                raise StateError(f"points[{k}].{fieldname}: {len(values)} values, expected {expected} "
+        for f, (fieldname, values) in enumerate((("velocities", point.velocities),
+                                                  ("accelerations", point.accelerations)), start=1):
+            if len(values) != widths[f]:
+                raise StateError(f"points[{k}].{fieldname}: {len(values)} values, expected {widths[f]} "
                                  "(every point carries the same fields as points[0])")
         if len(point.effort) not in (0, m):
             raise StateError(f"points[{k}].effort: {len(point.effort)} values for {m} joint_names")
         times.append(int(point.time_from_start.sec) + int(point.time_from_start.nanosec) * 1e-9)
-        positions.append(list(point.positions))
-        velocities.append(list(point.velocities))
-        accelerations.append(list(point.accelerations))
-    start_ns = stamp_to_ns(msg.header.stamp) or now_ns
-    index = {j: i for i, j in enumerate(controller.device.joint_names)}
-    start_state = controller.start_state(tuple(index[j] for j in joints), now_ns)
-    trajectory = Trajectory(start_ns, times, positions, velocities if has_vel else None,
-                            accelerations if has_acc else None, start_state=start_state)
-    return joints, trajectory
+        rows[0].append(list(point.positions))
+        rows[1].append(list(point.velocities))
+        rows[2].append(list(point.accelerations))
+        rows[3].append(list(point.effort) if len(point.effort) == widths[3] else [0.0] * widths[3])
+    count = len(points)
+    arrays = [np.asarray(r, float).reshape(count, widths[f]) for f, r in enumerate(rows)]
+    return TrajectoryFields(stamp_to_ns(msg.header.stamp), joints, np.asarray(times, float), *arrays)
+
+
+def trajectory_intake(fields: TrajectoryFields, store: SetpointStore, now_ns: int, policy: CyclePolicy | None = None,
+                      measured: tuple[list[float], list[float] | None] | None = None) -> TrajectoryIntake:
+    """Validate a trajectory as joint_trajectory_controller would and build its sampler.
+
+    Start: ``header.stamp``, zero = now. Rules: whole arms; every point the fields of points[0];
+    accelerations only with velocities; increasing times; finite values inside the model's
+    limits (``policy``, where given); no points = stop those arms (no joint names = every arm); a
+    trajectory with a non-zero stamp that ends before now is refused, naming the stamp. A first
+    point later than 0 is reached from the current setpoint, else from ``measured`` (q, q̇).
+
+    Raises:
+        StateError: naming the field, point and joint.
+    """
+    joints = list(fields.joint_names)
+    if fields.count == 0:
+        return TrajectoryIntake(joints, store.arms_of_joint_names(joints), None)
+    if not joints:
+        raise StateError("joint_names: empty")
+    arms = store.arms_of(joints)  # unknown, duplicate or partial-arm joint names
+    has_vel, has_acc = fields.velocities.shape[1] > 0, fields.accelerations.shape[1] > 0
+    if has_acc and not has_vel:
+        raise StateError("points[0]: accelerations without velocities")
+    for name, arr in (("time_from_start", fields.times), ("positions", fields.positions),
+                      ("velocities", fields.velocities), ("accelerations", fields.accelerations)):
+        if not np.isfinite(arr).all():
+            bad = int(np.argmax(~np.isfinite(arr).reshape(arr.shape[0], -1).all(axis=1)))
+            raise StateError(f"points[{bad}].{name}: non-finite value")
+    indices = store.indices(joints)
+    if policy is not None:
+        policy.check_setpoints(indices, fields.positions, fields.velocities if has_vel else None,
+                               fields.accelerations if has_acc else None)
+    start_ns = fields.stamp_ns or now_ns
+    end_ns = start_ns + int(round(float(fields.times[-1]) * 1e9))
+    if fields.stamp_ns and end_ns < now_ns:
+        raise StateError(f"header.stamp: {fields.stamp_ns * 1e-9:.9f} s + last time_from_start "
+                         f"{float(fields.times[-1]):.9g} s ends {(now_ns - end_ns) * 1e-9:.3f} s in the past "
+                         "(as joint_trajectory_controller, a trajectory that ends in the past is refused)")
+    start_state = store.start_state(indices, now_ns, measured)
+    trajectory = Trajectory(start_ns, fields.times, fields.positions, fields.velocities if has_vel else None,
+                            fields.accelerations if has_acc else None, start_state=start_state)
+    return TrajectoryIntake(joints, arms, trajectory)
+
+
+def apply_intake(intake: TrajectoryIntake, store: SetpointStore, q_measured: list[float] | None, now_ns: int) -> None:
+    """Make a validated trajectory the setpoint of its arms (or hold them at ``q_measured``, for an empty one)."""
+    if intake.trajectory is None:
+        store.hold(intake.arms, q_measured, now_ns)
+    else:
+        store.activate(intake.joints, intake.trajectory, now_ns)
+
+
+def take_trajectory(msg: Any, controller: FeedforwardController, now_ns: int,
+                    max_points: int | None = None) -> TrajectoryIntake:
+    """Validate a JointTrajectory message (rclpy or rosbags) against the controller's model, limits
+    and setpoints, and make it the setpoint of its arms (see :func:`trajectory_intake`)."""
+    return take_fields(trajectory_fields(msg, max_points), controller, now_ns)
+
+
+def take_fields(fields: TrajectoryFields, controller: FeedforwardController, now_ns: int) -> TrajectoryIntake:
+    """:func:`take_trajectory` for a trajectory already read into arrays."""
+    measured = controller.measured
+    intake = trajectory_intake(fields, controller.setpoints, now_ns, controller.policy, measured)
+    apply_intake(intake, controller.setpoints, measured[0] if measured else None, now_ns)
+    return intake

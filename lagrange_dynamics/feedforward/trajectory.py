@@ -31,22 +31,25 @@ class Setpoint:
     qdd: list[float]
 
 
-def _segment_coefficients(p0, v0, a0, p1, v1, a1, duration: float, order: int) -> np.ndarray:
-    """Polynomial coefficients c0…c5 (6, m) of one segment of the given order (1, 3 or 5)."""
-    h, T = p1 - p0, duration
-    c = np.zeros((6, p0.shape[0]))
-    c[0] = p0
+def _segment_coefficients(p0, v0, a0, p1, v1, a1, duration, order: int) -> np.ndarray:
+    """Polynomial coefficients c0…c5 (S, 6, m) of S segments of the given order (1, 3 or 5) at once.
+
+    p0 … a1: (S, m) boundary values; duration: (S,) [s].
+    """
+    h, T = p1 - p0, np.asarray(duration, float)[:, None]
+    c = np.zeros((p0.shape[0], 6, p0.shape[1]))
+    c[:, 0] = p0
     if order == 1:
-        c[1] = h / T
+        c[:, 1] = h / T
     elif order == 3:
-        c[1] = v0
-        c[2] = (3.0 * h - (2.0 * v0 + v1) * T) / T ** 2
-        c[3] = (-2.0 * h + (v0 + v1) * T) / T ** 3
+        c[:, 1] = v0
+        c[:, 2] = (3.0 * h - (2.0 * v0 + v1) * T) / T ** 2
+        c[:, 3] = (-2.0 * h + (v0 + v1) * T) / T ** 3
     else:
-        c[1], c[2] = v0, 0.5 * a0
-        c[3] = (20.0 * h - (8.0 * v1 + 12.0 * v0) * T - (3.0 * a0 - a1) * T ** 2) / (2.0 * T ** 3)
-        c[4] = (-30.0 * h + (14.0 * v1 + 16.0 * v0) * T + (3.0 * a0 - 2.0 * a1) * T ** 2) / (2.0 * T ** 4)
-        c[5] = (12.0 * h - 6.0 * (v1 + v0) * T + (a1 - a0) * T ** 2) / (2.0 * T ** 5)
+        c[:, 1], c[:, 2] = v0, 0.5 * a0
+        c[:, 3] = (20.0 * h - (8.0 * v1 + 12.0 * v0) * T - (3.0 * a0 - a1) * T ** 2) / (2.0 * T ** 3)
+        c[:, 4] = (-30.0 * h + (14.0 * v1 + 16.0 * v0) * T + (3.0 * a0 - 2.0 * a1) * T ** 2) / (2.0 * T ** 4)
+        c[:, 5] = (12.0 * h - 6.0 * (v1 + v0) * T + (a1 - a0) * T ** 2) / (2.0 * T ** 5)
     return c
 
 
@@ -94,18 +97,24 @@ class Trajectory:
             vel = np.vstack([start_state[1], vel])
             acc = np.vstack([np.zeros(m), acc])
         self.end_time = float(times[-1])
+        self.points = count
         self._times = times.tolist()
-        self._coefficients = [
-            _segment_coefficients(positions[k], vel[k], acc[k], positions[k + 1], vel[k + 1], acc[k + 1],
-                                  times[k + 1] - times[k], order)
-            for k in range(len(times) - 1)
-        ]
-        self._times_array = np.asarray(self._times)
-        self._coefficient_array = np.stack(self._coefficients) if self._coefficients else np.zeros((0, 6, m))
+        self._times_array = times
+        self._coefficient_array = _segment_coefficients(positions[:-1], vel[:-1], acc[:-1], positions[1:], vel[1:],
+                                                        acc[1:], np.diff(times), order)
+        self._coefficients = self._coefficient_array  # (S, 6, m), indexed per segment
         self._first = Setpoint(positions[0].tolist(), [0.0] * m, [0.0] * m)
         self._last = Setpoint(positions[-1].tolist(), [0.0] * m, [0.0] * m)
         if self.streaming:
             self._last = Setpoint(positions[0].tolist(), vel[0].tolist(), acc[0].tolist())
+
+    @classmethod
+    def hold(cls, start_ns: int, positions) -> "Trajectory":
+        """Hold ``positions`` (m,) at rest from ``start_ns`` on, for ever (what an empty trajectory asks for)."""
+        trajectory = cls(start_ns, [0.0], [list(positions)])
+        trajectory.streaming = False  # a hold never times out
+        trajectory._last = Setpoint(list(map(float, positions)), [0.0] * len(positions), [0.0] * len(positions))
+        return trajectory
 
     def sample(self, now_ns: int) -> Setpoint:
         """The setpoint at node time ``now_ns`` [ns]."""
@@ -130,7 +139,7 @@ class Trajectory:
         now_ns = np.asarray(now_ns, dtype=np.int64)
         count = now_ns.shape[0]
         out = [np.tile(np.asarray(v, float), (count, 1)) for v in (self._last.q, self._last.qd, self._last.qdd)]
-        if self.streaming or not self._coefficients:
+        if self.streaming or not len(self._coefficients):
             return out[0], out[1], out[2]
         t = (now_ns - self.start_ns) * 1e-9
         before = t <= self._times[0]

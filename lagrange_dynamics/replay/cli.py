@@ -18,7 +18,7 @@ import numpy as np
 
 from lagrange_dynamics.dynamics.device import load_device
 from lagrange_dynamics.errors import LagrangeError, RecordingError, ReplayError
-from lagrange_dynamics.feedforward import STATE_SOURCES
+from lagrange_dynamics.feedforward import STATE_SOURCES, FeedforwardController
 from lagrange_dynamics.recording import Ros2McapFile, recover_mcap
 from lagrange_dynamics.replay.bag import BagSource
 from lagrange_dynamics.replay.engine import ReplayCounts, ReplaySettings, replay_chunks
@@ -48,6 +48,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default=str(default_model_path()), help="device model YAML (default: %(default)s)")
     p.add_argument("--state-source", choices=STATE_SOURCES, default="setpoint", help="as the node's parameter")
     p.add_argument("--setpoint-timeout", type=float, default=0.1, help="as the node's parameter [s]")
+    p.add_argument("--state-timeout", type=float, default=0.05, help="as the node's parameter [s]")
+    p.add_argument("--torque-scale", type=float, default=1.0, help="as the node's parameter (for the commands)")
+    p.add_argument("--limit-margin", type=float, default=0.05, help="as the node's parameter")
+    p.add_argument("--stamp-check", choices=("auto", "on", "off"), default="auto",
+                   help="refuse joint states whose stamp is older than --state-timeout at their log time, as the "
+                        "node's check_state_stamps; auto: on for the node's own recordings (the bag has its "
+                        "~/torques), off for other bags (their log time is another recorder's clock)")
     p.add_argument("--joint-states-topic", default="/joint_states")
     p.add_argument("--trajectory-topic", default="/feedforward/joint_trajectory",
                    help="setpoints; a bag without it replays as gravity compensation")
@@ -90,7 +97,7 @@ class _Outputs:
         if args.csv is not None:
             self.csv = _new_file(args.csv, "csv")
             header = ["time_s"] + [f"{j}.effort" for j in names] + [f"{j}.position" for j in names] + \
-                     [f"{j}.velocity" for j in names]
+                     [f"{j}.velocity" for j in names] + [f"{j}.command" for j in names]
             self.csv.write(",".join(header) + "\n")
             self.written.append(args.csv)
 
@@ -100,7 +107,7 @@ class _Outputs:
                                                                                   chunk.effort)):
                 self.mcap.write(self.topic, data, stamp, stamp)
         if self.csv is not None:
-            table = np.column_stack([(chunk.stamp_ns - t0) * 1e-9, chunk.effort, chunk.q, chunk.qd])
+            table = np.column_stack([(chunk.stamp_ns - t0) * 1e-9, chunk.effort, chunk.q, chunk.qd, chunk.command])
             np.savetxt(self.csv, table, delimiter=",", fmt="%.17g")  # round-trip exact
 
     def close(self) -> None:
@@ -108,6 +115,12 @@ class _Outputs:
             self.mcap.finish()
         if self.csv is not None:
             self.csv.close()
+
+
+def _stamp_check(args, source: BagSource) -> bool:
+    if args.stamp_check != "auto":
+        return args.stamp_check == "on"
+    return args.output_topic in source.topics  # the node's recording: its log time is the node's clock
 
 
 def _recover(args) -> int:
@@ -137,7 +150,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     names = list(device.joint_names)
     settings = ReplaySettings(args.state_source, args.setpoint_timeout, args.joint_states_topic,
-                              args.trajectory_topic, args.chunk)
+                              args.trajectory_topic, args.chunk, torque_scale=args.torque_scale,
+                              limit_margin=args.limit_margin, state_timeout=args.state_timeout,
+                              check_state_stamps=_stamp_check(args, source))
+    try:
+        FeedforwardController.check_settings(setpoint_timeout=args.setpoint_timeout, state_timeout=args.state_timeout,
+                                             torque_scale=args.torque_scale, limit_margin=args.limit_margin)
+    except ValueError as exc:
+        print(f"lagrange-replay: --{str(exc).split(':')[0].replace('_', '-')}: {exc}", file=sys.stderr)
+        return 2
     counts = ReplayCounts()
     stats = TorqueStatistics(names, device.effort_limit)
     plot = TorquePlot(names, device.effort_limit, source.start_ns, source.end_ns) if args.plot else None

@@ -1,12 +1,14 @@
-"""Replay: the node's torques for every recorded joint state, batched, chunk by chunk.
+"""Replay: the node's torques and commands for every recorded joint state, batched, chunk by chunk.
 
 For each JointState in the bag (as the node with ``trigger: joint_states`` computes one cycle per
 message) the node time is the message's log time, which is the time the node itself used when it
-recorded the bag. Trajectories become setpoints through the same
-:class:`~lagrange_dynamics.feedforward.FeedforwardController` bookkeeping (arms, start states,
-timeouts) and the same message validation as in the node; then every arm's torques are computed
-for the whole chunk in one call of the same dynamics (setpoint: P = M(q_d) q̈_d + U(q_d, q̇_d);
-measured: P = M(q) q̈_d + U(q, q̇); no fresh setpoint: U(q, 0)). Memory holds one chunk.
+recorded the bag. The rules are the node's own, in their (N, n) forms: the cycle policy
+(:mod:`lagrange_dynamics.feedforward.policy`: plausibility limits, stale stamps, the model inputs
+per mode, finite output, scale and clamp) and the setpoint store (arms, start states, timeouts,
+holds) with the same trajectory validation; then every arm's torques are computed for the whole
+chunk in one call of the same dynamics (setpoint: P = M(q_d) q̈_d + U(q_d, q̇_d); measured:
+P = M(q) q̈_d + U(q, q̇); no fresh setpoint: U(q, 0)), and the commands the robot received from
+them. Memory holds one chunk.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from rosbags.typesys import Stores, get_typestore
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import ReplayError, StateError
 from lagrange_dynamics.feedforward import FeedforwardController
-from lagrange_dynamics.feedforward.messages import trajectory_from_msg
+from lagrange_dynamics.feedforward.messages import take_trajectory
+from lagrange_dynamics.feedforward.policy import model_inputs_many
 from lagrange_dynamics.replay.bag import BagSource
 from lagrange_dynamics.replay.joint_state_codec import decode_joint_states
 
@@ -38,7 +41,8 @@ class ReplaySettings:
     Attributes:
         state_source: ``setpoint`` or ``measured``. setpoint_timeout: [s].
         joint_states_topic, trajectory_topic: topics in the bag (the trajectory topic may be absent).
-        chunk: joint states per batch.
+        chunk: joint states per batch. torque_scale, limit_margin, state_timeout [s],
+        check_state_stamps, max_trajectory_points: as the node's parameters.
     """
 
     state_source: str = "setpoint"
@@ -46,16 +50,24 @@ class ReplaySettings:
     joint_states_topic: str = "/joint_states"
     trajectory_topic: str = "/feedforward/joint_trajectory"
     chunk: int = 50_000
+    torque_scale: float = 1.0
+    limit_margin: float = 0.05
+    state_timeout: float = 0.05
+    check_state_stamps: bool = True
+    max_trajectory_points: int = 50_000
 
 
 @dataclass
 class ReplayChunk:
-    """One batch of results, device joint order: stamp_ns (N,) node times; q, qd, effort (N, n)."""
+    """One batch of results, device joint order: stamp_ns (N,) node times; q, qd, effort (N, n) the
+    model's inputs and P; command (N, n) what the node sent (P scaled and clamped, zero where P was
+    not finite)."""
 
     stamp_ns: np.ndarray
     q: np.ndarray
     qd: np.ndarray
     effort: np.ndarray
+    command: np.ndarray
 
 
 @dataclass
@@ -85,8 +97,10 @@ class _States:
     has_qd: np.ndarray
 
 
-def _decode_states(device: Device, raws: list[bytes], topic: str, counts: ReplayCounts) -> _States:
-    """Decode and check a chunk of JointStates like the node (by name; lengths; finite values), per layout group."""
+def _decode_states(device: Device, raws: list[bytes], log_ns: np.ndarray, controller: FeedforwardController,
+                   topic: str, counts: ReplayCounts) -> _States:
+    """Decode and check a chunk of JointStates like the node (by name; lengths; finite values; the
+    policy's limits and stamp age at log time ``log_ns`` (N,)), per layout group."""
     count, n = len(raws), device.n
     out = _States(np.zeros(count, dtype=bool), np.zeros((count, n)), np.zeros((count, n)), np.zeros(count, dtype=bool))
     decoded = decode_joint_states(raws)
@@ -120,9 +134,19 @@ def _decode_states(device: Device, raws: list[bytes], topic: str, counts: Replay
         finite = np.isfinite(q).all(axis=1) & np.isfinite(qd).all(axis=1)
         for _ in range(int((~finite).sum())):
             counts.reject(topic, "non-finite position or velocity")
-        good = rows[finite]
+        outside, reasons = controller.policy.state_violations(np.where(finite[:, None], q, 0.0),
+                                                             np.where(finite[:, None], qd, 0.0))
+        for _ in range(int((outside & finite).sum())):
+            counts.reject(topic, reasons[0])
+        ok = finite & ~outside
+        if controller.check_stamps:
+            stale = controller.policy.stale_mask(group.stamp_ns, log_ns[rows]) & ok
+            for _ in range(int(stale.sum())):
+                counts.reject(topic, f"header.stamp: older than state_timeout {controller.state_timeout:g} s at receipt")
+            ok &= ~stale
+        good = rows[ok]
         out.valid[good] = True
-        out.q[good], out.qd[good], out.has_qd[good] = q[finite], qd[finite], has_qd
+        out.q[good], out.qd[good], out.has_qd[good] = q[ok], qd[ok], has_qd
     return out
 
 
@@ -141,7 +165,9 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
         source.require(settings.trajectory_topic, TRAJECTORY)
         topics.append(settings.trajectory_topic)
     controller = FeedforwardController(device, state_source=settings.state_source,
-                                       setpoint_timeout=settings.setpoint_timeout, state_timeout=1e9)
+                                       setpoint_timeout=settings.setpoint_timeout, state_timeout=settings.state_timeout,
+                                       torque_scale=settings.torque_scale, limit_margin=settings.limit_margin,
+                                       check_stamps=settings.check_state_stamps)
     events: list[tuple[str, int, bytes]] = []
     pending_states = 0
     for event in source.messages(topics):
@@ -161,9 +187,9 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
 def _compute(events, device: Device, controller: FeedforwardController, settings: ReplaySettings,
              counts: ReplayCounts) -> Iterator[ReplayChunk]:
     is_state = [topic == settings.joint_states_topic for topic, _, _ in events]
-    states = _decode_states(device, [raw for (_, _, raw), s in zip(events, is_state) if s],
-                            settings.joint_states_topic, counts)
     times_all = np.asarray([t for (_, t, _), s in zip(events, is_state) if s], dtype=np.int64)
+    states = _decode_states(device, [raw for (_, _, raw), s in zip(events, is_state) if s], times_all,
+                            controller, settings.joint_states_topic, counts)
     # Between two trajectory messages every arm keeps one setpoint source: walk only the trajectories.
     segments: list[tuple[int, dict]] = [(0, controller.active_trajectories())]  # (first state, sources)
     seen = 0
@@ -177,8 +203,7 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
             controller.set_measured(states.q[last].tolist(),
                                     states.qd[last].tolist() if states.has_qd[last] else None, int(times_all[last]))
         try:
-            joints, trajectory = trajectory_from_msg(_deserialize_trajectory(raw), controller, t)
-            controller.activate(joints, trajectory, t)
+            take_trajectory(_deserialize_trajectory(raw), controller, t, settings.max_trajectory_points)
             counts.trajectories += 1
         except StateError as exc:
             counts.reject(topic, str(exc))
@@ -204,7 +229,7 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
             members = np.nonzero(segment_of == s)[0]
             if active is None or not members.size:
                 continue
-            fresh = members[controller.fresh_mask(active, stamp[members])]
+            fresh = members[controller.setpoints.fresh_mask(active, stamp[members])]
             if not fresh.size:
                 continue
             source[fresh] = len(actives)
@@ -216,15 +241,12 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
             idx = np.nonzero(source == k)[0]
             sq, sqd, sqdd = active.trajectory.sample_many(stamp[idx])
             pick = active.picks[name]
-            q_d, qd_d, qdd_d = sq[:, pick], sqd[:, pick], sqdd[:, pick]
-            if settings.state_source == "measured":
-                vel = np.where(measured_velocity[idx, None], qd_all[idx, part], qd_d)
-                effort[idx, part] = chain.inverse_dynamics(q_all[idx, part], vel, qdd_d)
-                qd_used[idx, part] = vel
-            else:
-                effort[idx, part] = chain.inverse_dynamics(q_d, qd_d, qdd_d)
-                q_used[idx, part], qd_used[idx, part] = q_d, qd_d
-    yield ReplayChunk(stamp, q_used, qd_used, effort)
+            q_in, qd_in, qdd_in = model_inputs_many(settings.state_source, q_all[idx, part], qd_all[idx, part],
+                                                    measured_velocity[idx], (sq[:, pick], sqd[:, pick], sqdd[:, pick]))
+            effort[idx, part] = chain.inverse_dynamics(q_in, qd_in, qdd_in)
+            q_used[idx, part], qd_used[idx, part] = q_in, qd_in
+    command, _, _ = controller.policy.commands(effort)
+    yield ReplayChunk(stamp, q_used, qd_used, effort, command)
 
 
 def _deserialize_trajectory(raw: bytes):

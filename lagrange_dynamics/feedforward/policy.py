@@ -1,0 +1,230 @@
+"""The rules every torque command obeys: one home, called by the node (lists) and by replay ((N, n) arrays).
+
+Per cycle, in this order (README "Safety behaviour"):
+
+1. **Plausible input.** A measured state (q, q̇) or a setpoint (q_d, q̇_d, q̈_d) outside the model's
+   ``position_limits``, ``velocity_limit`` or ``acceleration_limit`` widened by ``limit_margin``
+   is bad input: rejected and named like a malformed message, never turned into torque. The
+   margin widens a position range [lo, hi] to [lo − m·(hi − lo), hi + m·(hi − lo)] and a bound b
+   to (1 + m)·b. Joints without limits are only checked for finiteness.
+2. **Fresh input.** A state whose ``header.stamp`` is on the node's clock (non-zero, not in the
+   future) and older than ``state_timeout`` at compute time is stale: not answered.
+3. **Model inputs by mode.** ``setpoint``: (q_d, q̇_d, q̈_d); ``measured``: (q, q̇, q̈_d), with q̇_d
+   where the velocity is not measured; no fresh setpoint: gravity compensation U(q, 0).
+4. **Finite output first.** If any P of a cycle is not finite, the whole command is zero (ERROR):
+   the check comes before scaling and clamping, so ±inf can never become ±effort_limit.
+5. **Scale, then clamp** to ``effort_limit`` (WARN, counted per joint).
+
+Units: rad, rad/s, rad/s², N m (m, m/s, m/s², N for prismatic joints). Joint vectors are in the
+device's joint order (``Device.joint_names``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from lagrange_dynamics.dynamics.device import Device
+from lagrange_dynamics.errors import StateError
+
+__all__ = ["CommandResult", "CyclePolicy", "STATE_SOURCES", "model_inputs", "model_inputs_many"]
+
+STATE_SOURCES = ("setpoint", "measured")
+
+
+@dataclass
+class CommandResult:
+    """The command of one cycle: ``command`` (n,) list, ``saturated`` joint names, ``finite``: P was finite."""
+
+    command: list[float]
+    saturated: list[str]
+    finite: bool
+
+
+def model_inputs(state_source: str, q: list[float], qd: list[float] | None,
+                 setpoint: tuple[list[float], list[float], list[float]]) -> tuple[list[float], list[float], list[float]]:
+    """Rule 3 for one arm, lists: the (q, q̇, q̈) the model gets. ``qd`` None = velocity not measured."""
+    q_d, qd_d, qdd_d = setpoint
+    if state_source == "measured":
+        return q, (qd if qd is not None else qd_d), qdd_d
+    return q_d, qd_d, qdd_d
+
+
+def model_inputs_many(state_source: str, q: np.ndarray, qd: np.ndarray, has_qd: np.ndarray,
+                      setpoint: tuple[np.ndarray, np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rule 3 for one arm, arrays: q, qd (N, m); has_qd (N,) bool; setpoint (q_d, q̇_d, q̈_d) each (N, m)."""
+    q_d, qd_d, qdd_d = setpoint
+    if state_source == "measured":
+        return q, np.where(np.asarray(has_qd)[:, None], qd, qd_d), qdd_d
+    return q_d, qd_d, qdd_d
+
+
+def _unit(joint_is_revolute: bool, order: int) -> str:
+    base = "rad" if joint_is_revolute else "m"
+    return base + ("", "/s", "/s²")[order]
+
+
+class CyclePolicy:
+    """Plausibility limits, staleness, and the command rules of one device (see the module docstring).
+
+    Args:
+        device: the model (its limits and effort limits). torque_scale: factor in [0, 2].
+        limit_margin: ≥ 0, the fraction the plausibility limits are widened by.
+        state_timeout: [s] > 0, the age at which a stamped state is stale.
+    """
+
+    def __init__(self, device: Device, torque_scale: float = 1.0, limit_margin: float = 0.05,
+                 state_timeout: float = 0.05) -> None:
+        self.device = device
+        self.joint_names = list(device.joint_names)
+        self._revolute = np.concatenate([c.params.revolute > 0 for c in device.arms.values()]).tolist()
+        self._effort = device.effort_limit.tolist()
+        self._effort_array = np.asarray(device.effort_limit, float)
+        self.torque_scale = 1.0
+        self.limit_margin = 0.05
+        self.state_timeout_ns = 0
+        self.configure(torque_scale=torque_scale, limit_margin=limit_margin, state_timeout=state_timeout)
+
+    @staticmethod
+    def check_settings(*, torque_scale: float | None = None, limit_margin: float | None = None,
+                       state_timeout: float | None = None) -> None:
+        """Raise ValueError naming the first invalid setting (None = not being changed)."""
+        if torque_scale is not None and not 0.0 <= torque_scale <= 2.0:
+            raise ValueError(f"torque_scale: must be in [0, 2], got {torque_scale}")
+        if limit_margin is not None and not 0.0 <= limit_margin <= 1.0:
+            raise ValueError(f"limit_margin: must be in [0, 1], got {limit_margin}")
+        if state_timeout is not None and not state_timeout > 0.0:
+            raise ValueError(f"state_timeout: must be > 0 s, got {state_timeout}")
+
+    def configure(self, *, torque_scale: float | None = None, limit_margin: float | None = None,
+                  state_timeout: float | None = None) -> None:
+        """Change settings, all or none (raises ValueError naming the invalid one)."""
+        self.check_settings(torque_scale=torque_scale, limit_margin=limit_margin, state_timeout=state_timeout)
+        if torque_scale is not None:
+            self.torque_scale = float(torque_scale)
+        if state_timeout is not None:
+            self.state_timeout_ns = int(state_timeout * 1e9)
+        if limit_margin is not None:
+            self.limit_margin = float(limit_margin)
+            d = self.device
+            lower, upper = d.position_limits[:, 0], d.position_limits[:, 1]
+            span = np.where(np.isfinite(upper - lower), upper - lower, 0.0)
+            self.lower = lower - self.limit_margin * span  # (n,) widened bounds; ±inf where none
+            self.upper = upper + self.limit_margin * span
+            self.velocity_bound = d.velocity_limit * (1.0 + self.limit_margin)
+            self.acceleration_bound = d.acceleration_limit * (1.0 + self.limit_margin)
+            self._lower, self._upper = self.lower.tolist(), self.upper.tolist()
+            self._vel, self._acc = self.velocity_bound.tolist(), self.acceleration_bound.tolist()
+            self._has_position = bool(np.isfinite(self.lower).any() or np.isfinite(self.upper).any())
+            self._has_velocity = bool(np.isfinite(self.velocity_bound).any())
+            self._has_acceleration = bool(np.isfinite(self.acceleration_bound).any())
+
+    # --- rule 1: plausible input -----------------------------------------------------------------------
+    def _describe(self, what: str, order: int, k: int, value: float) -> str:
+        j = self.joint_names[k]
+        unit = _unit(self._revolute[k], order)
+        if order == 0:
+            bound = f"position_limits [{self.device.position_limits[k, 0]:.6g}, {self.device.position_limits[k, 1]:.6g}]"
+        elif order == 1:
+            bound = f"velocity_limit {self.device.velocity_limit[k]:.6g}"
+        else:
+            bound = f"acceleration_limit {self.device.acceleration_limit[k]:.6g}"
+        return (f"{what}: {j} = {value:.6g} {unit} is outside the model's {bound} {unit} "
+                f"(+ limit_margin {self.limit_margin:g})")
+
+    def check_state(self, q: Sequence[float], qd: Sequence[float] | None, indices: Sequence[int] | None = None,
+                    what: tuple[str, str] = ("position", "velocity")) -> None:
+        """Rule 1, lists: raise StateError naming the first joint outside its limits.
+
+        ``indices``: the device index of each entry (None: the whole device in order).
+        """
+        idx = range(len(q)) if indices is None else indices
+        if self._has_position:
+            lower, upper = self._lower, self._upper
+            for value, k in zip(q, idx):
+                if not lower[k] <= value <= upper[k]:
+                    raise StateError(self._describe(what[0], 0, k, value))
+        if qd is not None and self._has_velocity:
+            bound = self._vel
+            for value, k in zip(qd, idx):
+                if abs(value) > bound[k]:
+                    raise StateError(self._describe(what[1], 1, k, value))
+
+    def state_violations(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, list[str]]:
+        """Rule 1, arrays: q, qd (N, n) → bad (N,) bool and the reason of the first bad row (or none)."""
+        bad_q = (q < self.lower) | (q > self.upper)
+        bad_qd = np.abs(qd) > self.velocity_bound
+        bad = bad_q.any(axis=1) | bad_qd.any(axis=1)
+        reasons = []
+        if bad.any():
+            r = int(np.argmax(bad))
+            if bad_q[r].any():
+                k = int(np.argmax(bad_q[r]))
+                reasons.append(self._describe("position", 0, k, float(q[r, k])))
+            else:
+                k = int(np.argmax(bad_qd[r]))
+                reasons.append(self._describe("velocity", 1, k, float(qd[r, k])))
+        return bad, reasons
+
+    def check_setpoints(self, indices: Sequence[int], positions: np.ndarray, velocities: np.ndarray | None,
+                        accelerations: np.ndarray | None) -> None:
+        """Rule 1 for a trajectory's points, (K, m) arrays on the device joints ``indices``: raise
+        StateError naming the first point and joint outside the limits."""
+        idx = np.asarray(indices, dtype=int)
+        checks = [("positions", 0, positions, lambda a: (a < self.lower[idx]) | (a > self.upper[idx]))]
+        if velocities is not None:
+            checks.append(("velocities", 1, velocities, lambda a: np.abs(a) > self.velocity_bound[idx]))
+        if accelerations is not None:
+            checks.append(("accelerations", 2, accelerations, lambda a: np.abs(a) > self.acceleration_bound[idx]))
+        for name, order, values, outside in checks:
+            bad = outside(values)
+            if bad.any():
+                point, column = np.unravel_index(int(np.argmax(bad)), bad.shape)
+                raise StateError(self._describe(f"points[{point}].{name}", order, int(idx[column]),
+                                                float(values[point, column])))
+
+    # --- rule 2: fresh input ---------------------------------------------------------------------------------
+    def stamp_age_ns(self, stamp_ns: int, now_ns: int) -> int | None:
+        """Age of a state stamp on the node's clock [ns]; None when the stamp is zero or in the future."""
+        if stamp_ns <= 0 or stamp_ns > now_ns:
+            return None
+        return now_ns - stamp_ns
+
+    def is_stale(self, stamp_ns: int, now_ns: int) -> bool:
+        """Rule 2 for one state: its stamp is on the node's clock and older than ``state_timeout``."""
+        age = self.stamp_age_ns(stamp_ns, now_ns)
+        return age is not None and age > self.state_timeout_ns
+
+    def stale_mask(self, stamp_ns: np.ndarray, now_ns: np.ndarray) -> np.ndarray:
+        """Rule 2, arrays: stamps and compute times (N,) [ns] → stale (N,) bool."""
+        stamp_ns, now_ns = np.asarray(stamp_ns, np.int64), np.asarray(now_ns, np.int64)
+        return (stamp_ns > 0) & (stamp_ns <= now_ns) & (now_ns - stamp_ns > self.state_timeout_ns)
+
+    # --- rules 4 and 5: the command --------------------------------------------------------------------------
+    def command(self, effort: Sequence[float]) -> CommandResult:
+        """Rules 4–5, list: P (n,) → the command (zeros if any P is not finite), clamped names."""
+        if not all(map(math.isfinite, effort)):
+            return CommandResult([0.0] * len(effort), [], False)
+        scale, limits = self.torque_scale, self._effort
+        command = [p * scale for p in effort]
+        saturated = []
+        for k, limit in enumerate(limits):
+            value = command[k]
+            if value > limit:
+                command[k] = limit
+                saturated.append(self.joint_names[k])
+            elif value < -limit:
+                command[k] = -limit
+                saturated.append(self.joint_names[k])
+        return CommandResult(command, saturated, True)
+
+    def commands(self, effort: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rules 4–5, arrays: P (N, n) → command (N, n), saturated (N, n) bool, finite (N,) bool."""
+        effort = np.asarray(effort, float)
+        finite = np.isfinite(effort).all(axis=1)
+        scaled = np.where(finite[:, None], effort, 0.0) * self.torque_scale
+        saturated = np.abs(scaled) > self._effort_array
+        return np.clip(scaled, -self._effort_array, self._effort_array), saturated, finite

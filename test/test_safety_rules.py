@@ -1,0 +1,158 @@
+"""The cycle policy and the controller with injected time: every output rule, fast and deterministic
+(README "Safety behaviour"). The same rules over real DDS: test_safety_process.py."""
+
+import math
+import re
+
+import numpy as np
+import pytest
+import yaml
+
+from lagrange_dynamics import default_model_path, load_device
+from lagrange_dynamics.errors import StateError
+from lagrange_dynamics.feedforward import FeedforwardController, Level
+from lagrange_dynamics.feedforward.messages import TrajectoryFields, take_fields
+from lagrange_dynamics.dynamics.device import Device
+from lagrange_dynamics.model import device_from_dict
+
+DEVICE = load_device(default_model_path())
+NAMES = list(DEVICE.joint_names)
+MS = 1_000_000
+T0 = 1_000_000_000_000
+
+
+def unlimited_model_text() -> str:
+    """The master device's YAML without its plausibility limits (to reach the model's own non-finite output)."""
+    return re.sub(r",\s*position_limits: \[[^]]*\], velocity_limit: [0-9.]+, acceleration_limit: [0-9.]+", "",
+                  default_model_path().read_text())
+
+
+def unlimited_device() -> Device:
+    return Device(device_from_dict(yaml.safe_load(unlimited_model_text()), source="unlimited"))
+
+
+def fields(joints, times, positions, velocities=None, accelerations=None, stamp_ns=0):
+    count = len(times)
+    positions = np.asarray(positions, float).reshape(count, len(joints))
+    empty = np.zeros((count, 0))
+    return TrajectoryFields(stamp_ns, list(joints), np.asarray(times, float), positions,
+                            empty if velocities is None else np.asarray(velocities, float).reshape(count, -1),
+                            empty if accelerations is None else np.asarray(accelerations, float).reshape(count, -1),
+                            empty)
+
+
+def controller(**kw):
+    return FeedforwardController(DEVICE, **kw)
+
+
+def test_watchdog_zero_once_after_state_timeout_then_silence_until_a_fresh_state():
+    c = controller(state_timeout=0.05)
+    assert c.watchdog(T0) is None and c.cycle(T0) is None  # never a state, nothing commanded: nothing to stop
+    c.set_measured([0.1] * 12, [0.0] * 12, T0 + 2 * MS)
+    out = c.cycle(T0 + 2 * MS)
+    assert not out.zero and any(out.command)
+    assert c.watchdog(T0 + 52 * MS) is None  # exactly state_timeout: still fresh
+    zero = c.watchdog(T0 + 52 * MS + 1)
+    assert zero.zero and zero.level == Level.ERROR and not any(zero.command)
+    assert c.watchdog(T0 + 60 * MS) is None and c.cycle(T0 + 61 * MS) is None  # nothing until a fresh state
+    c.set_measured([0.1] * 12, [0.0] * 12, T0 + 70 * MS)
+    assert any(c.cycle(T0 + 70 * MS).command)
+    assert c.counters.zero_commands == 1
+
+
+def test_rejected_states_do_not_feed_the_watchdog():
+    c = controller(state_timeout=0.05)
+    c.set_measured([0.1] * 12, None, T0)
+    c.cycle(T0)
+    for k in range(1, 10):
+        with pytest.raises(StateError, match="left_joint_3 = 0.9 m is outside the model's position_limits"):
+            c.set_measured([0.1, 0.1, 0.9] + [0.1] * 9, None, T0 + k * 10 * MS)
+    assert c.watchdog(T0 + 51 * MS).zero
+
+
+def test_non_finite_model_output_is_zeroed_never_clamped():
+    c = FeedforwardController(unlimited_device())
+    q = [0.0] * 12
+    q[2] = 1e308  # the prismatic joint: P = ±inf
+    c.set_measured(q, [0.0] * 12, T0)
+    assert not np.isfinite(c.device.inverse_dynamics(q, [0.0] * 12, [0.0] * 12)).all()  # P really is not finite
+    out = c.cycle(T0)
+    assert out.command == [0.0] * 12 and out.effort == [0.0] * 12 and out.non_finite and out.level == Level.ERROR
+    assert "non-finite torque from the model (left_joint_" in out.message
+    assert c.counters.non_finite == 1 and c.counters.saturations == 0
+    command, saturated, finite = c.policy.commands(np.array([[math.inf] * 12, [1e9] * 12]))
+    assert (command[0] == 0).all() and not finite[0] and finite[1]
+    np.testing.assert_array_equal(command[1], DEVICE.effort_limit)  # finite: clamped
+
+
+def test_plausibility_limits_with_margin_name_the_joint():
+    c = controller(limit_margin=0.1)
+    c.set_measured([0.1, 0.1, 0.599] + [0.1] * 9, None, T0)  # 0.5 m + 10 % of the 1 m range
+    with pytest.raises(StateError, match=r"position: left_joint_3 = 0.601 m .*\[-0.5, 0.5\] m \(\+ limit_margin 0.1\)"):
+        c.set_measured([0.1, 0.1, 0.601] + [0.1] * 9, None, T0)
+    with pytest.raises(StateError, match=r"velocity: right_joint_1 = -11.5 rad/s .*velocity_limit 10 rad/s"):
+        c.set_measured([0.1] * 12, [0.0] * 6 + [-11.5] + [0.0] * 5, T0)
+    accel = np.zeros((1, 12))
+    accel[0, 8] = 60.0
+    with pytest.raises(StateError, match=r"points\[0\].accelerations: right_joint_3 = 60 m/s² .*acceleration_limit 50"):
+        take_fields(fields(NAMES, [0.0], [[0.1] * 12], np.zeros((1, 12)), accel), c, T0)
+    array_bad, reasons = c.policy.state_violations(np.array([[0.1] * 12, [4.0] + [0.1] * 11]), np.zeros((2, 12)))
+    assert array_bad.tolist() == [False, True] and "left_joint_1 = 4 rad" in reasons[0]
+
+
+def test_stale_stamp_is_refused_naming_the_offset_and_the_parameter():
+    c = controller(state_timeout=0.05)
+    with pytest.raises(StateError, match=r"header.stamp: 0.1000 s old .*check_state_stamps false"):
+        c.set_measured([0.1] * 12, None, T0, stamp_ns=T0 - 100 * MS)
+    c.set_measured([0.1] * 12, None, T0, stamp_ns=T0 + 5 * MS)  # in the future: not on the node's clock
+    c.set_measured([0.1] * 12, None, T0, stamp_ns=T0 - 40 * MS)
+    assert c.cycle(T0) is not None
+    assert c.watchdog(T0 + 11 * MS).zero  # by its stamp the state is 51 ms old now
+    off = controller(state_timeout=0.05, check_stamps=False)
+    off.set_measured([0.1] * 12, None, T0, stamp_ns=T0 - 100 * MS)
+    assert off.cycle(T0).command
+    stale = off.policy.stale_mask(np.array([T0 - 100 * MS, T0 - 10 * MS, 0, T0 + MS]), np.full(4, T0))
+    assert stale.tolist() == [True, False, False, False]
+
+
+def test_empty_trajectory_holds_the_measured_position_of_the_arms_it_names():
+    c = controller()
+    q_m = np.linspace(-0.3, 0.3, 12)
+    c.set_measured(q_m.tolist(), [0.2] * 12, T0)
+    rng = np.random.default_rng(0)
+    take_fields(fields(NAMES, [0.0], [rng.uniform(-0.5, 0.5, 12) * 0.5], [rng.uniform(-1, 1, 12)],
+                       [rng.uniform(-1, 1, 12)]), c, T0)
+    moving = c.cycle(T0 + MS).command
+    take_fields(fields(NAMES[:6], [], np.zeros((0, 6))), c, T0 + 2 * MS)  # stop the left arm
+    out = c.cycle(T0 + 3 * MS)
+    np.testing.assert_allclose(out.q[:6], q_m[:6], rtol=0, atol=0)
+    np.testing.assert_allclose(out.effort[:6], DEVICE.gravity_forces(q_m)[:6], rtol=0, atol=1e-12)
+    assert out.command[6:] == moving[6:] and out.level == Level.OK
+    c.setpoints.set_timeout(0.001)
+    c.set_measured(q_m.tolist(), [0.2] * 12, T0 + 5_000 * MS)
+    assert "left" not in c.cycle(T0 + 5_000 * MS).message  # a hold never times out (the right arm's stream did)
+    take_fields(fields([], [], np.zeros((0, 0))), c, T0 + 5_001 * MS)  # no joint names: every arm
+    c.set_measured((q_m + 0.1).tolist(), [0.2] * 12, T0 + 5_002 * MS)  # held where the arms were
+    np.testing.assert_allclose(c.cycle(T0 + 5_002 * MS).effort, DEVICE.gravity_forces(q_m), rtol=0, atol=1e-12)
+
+
+def test_trajectory_that_ends_in_the_past_is_refused_naming_its_stamp():
+    c = controller()
+    c.set_measured([0.0] * 12, None, T0)
+    with pytest.raises(StateError, match=r"header.stamp: 999.900000000 s .* ends 0.098 s in the past"):
+        take_fields(fields(NAMES, [0.001, 0.002], np.zeros((2, 12)), stamp_ns=T0 - 100 * MS), c, T0)
+    take_fields(fields(NAMES, [0.001, 0.2], np.zeros((2, 12)), stamp_ns=T0 - 100 * MS), c, T0)  # still running
+
+
+def test_replay_arrays_and_node_lists_give_the_same_commands():
+    c = controller(torque_scale=0.7)
+    rng = np.random.default_rng(4)
+    effort = rng.uniform(-120, 120, (50, 12))
+    effort[7, 3] = np.nan
+    command, saturated, finite = c.policy.commands(effort)
+    for row in range(50):
+        result = c.policy.command(effort[row].tolist())
+        np.testing.assert_array_equal(command[row], result.command)
+        assert finite[row] == result.finite
+        if result.finite:
+            assert [NAMES[k] for k in np.nonzero(saturated[row])[0]] == result.saturated
