@@ -71,7 +71,7 @@ def key(values) -> tuple:
 def measure(target: str, samples: int, rate: float, device, names, record: Path | None = None) -> dict:
     """Start the target, stream `samples` states at `rate`, return latency figures."""
     rng = np.random.default_rng(0)
-    q = rng.uniform(-0.8, 0.8, (samples, 12))
+    q = rng.uniform(-0.8, 0.8, (samples, 12)) * np.where(np.arange(12) % 6 == 2, 0.5, 1.0)  # inside the limits
     qd = rng.uniform(-0.5, 0.5, (samples, 12))
     qdd = rng.uniform(-0.5, 0.5, 12)
     if target == "echo":

@@ -2,9 +2,25 @@ import os
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 # Real DDS, kept on this machine and apart from parallel runs: a domain id per test run (from the
 # pid: 1…100) and discovery limited to localhost. Set before any rclpy import initialises.
 os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+@pytest.fixture
+def peer():
+    """A peer node (ros_harness.Peer) in a private rclpy context, for talking to the node as a process."""
+    import rclpy
+    from rclpy.context import Context
+    from ros_harness import Peer
+    context = Context()
+    rclpy.init(context=context)
+    p = Peer(context)
+    yield p
+    p.destroy()
+    rclpy.try_shutdown(context=context)

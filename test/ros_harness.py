@@ -137,6 +137,7 @@ class InProcess:
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         try:
             self.ff = FeedforwardNode(context=self.context, parameter_overrides=overrides)
+            self.ff.start()
         except Exception:
             rclpy.try_shutdown(context=self.context)
             raise

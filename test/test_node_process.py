@@ -8,9 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
-from rclpy.context import Context
-from ros_harness import Peer, joint_state, make_trajectory
+from ros_harness import joint_state, make_trajectory
 
 from lagrange_dynamics import default_model_path, load_device
 
@@ -23,16 +21,6 @@ def start(tmp_path, params: str, *extra: str) -> subprocess.Popen:
     config.write_text("feedforward:\n  ros__parameters:\n" + "".join(f"    {line}\n" for line in params.splitlines()))
     return subprocess.Popen([str(EXECUTABLE), *extra, "--ros-args", "--params-file", str(config)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
-
-
-@pytest.fixture
-def peer():
-    context = Context()
-    rclpy.init(context=context)
-    p = Peer(context)
-    yield p
-    p.destroy()
-    rclpy.try_shutdown(context=context)
 
 
 def _stop(process: subprocess.Popen, sig: int) -> tuple[int, str]:

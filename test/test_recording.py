@@ -174,21 +174,21 @@ def test_sigkill_mid_recording_leaves_everything_up_to_the_last_flush(tmp_path):
         start = time.monotonic()
         k = 0
         while time.monotonic() - start < 3.0:
-            peer.state_pub.publish(joint_state(names, [float(k)] * 12))
+            peer.state_pub.publish(joint_state(names, [k * 1e-3] + [0.0] * 11))  # k inside joint 1's limits
             peer.spin_for(0.005)
             k += 1
         killed_at = time.monotonic()
         process.send_signal(signal.SIGKILL)
         process.wait(timeout=10)
         # states the node answered (its ~/torques carry the measured q: no setpoint, gravity mode)
-        answered = [(int(m.position[0]), t) for m, t in zip(peer.torques, peer.torque_times)]
+        answered = [(round(m.position[0] * 1e3), t) for m, t in zip(peer.torques, peer.torque_times)]
     finally:
         peer.destroy()
         rclpy.try_shutdown(context=context)
     recovered = tmp_path / "recovered.mcap"
     report = recover_mcap(path, recovered)
     assert report.stopped_by is not None  # the file really was cut short
-    got = {int(m.position[0]) for _, m in read_with_rosbags(recovered)["/joint_states"]}
+    got = {round(m.position[0] * 1e3) for _, m in read_with_rosbags(recovered)["/joint_states"]}
     old_enough = {k for k, t in answered if killed_at - t > 1.5}  # flushed: more than a period before the kill
     assert len(old_enough) > 50 and old_enough <= got
     assert report.per_topic["/feedforward/torques"] > 0

@@ -12,22 +12,31 @@ Topics (relative names; remap as usual):
 
 The cycle logic lives in :class:`~lagrange_dynamics.feedforward.FeedforwardController`; this file
 converts messages, owns parameters, timers and diagnostics, and never lets a bad message or a
-model error crash a callback.
+model error crash a callback. The state watchdog is a thread of its own, in every trigger mode: it
+sleeps until the newest state would go stale and then sends the zero command.
+Trajectories arrive as serialised bytes and are read with numpy on a worker thread
+(:mod:`.trajectory_cdr`), so a long one never stalls the cycle; the worker hands them to the
+controller under the same lock the cycle takes. Real-time options (``thread_priority``,
+``cpu_affinity``, ``lock_memory``) apply to every thread of the process: :mod:`.realtime`.
 """
 
 from __future__ import annotations
 
 import argparse
+import difflib
 import gc
+import queue
 import signal
 import sys
 import threading
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -44,10 +53,14 @@ from lagrange_dynamics.dynamics.device import Device, load_device
 from lagrange_dynamics.errors import LagrangeError, RecordingError, StateError
 from lagrange_dynamics.feedforward import STATE_SOURCES, CycleOutput, CycleTimes, FeedforwardController, Level
 from lagrange_dynamics.resources import default_model_path
-from lagrange_dynamics.feedforward.messages import JointIndex, joint_state_to_lists, trajectory_from_msg
+from lagrange_dynamics.feedforward.messages import JointIndex, joint_state_to_lists, stamp_to_ns, take_fields, \
+    trajectory_fields
+from lagrange_dynamics.feedforward.rates import InputRate
 from lagrange_dynamics.recording import TorqueRecorder
+from lagrange_dynamics.ros import realtime
 from lagrange_dynamics.ros.canonical_cdr import canonical_cdr, needs_canonical_cdr
 from lagrange_dynamics.ros.ros_io import TorqueMessages, ns_to_time, qos_profiles_yaml
+from lagrange_dynamics.ros.trajectory_cdr import decode_trajectory
 
 __all__ = ["ConfigurationError", "FeedforwardNode", "main"]
 
@@ -61,6 +74,9 @@ COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 WARN_THROTTLE_S = 1.0
 MAX_NOTES = 8  # distinct problems listed in one diagnostics message
+WATCHDOG_IDLE_S = 0.05  # the watchdog thread's longest sleep while there is nothing to stop
+# Parameters every rclpy node may be given that this node does not declare itself.
+FOREIGN_PARAMETERS = ("use_sim_time", "start_type_description_service", "qos_overrides.")
 
 
 class ConfigurationError(LagrangeError):
@@ -84,6 +100,10 @@ class NodeSettings:
     record_path: str
     record_split_mb: float
     record_split_s: float
+    max_trajectory_points: int
+    thread_priority: int
+    cpu_affinity: list[int]
+    lock_memory: bool
 
 
 class FeedforwardNode(Node):
@@ -111,9 +131,12 @@ class FeedforwardNode(Node):
                 setpoint_timeout=self._param("setpoint_timeout"),
                 state_timeout=self._param("state_timeout"),
                 torque_scale=self._param("torque_scale"),
+                limit_margin=self._param("limit_margin"),
+                check_stamps=self._param("check_state_stamps"),
             )
         except ValueError as exc:
             raise ConfigurationError(str(exc)) from None
+        self.unknown_parameters = self._undeclared_parameters()
         joints = list(self.device.joint_names)
         self.command_joints = self.settings.command_joints or joints
         unknown = [j for j in self.command_joints if j not in joints]
@@ -127,6 +150,13 @@ class FeedforwardNode(Node):
         self._messages = TorqueMessages(joints)
         self.rejected = {"joint_states": 0, "joint_trajectory": 0}
         self.internal_errors = 0
+        self.lock = threading.Lock()  # the controller: cycle and watchdog (executor) vs trajectory worker
+        self.state_rate = InputRate()
+        self._state_ages_ns: list[int] = []
+        self._compute_ns: list[int] = []
+        self._recording_error_logged = False
+        self._trajectories: queue.Queue = queue.Queue(maxsize=16)
+        self._closing = False
         self._record_dropped_reported = 0
         self._last_rejection = ""
         self._warned: dict[str, tuple[float, int]] = {}
@@ -139,30 +169,66 @@ class FeedforwardNode(Node):
                 Float64MultiArray, f"~/{name}/effort_commands", COMMAND_QOS)) for name in self.device.arms]
         self.torque_pub = self.create_publisher(JointState, "~/torques", COMMAND_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
-        overridable = QoSOverridingOptions.with_default_policies()
         self.recorder = self._start_recorder()
-        if self.recorder is None:
-            on_state, on_trajectory = self._on_joint_state, self._on_trajectory
-        elif not self._message_info:  # recorded publish time = receive time
-            on_state = lambda msg: self._on_joint_state(msg, {})  # noqa: E731
-            on_trajectory = lambda msg: self._on_trajectory(msg, {})  # noqa: E731
-        else:  # with the DDS message info, for the publish time of what is recorded
-            on_state = lambda msg, info: self._on_joint_state(msg, info)  # noqa: E731
-            on_trajectory = lambda msg, info: self._on_trajectory(msg, info)  # noqa: E731
-        self.state_sub = self.create_subscription(JointState, "joint_states", on_state, STATE_QOS,
-                                                  qos_overriding_options=overridable)
-        self.trajectory_sub = self.create_subscription(JointTrajectory, "~/joint_trajectory", on_trajectory,
-                                                       COMMAND_QOS, qos_overriding_options=overridable)
-        if self.settings.trigger == "timer":
-            self.create_timer(1.0 / self.settings.rate_hz, self._on_timer)
-        self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics)
+        self.state_sub = self.trajectory_sub = None
+        self._worker = threading.Thread(target=self._trajectory_worker, name="trajectory_intake", daemon=True)
+        self._worker.start()
+        self._state_event = threading.Event()  # set after each command: the watchdog re-reads its deadline
+        self._watchdog = threading.Thread(target=self._watchdog_loop, name="state_watchdog", daemon=True)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.times.add(0)
         self._diagnostics_message(self._now_ns())  # first use loads lazily (8 ms measured): not in a cycle
+        self._warm_up()
+        for name, closest in self.unknown_parameters:
+            hint = f" (did you mean '{closest}'?)" if closest else ""
+            self.get_logger().warning(f"parameter '{name}' is not a parameter of this node: ignored{hint}")
         self.get_logger().info(
             f"{self.device!r} from {self.settings.model_file}; trigger {self.settings.trigger}"
             f"{f' at {self.settings.rate_hz:g} Hz' if self.settings.trigger == 'timer' else ''}, "
             f"state_source {self.controller.state_source}; commands in order {self.command_joints}")
+
+    def start(self) -> None:
+        """Subscribe and start the timers: the last step of start-up, after recorder, warm-up and
+        GC freeze, so that no input waits in a queue while the node is still busy starting."""
+        overridable = QoSOverridingOptions.with_default_policies()
+        if self.recorder is None or not self._message_info:  # recorded publish time = receive time
+            on_state = lambda msg: self._on_joint_state(msg, {})  # noqa: E731
+            on_trajectory = lambda raw: self._on_trajectory(raw, {})  # noqa: E731
+        else:  # with the DDS message info, for the publish time of what is recorded
+            on_state = lambda msg, info: self._on_joint_state(msg, info)  # noqa: E731
+            on_trajectory = lambda raw, info: self._on_trajectory(raw, info)  # noqa: E731
+        if self.settings.trigger == "timer":
+            self.create_timer(1.0 / self.settings.rate_hz, self._on_timer)
+        self._watchdog.start()
+        self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics)
+        self.trajectory_sub = self.create_subscription(JointTrajectory, "~/joint_trajectory", on_trajectory,
+                                                       COMMAND_QOS, qos_overriding_options=overridable, raw=True)
+        self.state_sub = self.create_subscription(JointState, "joint_states", on_state, STATE_QOS,
+                                                  qos_overriding_options=overridable)
+
+    def _warm_up(self) -> None:
+        """Run every first-use path of a cycle once on a scratch controller (nothing is published)."""
+        scratch = FeedforwardController(self.device, state_source=self.controller.state_source)
+        now = self._now_ns()
+        q = np.clip(np.zeros(self.device.n), scratch.policy.lower, scratch.policy.upper).tolist()
+        scratch.set_measured(q, [0.0] * self.device.n, now)
+        out = scratch.cycle(now)
+        serialize_message(self._messages.command(out.command))
+        serialize_message(self._messages.torques(out.stamp_ns, out.q, out.qd, out.effort))
+        decode_trajectory(serialize_message(JointTrajectory()))
+
+    def _undeclared_parameters(self) -> list[tuple[str, str | None]]:
+        """Parameters given to the node (params file, command line) that it does not declare, with the
+        closest declared name."""
+        declared = list(self._parameters)
+        given = getattr(self, "_parameter_overrides", {}) or {}
+        unknown = []
+        for name in given:
+            if name in declared or name.startswith(FOREIGN_PARAMETERS):
+                continue
+            close = difflib.get_close_matches(name, declared, n=1, cutoff=0.6)
+            unknown.append((name, close[0] if close else None))
+        return unknown
 
     # --- parameters ---------------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
@@ -195,6 +261,25 @@ class FeedforwardNode(Node):
             floating_point_range=_range(1e-4, 3600.0)))
         self.declare_parameter("torque_scale", 1.0, d(
             description="factor on every command before clamping", floating_point_range=_range(0.0, 2.0)))
+        self.declare_parameter("limit_margin", 0.05, d(
+            description="states and setpoints outside the model's position/velocity/acceleration limits, widened "
+                        "by this fraction (of the position range, of the bound), are rejected",
+            floating_point_range=_range(0.0, 1.0)))
+        self.declare_parameter("check_state_stamps", True, d(
+            description="refuse joint_states whose header.stamp is on the node's clock (non-zero, not in the "
+                        "future) and older than state_timeout; false for drivers whose clock is not the node's"))
+        self.declare_parameter("max_trajectory_points", 50000, d(
+            description="trajectories with more points are refused", read_only=True,
+            integer_range=[IntegerRange(from_value=1, to_value=10_000_000, step=1)]))
+        self.declare_parameter("thread_priority", 0, d(
+            description="0: normal scheduling; 1-99: SCHED_FIFO at this priority for every thread of the node, "
+                        "the middleware's included (as ros2_control's controller_manager)", read_only=True,
+            integer_range=[IntegerRange(from_value=0, to_value=99, step=1)]))
+        self.declare_parameter("cpu_affinity", Parameter.Type.INTEGER_ARRAY, d(
+            description="cores every thread of the node may run on; unset or empty = any", read_only=True))
+        self.declare_parameter("lock_memory", False, d(
+            description="mlockall: keep every page of the process in RAM (no page faults in the cycle)",
+            read_only=True))
         self.declare_parameter("command_joints", Parameter.Type.STRING_ARRAY, d(
             description="joint order of ~/effort_commands (the controller's 'joints'); unset = model order",
             read_only=True))
@@ -248,10 +333,12 @@ class FeedforwardNode(Node):
             command_joints = list(self._param("command_joints"))
         except rclpy.exceptions.ParameterUninitializedException:
             command_joints = []
+        cores = [int(c) for c in self._string_list("cpu_affinity")]
         return NodeSettings(self._param("model_file"), trigger, float(self._param("rate_hz")), command_joints,
                             bool(self._param("per_arm_commands")), float(self._param("diagnostics_period")),
                             str(self._param("record_path")), float(self._param("record_split_mb")),
-                            float(self._param("record_split_s")))
+                            float(self._param("record_split_s")), int(self._param("max_trajectory_points")),
+                            int(self._param("thread_priority")), cores, bool(self._param("lock_memory")))
 
     # --- recording ------------------------------------------------------------------------------------
     def _start_recorder(self) -> TorqueRecorder | None:
@@ -274,28 +361,44 @@ class FeedforwardNode(Node):
         return recorder
 
     def _record_input(self, subscription, type_name: str, msg, info: dict, now: int) -> None:
+        """Record an input: a message, or its serialised bytes as received (trajectories)."""
         topic = subscription.topic_name
         if not self.recorder.has_topic(topic):  # the publishers' offered QoS, as rosbag2 records it
             offered = [endpoint.qos_profile for endpoint in self.get_publishers_info_by_topic(topic)]
             self.recorder.add_topic(topic, type_name, qos_profiles_yaml(offered))
-        data = (lambda: canonical_cdr(msg, type_name)) if needs_canonical_cdr(msg, type_name) else serialize_message(msg)
+        if isinstance(msg, bytes):
+            data = msg
+        elif needs_canonical_cdr(msg, type_name):
+            data = lambda: canonical_cdr(msg, type_name)  # noqa: E731 - in the writer thread
+        else:
+            data = lambda: serialize_message(msg)  # noqa: E731 - in the writer thread (rclpy gave us this object)
         self.recorder.write(topic, data, now, info.get("source_timestamp") or now)
 
-    def _record_outputs(self, messages) -> None:
-        now = self._now_ns()
-        for pub, msg in messages:
-            self.recorder.write(pub.topic_name, serialize_message(msg), now, now)
+    def _record_outputs(self, sent, now: int) -> None:
+        """Record outputs, already serialised, at the node time of the cycle that made them."""
+        for pub, data in sent:
+            self.recorder.write(pub.topic_name, data, now, now)
 
     def close(self) -> None:
-        """Finish the recording (summary and index). Idempotent."""
+        """Stop the trajectory worker and finish the recording (summary and index). Idempotent."""
+        if not self._closing:
+            self._closing = True
+            self._trajectories.put(None)
+            self._state_event.set()
+            self._worker.join(timeout=5.0)
+            if self._watchdog.is_alive():
+                self._watchdog.join(timeout=5.0)
         if self.recorder is not None:
             self.recorder.close()
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         changes = {p.name: p.value for p in params if p.name in
-                   ("state_source", "setpoint_timeout", "state_timeout", "torque_scale")}
+                   ("state_source", "setpoint_timeout", "state_timeout", "torque_scale", "limit_margin")}
         try:
-            self.controller.configure(**changes)
+            with self.lock:
+                self.controller.configure(**changes)
+                if "check_state_stamps" in {p.name for p in params}:
+                    self.controller.check_stamps = bool(next(p.value for p in params if p.name == "check_state_stamps"))
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
@@ -307,35 +410,93 @@ class FeedforwardNode(Node):
     def _on_joint_state(self, msg: JointState, info: dict | None = None) -> None:
         started = time.perf_counter_ns()
         now = self._now_ns()
+        stamp = stamp_to_ns(msg.header.stamp)
+        self.state_rate.add(stamp, now)
         try:
             q, qd = joint_state_to_lists(msg, self._state_index)
+            with self.lock:
+                self.controller.set_measured(q, qd, now, stamp)
         except StateError as exc:
             self._reject("joint_states", str(exc))
         else:
-            self.controller.set_measured(q, qd, now)
+            age = self.controller.policy.stamp_age_ns(stamp, now)
+            if age is not None:
+                self._state_ages_ns.append(age)
             if self.settings.trigger == "joint_states":
                 self._run_cycle(now, started)
-        if info is not None:
+        if info is not None and self.recorder is not None:
             self._record_input(self.state_sub, "sensor_msgs/msg/JointState", msg, info, now)
 
-    def _on_trajectory(self, msg: JointTrajectory, info: dict | None = None) -> None:
+    def _on_trajectory(self, raw: bytes, info: dict | None = None) -> None:
+        """Hand the serialised trajectory to the worker thread (the cycle never waits for intake)."""
         now = self._now_ns()
         try:
-            joints, trajectory = trajectory_from_msg(msg, self.controller, now)
-            self.controller.activate(joints, trajectory, now)
-        except StateError as exc:
-            self._reject("joint_trajectory", str(exc))
-        if info is not None:
-            self._record_input(self.trajectory_sub, "trajectory_msgs/msg/JointTrajectory", msg, info, now)
+            self._trajectories.put_nowait((raw, now))
+        except queue.Full:
+            self._reject("joint_trajectory", f"{self._trajectories.maxsize} trajectories already waiting: dropped")
+        if info is not None and self.recorder is not None:
+            self._record_input(self.trajectory_sub, "trajectory_msgs/msg/JointTrajectory", raw, info, now)
+
+    def _trajectory_worker(self) -> None:
+        while True:
+            item = self._trajectories.get()
+            if item is None:
+                return
+            raw, received = item
+            try:
+                self._take_trajectory(raw, received)
+            except StateError as exc:
+                self._reject("joint_trajectory", str(exc))
+            except Exception as exc:  # noqa: BLE001 - the worker must live on
+                self.internal_errors += 1
+                self._reject("joint_trajectory", f"cannot decode: {type(exc).__name__}: {exc}")
+
+    def _take_trajectory(self, raw: bytes, received_ns: int) -> None:
+        limit = self.settings.max_trajectory_points
+        fields = decode_trajectory(raw, limit)
+        if fields is None:  # not for the fast path: rclpy's decoder (slow for long trajectories, rare)
+            from rclpy.serialization import deserialize_message
+            fields = trajectory_fields(deserialize_message(raw, JointTrajectory), limit)
+        with self.lock:
+            take_fields(fields, self.controller, received_ns)  # as at receipt: what replay reproduces
 
     def _on_timer(self) -> None:
         started = time.perf_counter_ns()
         self.times.tick(time.monotonic_ns())
         self._run_cycle(self._now_ns(), started)
 
+    def _watchdog_loop(self) -> None:
+        """The state watchdog, in every trigger mode and independent of any input: a thread that sleeps
+        until the current state would go stale, then sends the zero command once (as the cycle would)."""
+        while not self._closing:
+            with self.lock:
+                deadline = self.controller.watchdog_deadline_ns()
+            if deadline is None:
+                self._state_event.wait(WATCHDOG_IDLE_S)
+                self._state_event.clear()
+                continue
+            wait = (deadline - self._now_ns()) * 1e-9
+            if wait > 0:
+                time.sleep(min(wait + 1e-4, WATCHDOG_IDLE_S))
+                continue  # the deadline may have moved (a fresh state came): read it again
+            try:
+                with self.lock:
+                    out = self.controller.watchdog(self._now_ns())
+                    if out is not None:
+                        self._publish(out)
+            except Exception as exc:  # noqa: BLE001 - the watchdog must live on
+                self.internal_errors += 1
+                self._warn("watchdog", f"watchdog failed: {type(exc).__name__}: {exc}")
+                continue
+            if out is not None:
+                self._note(out.level, out.message)
+
     def _run_cycle(self, now_ns: int, started_ns: int) -> None:
         try:
-            out = self.controller.cycle(now_ns)
+            with self.lock:  # cycle and publish as one step: the watchdog's zero cannot slip in between
+                out = self.controller.cycle(now_ns)
+                if out is not None:
+                    self._publish(out)
         except Exception as exc:  # noqa: BLE001 - a control callback must never die; report instead
             self.internal_errors += 1
             self._note(Level.ERROR, f"cycle failed: {type(exc).__name__}: {exc}")
@@ -343,22 +504,23 @@ class FeedforwardNode(Node):
             return
         if out is None:
             return
-        self._publish(out)
-        self.times.add(time.perf_counter_ns() - started_ns)
+        if not out.zero:
+            self._state_event.set()  # something to stop now: the watchdog reads its deadline
+        elapsed = time.perf_counter_ns() - started_ns
+        self.times.add(elapsed)
         if out.level > Level.OK:
             self._note(out.level, out.message)
 
     def _publish(self, out: CycleOutput) -> None:
+        """Serialise each output once; publish those bytes and record the same bytes."""
         command = out.command if self._identity_command else [out.command[k] for k in self._command_pick]
-        sent = [(self.command_pub, self._messages.command(command))]
-        self.command_pub.publish(sent[0][1])
-        for part, messages, pub in self.arm_pubs:
-            sent.append((pub, messages.command(out.command[part])))
-            pub.publish(sent[-1][1])
-        sent.append((self.torque_pub, self._messages.torques(out.stamp_ns, out.q, out.qd, out.effort)))
-        self.torque_pub.publish(sent[-1][1])
+        sent = [(self.command_pub, serialize_message(self._messages.command(command)))]
+        sent += [(pub, serialize_message(messages.command(out.command[part]))) for part, messages, pub in self.arm_pubs]
+        sent.append((self.torque_pub, serialize_message(self._messages.torques(out.stamp_ns, out.q, out.qd, out.effort))))
+        for pub, data in sent:
+            pub.publish(data)
         if self.recorder is not None:
-            self._record_outputs(sent)
+            self._record_outputs(sent, out.stamp_ns)
 
     # --- reporting ------------------------------------------------------------------------------------
     def _reject(self, topic: str, reason: str) -> None:
@@ -384,28 +546,57 @@ class FeedforwardNode(Node):
         else:
             self._notes["(more problems not listed)"] = level
 
-    def _status(self, cycles: int) -> tuple[Level, str]:
+    def _status(self, cycles: int, rates: dict) -> tuple[Level, str]:
         """Worst level of the period and its distinct problems, worst first."""
         notes = dict(self._notes)
         self._notes = {}
         if cycles == 0:
             notes["no cycle ran in this period (no joint_states?)"] = Level.ERROR
+        for text in rates["problems"]:
+            notes[text] = max(notes.get(text, Level.OK), Level.WARN)
         if not notes:
             return Level.OK, "ok"
         ordered = sorted(notes.items(), key=lambda item: -item[1])
         return ordered[0][1], "; ".join(text for text, _ in ordered)
 
     def _publish_diagnostics(self) -> None:
-        msg = self._diagnostics_message(self._now_ns())
-        self.diagnostics_pub.publish(msg)
+        now = self._now_ns()
+        data = serialize_message(self._diagnostics_message(now))
+        self.diagnostics_pub.publish(data)
         if self.recorder is not None:
-            self._record_outputs([(self.diagnostics_pub, msg)])
+            self._record_outputs([(self.diagnostics_pub, data)], now)
+
+    def _rates(self, stats: dict) -> dict:
+        """The period's input and cycle rates, and what is wrong with them (README "Safety behaviour")."""
+        period = self.settings.diagnostics_period
+        inputs = self.state_rate.summary()
+        ages = np.asarray(self._state_ages_ns, dtype=float) * 1e-9
+        self._state_ages_ns = []
+        achieved = stats["count"] / period
+        problems = []
+        if self.settings.trigger == "timer":
+            expected, cycle_period = self.settings.rate_hz, 1.0 / self.settings.rate_hz
+        else:  # the publisher's rate: what arrived, and what its stamps say was lost on the way
+            expected = (inputs["count"] + inputs["lost"]) / period
+            cycle_period = inputs["interval_s"] if inputs["regular"] else (1.0 / expected if expected else float("nan"))
+        if stats["count"] and achieved < 0.9 * expected:
+            problems.append(f"cycle rate {achieved:.0f} Hz below 90 % of the "
+                            f"{'timer' if self.settings.trigger == 'timer' else 'input'} rate {expected:.0f} Hz")
+        if stats["count"] and cycle_period == cycle_period and stats["p99_us"] * 1e-6 > 0.5 * cycle_period:
+            problems.append(f"compute time p99 {stats['p99_us']:.0f} us above half the cycle period "
+                            f"({cycle_period * 1e3:.2f} ms)")
+        if inputs["lost"]:
+            problems.append(f"{inputs['lost']} joint_states lost before the node (gaps in their stamps)")
+        return {"expected_hz": expected, "achieved_hz": achieved, "inputs": inputs, "problems": problems,
+                "age_p50": float(np.median(ages)) if ages.size else float("nan"),
+                "age_max": float(ages.max()) if ages.size else float("nan")}
 
     def _diagnostics_message(self, now: int) -> DiagnosticArray:
         """The status of the period that ends now (and start a new period)."""
         stats = self.times.summary()
         c = self.controller.counters
-        level, message = self._status(stats["count"])
+        rates = self._rates(stats)
+        level, message = self._status(stats["count"], rates)
         state_age, setpoint_age = self.controller.state_age(now), self.controller.setpoint_age(now)
         values = {
             "state_source": self.controller.state_source, "trigger": self.settings.trigger,
@@ -413,6 +604,10 @@ class FeedforwardNode(Node):
             "cycles_in_period": stats["count"], "compute_p50_us": f"{stats['p50_us']:.1f}",
             "compute_p99_us": f"{stats['p99_us']:.1f}", "compute_max_us": f"{stats['max_us']:.1f}",
             "state_age_s": "never" if state_age is None else f"{state_age:.4f}",
+            "state_stamp_age_p50_s": f"{rates['age_p50']:.4f}", "state_stamp_age_max_s": f"{rates['age_max']:.4f}",
+            "input_rate_hz": f"{rates['expected_hz']:.1f}", "cycle_rate_hz": f"{rates['achieved_hz']:.1f}",
+            "inputs_in_period": rates["inputs"]["count"], "inputs_lost": self.state_rate.lost_total,
+            "stale_states": c.stale_states,
             "setpoint_age_s": "never" if setpoint_age is None else f"{setpoint_age:.4f}",
             "saturations": c.saturations, "gravity_only_arm_cycles": c.gravity_only, "zero_commands": c.zero_commands,
             "non_finite_outputs": c.non_finite, "rejected_joint_states": self.rejected["joint_states"],
@@ -423,9 +618,14 @@ class FeedforwardNode(Node):
             rec = self.recorder.stats
             values.update({"record_file": str(self.recorder.paths[-1]), "record_files": rec.files,
                            "recorded_messages": rec.written, "record_dropped": rec.dropped,
+                           "record_backlog": self.recorder.backlog,
                            "record_error": self.recorder.error or ""})
             if self.recorder.error:
                 level, message = Level.ERROR, f"recording failed: {self.recorder.error}; " + message
+                if not self._recording_error_logged:
+                    self._recording_error_logged = True
+                    self.get_logger().error(f"recording to {self.recorder.paths[-1]} stopped: {self.recorder.error} "
+                                            "(control goes on; nothing more is recorded)")
             elif rec.dropped > self._record_dropped_reported:
                 level = max(level, Level.WARN)
                 message = f"recording dropped {rec.dropped - self._record_dropped_reported} messages; " + message
@@ -445,14 +645,24 @@ def _make_executor(kind: str):
     return SingleThreadedExecutor()
 
 
+def _parse_error(exc: Exception) -> str:
+    text = str(exc).strip().splitlines()
+    return " ".join(line.strip() for line in text if line.strip()) or type(exc).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit 0 on a clean stop, 2 on a configuration error."""
     argv = sys.argv if argv is None else argv
     parser = argparse.ArgumentParser(prog="feedforward_node", description=__doc__.splitlines()[0])
     parser.add_argument("--executor", choices=("events", "single"), default="events",
                         help="rclpy executor: events (less CPU, lower latency) or single-threaded")
-    args = parser.parse_args(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        args = parser.parse_args(remove_ros_args(argv)[1:])
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - rcl's argument parser: an unreadable --params-file, a bad -p
+        print(f"feedforward_node: error: cannot read the ROS arguments (--params-file, -p): {_parse_error(exc)}",
+              file=sys.stderr)
+        return 2
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -462,12 +672,25 @@ def main(argv: list[str] | None = None) -> int:
         print(f"feedforward_node: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    except Exception as exc:  # noqa: BLE001 - e.g. rclpy refusing a parameter file's value
+        print(f"feedforward_node: error: {type(exc).__name__}: {_parse_error(exc)}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    # The trajectory worker must get the GIL back to the cycle quickly (default: every 5 ms).
+    sys.setswitchinterval(0.0005)
     executor = _make_executor(args.executor)
     executor.add_node(node)
+    settings = node.settings
+    applied, refused = realtime.apply_realtime(settings.thread_priority, settings.cpu_affinity, settings.lock_memory)
+    if applied:
+        node.get_logger().info("real-time: " + "; ".join(applied))
+    if refused:
+        node.get_logger().warning("real-time options refused by the OS, running without them: " + "; ".join(refused))
     # A full garbage collection scans every object start-up made (rclpy, numpy, the generated
     # dynamics): 9 ms measured here, nine 1 kHz cycles. Freezing them keeps later collections short.
     gc.collect()
     gc.freeze()
+    node.start()
     try:
         while rclpy.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=0.1)

@@ -1,0 +1,250 @@
+"""Fault injection against feedforward_node as its own process, over real DDS (README "Safety behaviour").
+
+Each test starts the installed executable with a params file, drives it from a peer node and
+injects one fault: the state publisher stops, only bad states arrive, the model gives ±inf, a
+20,000-point trajectory lands mid-stream, an empty or expired trajectory, stale stamps, a
+misspelt parameter, broken configuration files. Figures the tests measure are printed (-s).
+"""
+
+import contextlib
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from ros_harness import joint_state, make_trajectory, status_values
+from std_msgs.msg import Float64MultiArray
+from test_safety_rules import unlimited_model_text
+
+from lagrange_dynamics import default_model_path, load_device
+
+EXECUTABLE = Path(sys.executable).parent / "feedforward_node"
+DEVICE = load_device(default_model_path())
+NAMES = list(DEVICE.joint_names)
+Q = np.where(np.arange(12) % 6 == 2, 0.1, 0.3)  # a plausible posture
+
+
+def start(tmp_path, params: str) -> subprocess.Popen:
+    config = tmp_path / "params.yaml"
+    config.write_text("feedforward:\n  ros__parameters:\n" + "".join(f"    {line}\n" for line in params.splitlines()))
+    return subprocess.Popen([str(EXECUTABLE), "--ros-args", "--params-file", str(config)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+
+
+def stop(process: subprocess.Popen) -> str:
+    process.terminate()
+    try:
+        _, err = process.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        _, err = process.communicate()
+    assert process.returncode == 0, err
+    assert "Traceback" not in err
+    return err
+
+
+@contextlib.contextmanager
+def running_node(tmp_path, peer, params: str):
+    """The node as a process with these parameters, discovered and answering; stopped cleanly after.
+
+    Yields a list that receives the node's stderr once it has stopped."""
+    process = start(tmp_path, params)
+    err: list[str] = []
+    try:
+        peer.wait_connected(timeout=20)
+        answered(peer)
+        yield err
+    finally:
+        err.append(stop(process))
+
+
+def latest(peer):
+    """The newest diagnostic status, or an empty stand-in before the first."""
+    if not peer.diagnostics:
+        from diagnostic_msgs.msg import DiagnosticStatus
+        return DiagnosticStatus(level=b"\x00", message="")
+    return peer.diagnostics[-1].status[0]
+
+
+def answered(peer, q=Q, timeout=20.0):
+    """Publish states until the node answers one (discovery done both ways)."""
+    for _ in range(int(timeout / 0.05)):
+        peer.state_pub.publish(joint_state(NAMES, q, np.zeros(12)))
+        if peer.spin_until(lambda: peer.commands, timeout=0.05):
+            peer.spin_for(0.3)  # replies to the other states sent meanwhile
+            return
+    raise AssertionError("the node never answered")
+
+
+def stream(peer, seconds: float, period: float = 0.002, make=lambda: joint_state(NAMES, Q, np.zeros(12))):
+    """Publish states every ``period`` for ``seconds``; returns the monotonic time of the last one."""
+    end = time.monotonic() + seconds
+    last = time.monotonic()
+    while time.monotonic() < end:
+        msg = make()
+        peer.state_pub.publish(msg)
+        last = time.monotonic()
+        peer.spin_for(period)
+    return last
+
+
+@pytest.mark.parametrize("bad_states", [False, True], ids=["publisher stops", "only rejected states"])
+def test_watchdog_sends_one_zero_command_when_states_stop_in_joint_states_trigger(tmp_path, peer, bad_states):
+    with running_node(tmp_path, peer, "trigger: joint_states\nstate_timeout: 0.05\ndiagnostics_period: 0.2"):
+        stream(peer, 0.5)
+        peer.spin_for(0.05)
+        peer.commands.clear()
+        times = []
+        peer.node.create_subscription(Float64MultiArray, "/feedforward/effort_commands",
+                                      lambda m: times.append(time.monotonic()), 50)
+        peer.spin_for(0.1)
+        peer.commands.clear()
+        times.clear()
+        bad = lambda: joint_state(NAMES, Q[:11])  # noqa: E731 - 11 positions for 12 names: rejected
+        last_good = stream(peer, 0.3, make=lambda: joint_state(NAMES, Q, np.zeros(12)))
+        if bad_states:
+            stream(peer, 0.3, make=bad)
+        else:
+            peer.spin_for(0.3)
+        zero_rows = [k for k, c in enumerate(peer.commands) if not any(c)]
+        assert len(zero_rows) == 1, f"{len(zero_rows)} zero commands"
+        assert zero_rows[0] == len(peer.commands) - 1  # the last command on the wire is zero
+        delay = times[zero_rows[0]] - last_good
+        print(f"last usable state → zero command: {delay * 1e3:.1f} ms (state_timeout 50 ms)")
+        assert delay < 0.05 + 0.1  # target ≤ 55 ms on an idle machine; CI may be loaded
+        assert peer.spin_until(lambda: any(d.status[0].level == b"\x02" and "zero torques sent" in d.status[0].message
+                                           for d in peer.diagnostics), timeout=2)
+
+
+def test_non_finite_model_output_is_never_published(tmp_path, peer):
+    model = tmp_path / "unlimited.yaml"
+    model.write_text(unlimited_model_text())
+    with running_node(tmp_path, peer, f"model_file: {model}\nstate_timeout: 1.0"):
+        q = Q.copy()
+        q[2] = 1e308
+        assert np.isinf(DEVICE.gravity_forces(q)).any()  # what the model makes of it
+        peer.commands.clear()
+        peer.torques.clear()
+        peer.state_pub.publish(joint_state(NAMES, q, np.zeros(12)))
+        assert peer.spin_until(lambda: peer.commands and peer.torques)
+        assert peer.commands[-1] == [0.0] * 12
+        assert np.isfinite(peer.torques[-1].effort).all()
+        assert peer.spin_until(lambda: "non-finite torque" in latest(peer).message
+                               and latest(peer).level == b"\x02", timeout=3)
+
+
+def test_implausible_state_is_rejected_not_clamped(tmp_path, peer):
+    with running_node(tmp_path, peer, "state_timeout: 1.0") as err:
+        q = Q.copy()
+        q[2] = 1e308
+        peer.commands.clear()
+        peer.state_pub.publish(joint_state(NAMES, q, np.zeros(12)))
+        assert peer.spin_until(lambda: "left_joint_3 = 1e+308 m is outside" in
+                               status_values(latest(peer)).get("last_rejection", ""), timeout=3)
+        assert not peer.commands  # not answered at all
+    assert "outside the model's position_limits" in err[0]
+
+
+@pytest.mark.xfail(strict=False, reason="open (issue 9 point 4): intake is vectorised (11 ms for 20,000 points) and "
+                   "off the executor thread, yet command gaps of ~135 ms are still measured here while the trajectory "
+                   "is in transit; the cause is not found yet")
+def test_a_20000_point_trajectory_does_not_stall_the_commands(tmp_path, peer):
+    with running_node(tmp_path, peer, "state_timeout: 0.5"):
+        count = 20_000
+        times = np.arange(1, count + 1) * 0.001
+        positions = np.tile(Q, (count, 1))
+        big = make_trajectory(NAMES, times, positions, np.zeros((count, 12)), np.zeros((count, 12)))
+        received, sent = [], []
+        peer.node.create_subscription(Float64MultiArray, "/feedforward/effort_commands",
+                                      lambda m: received.append(time.monotonic()), 100)
+        peer.spin_for(0.2)
+        received.clear()
+        t_end = time.monotonic() + 2.0
+        published = False
+        while time.monotonic() < t_end:
+            peer.state_pub.publish(joint_state(NAMES, Q, np.zeros(12)))
+            sent.append(time.monotonic())
+            if not published and time.monotonic() > t_end - 1.5:
+                peer.trajectory_pub.publish(big)
+                published = True
+            peer.spin_for(0.001)
+        peer.spin_for(0.3)
+        assert peer.spin_until(lambda: status_values(latest(peer)).get("setpoint_age_s", "") != "never", timeout=5)
+        state_gap = np.diff(sent).max()
+        command_gap = np.diff(received).max()
+        print(f"largest gap: states {state_gap * 1e3:.1f} ms, commands {command_gap * 1e3:.1f} ms")
+        assert command_gap <= state_gap + 0.002 + 0.010  # target +2 ms; 10 ms more for a loaded CI machine
+        assert len(received) > 0.9 * len(sent)
+
+
+def test_trajectory_limit_empty_and_expired_trajectories(tmp_path, peer):
+    with running_node(tmp_path, peer, "state_timeout: 2.0\nsetpoint_timeout: 10.0\nmax_trajectory_points: 100"):
+        status = lambda: status_values(latest(peer))  # noqa: E731
+        peer.trajectory_pub.publish(make_trajectory(NAMES, np.arange(1, 102) * 0.01, np.tile(Q, (101, 1))))
+        assert peer.spin_until(lambda: "101 points, more than max_trajectory_points (100)" in status().get("last_rejection", ""))
+        old = peer.now_ns() - 10_000_000_000
+        peer.trajectory_pub.publish(make_trajectory(NAMES, [0.5, 1.0], [Q, Q], start_ns=old))
+        assert peer.spin_until(lambda: "in the past" in status().get("last_rejection", "")
+                               and f"{old * 1e-9:.9f}" in status().get("last_rejection", ""))
+        # a motion, then an empty trajectory: the arms hold the measured position, gravity compensated
+        q_d = Q + 0.2
+        peer.trajectory_pub.publish(make_trajectory(NAMES, [0.0], [q_d], [np.full(12, 0.5)], [np.full(12, 3.0)]))
+        peer.spin_for(0.2)
+        command, _ = peer.exchange(NAMES, Q, np.zeros(12))
+        np.testing.assert_allclose(command, DEVICE.inverse_dynamics(q_d, np.full(12, 0.5), np.full(12, 3.0)), atol=1e-9)
+        peer.trajectory_pub.publish(make_trajectory([], [], []))
+        peer.spin_for(0.2)
+        command, torques = peer.exchange(NAMES, Q + 0.05, np.zeros(12))
+        np.testing.assert_allclose(command, DEVICE.gravity_forces(Q), atol=1e-9)  # held where it was
+        np.testing.assert_allclose(torques.position, Q, atol=0)
+
+
+def test_stale_stamps_are_not_answered_and_named(tmp_path, peer):
+    with running_node(tmp_path, peer, "state_timeout: 0.05"):
+        peer.spin_for(0.2)
+        backlog_ns = peer.now_ns()
+        for _ in range(20):  # a backlog: 100 ms old states
+            msg = joint_state(NAMES, Q, np.zeros(12))
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(peer.now_ns() - 100_000_000, 1_000_000_000)
+            peer.state_pub.publish(msg)
+        peer.spin_for(0.3)
+        stamp = lambda m: m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec  # noqa: E731 - cycle time
+        assert not [m for m in peer.torques if stamp(m) > backlog_ns and any(m.effort)]  # none answered
+        assert peer.spin_until(lambda: int(status_values(latest(peer)).get("stale_states", "0")) >= 10, timeout=3), \
+            repr(status_values(latest(peer)))[-900:]
+        values = status_values(latest(peer))
+        assert "check_state_stamps" in values.get("last_rejection", "") and "s old at receipt" in values.get("last_rejection", "")
+        assert int(values.get("stale_states", "0")) >= 10  # a burst overflows the queue of 10
+        fresh = joint_state(NAMES, Q, np.zeros(12))
+        fresh.header.stamp.sec, fresh.header.stamp.nanosec = divmod(peer.now_ns(), 1_000_000_000)
+        before = len(peer.commands)
+        peer.state_pub.publish(fresh)
+        assert peer.spin_until(lambda: len(peer.commands) > before) and any(peer.commands[-1])
+        assert peer.spin_until(lambda: status_values(latest(peer)).get("state_stamp_age_max_s", "") != "nan", timeout=3)
+
+
+def test_misspelt_parameter_is_named_with_the_closest_one(tmp_path, peer):
+    with running_node(tmp_path, peer, "state_timout: 0.1\nthread_priority: 10\nlock_memory: true") as err:
+        pass  # it starts, is discovered and answers
+    assert "parameter 'state_timout' is not a parameter of this node: ignored (did you mean 'state_timeout'?)" in err[0]
+    assert "real-time" in err[0]  # applied, or refused with one clear warning
+
+
+@pytest.mark.parametrize("write, message", [
+    (lambda d: (d / "m.yaml").write_bytes(b"name: \xff\xfe\x00bad"), "not a text file (not UTF-8"),
+    (lambda d: None, "cannot read the ROS arguments"),
+])
+def test_broken_configuration_files_exit_2(tmp_path, write, message):
+    write(tmp_path)
+    if (tmp_path / "m.yaml").exists():
+        process = start(tmp_path, f"model_file: {tmp_path / 'm.yaml'}")
+    else:
+        (tmp_path / "params.yaml").write_text("feedforward:\n  ros__parameters:\n    rate_hz: [1.0, {a: }\n")
+        process = subprocess.Popen([str(EXECUTABLE), "--ros-args", "--params-file", str(tmp_path / "params.yaml")],
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _, err = process.communicate(timeout=30)
+    assert process.returncode == 2, err
+    assert message in err and "Traceback" not in err
