@@ -191,14 +191,10 @@ def test_urdf_with_several_chains_needs_named_arms():
 
 def test_demo_runs_a_urdf_arm(tmp_path, iiwa_urdf):
     import json
-    import subprocess
-    import sys
+    from test_demo import run_demo_healthy
     (tmp_path / "iiwa.urdf").write_text(iiwa_urdf)
-    done = subprocess.run([str(Path(sys.executable).parent / "lagrange-demo"), "--model", str(tmp_path / "iiwa.urdf"),
-                           "--duration", "2.5", "--out", str(tmp_path / "demo")], capture_output=True, text=True,
-                          timeout=300)
-    assert done.returncode == 0, done.stdout + done.stderr
-    summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    _, out = run_demo_healthy(tmp_path, "--model", str(tmp_path / "iiwa.urdf"), "--duration", "2.5")
+    summary = json.loads((out / "summary.json").read_text())
     print(f"iiwa14 from URDF: feedforward reduces RMS tracking error {summary['overall_factor']:.1f}x")
     assert set(summary["joints"]) == {f"joint_a{k}" for k in range(1, 8)}
     assert summary["overall_factor"] >= 3.0

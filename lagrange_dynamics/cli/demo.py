@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     print(report(summary))
     for what, path in summary["files"].items():
         print(f"{what}: {path}")
-    return 0
+    return 1 if summary.get("degraded") else 0
 
 
 if __name__ == "__main__":

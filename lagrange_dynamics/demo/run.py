@@ -5,6 +5,11 @@ processes; run B: the same without the feedforward node (the device's PD loop al
 in this process records the device's joint states; the tracking error is q − q_d(t) against the
 analytic motion. Then a report per joint (RMS and max error, both runs, the factor), a JSON
 summary and a PNG (tracking error and torque per joint).
+
+A factor is only a measurement when both runs were healthy: :func:`run_health` checks each run
+for missing device states, gaps longer than the device's command watchdog, commands the device
+dropped or never got, the node's zero commands and its WARN/ERROR diagnostics during the motion.
+A degraded run is reported as such, with its reasons, and no factor is printed (exit 1).
 """
 
 from __future__ import annotations
@@ -28,6 +33,13 @@ __all__ = ["DemoOptions", "RunRecord", "run_demo"]
 
 LEAD_S = 2.0  # discovery and start-up before the motion starts
 SETTLE_S = 0.5  # the first half second of motion is not scored (fade-in)
+# The simulated device runs at 500 Hz in the demo: at its default 1 kHz the Python RK4 simulator alone
+# took 88-99 % of a core on this project's 2-core machine and, with the node beside it, fell to 300-600
+# states a second (measured): the demo then measured the machine, not feedforward.
+DEVICE_RATE_HZ = 500.0
+COMMAND_TIMEOUT_S = 0.05  # device_sim's default command_timeout: older feedforward is dropped
+# No thread_priority for the node here: measured on the 2-core machine, a SCHED_FIFO node starved the
+# simulated device beside it (870 instead of ~2000 device states in 2.5 s): the demo's load is its own.
 
 
 @dataclass
@@ -89,17 +101,14 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
     start_ns = node.get_clock().now().nanoseconds + int(LEAD_S * 1e9)
     record = RunRecord(name)
 
-    def on_state(msg: JointState) -> None:
-        record.stamp_ns.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
-        record.q.append(list(msg.position))
-        record.applied.append(list(msg.effort))
-
-    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-    node.create_subscription(JointState, "/joint_states", on_state, qos)
+    raws: list[bytes] = []  # the bytes only: the monitor must keep up with the device (decoded in bulk later)
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(JointState, "/joint_states", raws.append, qos, raw=True)
     common = {"model_file": options.model_file}
     trajectory_topic = "/feedforward/joint_trajectory"
     processes = [
-        _spawn("device_sim", {**common, "mass_error": options.mass_error, "payload_kg": options.payload_kg},
+        _spawn("device_sim", {**common, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
+                              "rate_hz": DEVICE_RATE_HZ},
                {"effort_commands": "/feedforward/effort_commands", "joint_trajectory": trajectory_topic}, env,
                options.out / f"{name}_device_sim.log"),
         _spawn("setpoint_source", {**common, "start_ns": start_ns}, {"joint_trajectory": trajectory_topic}, env,
@@ -115,9 +124,14 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
     executor.add_node(node)
     end_ns = start_ns + int(options.duration * 1e9)
     try:
-        while node.get_clock().now().nanoseconds < end_ns:
+        next_check = 0.0
+        while True:
             executor.spin_once(timeout_sec=0.05)
-            if any(p.poll() is not None for p in processes):
+            now = time.monotonic()
+            if now < next_check:  # the monitor takes 500–1000 states a second: check the rest rarely
+                continue
+            next_check = now + 0.1
+            if node.get_clock().now().nanoseconds >= end_ns or any(p.poll() is not None for p in processes):
                 break
     finally:
         failed = [p for p in processes if p.poll() is not None]
@@ -135,16 +149,68 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
     if failed:
         raise RuntimeError(f"{len(failed)} demo process(es) stopped early (exit {[p.returncode for p in failed]}); "
                            f"see {options.out}/{name}_*.log")
+    from lagrange_dynamics.replay.joint_state_codec import decode_joint_states
+    decoded = decode_joint_states(raws)
+    rows = sorted((int(k), g, j) for g in decoded.groups for j, k in enumerate(g.rows))
+    record.stamp_ns = [int(g.stamp_ns[j]) for _, g, j in rows]
+    record.q = [g.position[j].tolist() for _, g, j in rows]
+    record.applied = [g.effort[j].tolist() for _, g, j in rows]
     return record, start_ns, recording
 
 
-def _recorded_commands(path: Path) -> list[tuple[int, list[float]]]:
-    """(log time, command) of every ~/effort_commands message in the node's recording."""
+def _recorded_commands(path: Path) -> tuple[list[tuple[int, list[float]]], list[tuple[int, int, str]]]:
+    """(log time, command) of every ~/effort_commands message in the node's recording, and
+    (log time, level, message) of its diagnostics."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
+    commands, diagnostics = [], []
     with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        connections = [c for c in reader.connections if c.topic == "/feedforward/effort_commands"]
-        return [(t, reader.deserialize(raw, c.msgtype).data.tolist()) for c, t, raw in reader.messages(connections)]
+        connections = [c for c in reader.connections if c.topic in ("/feedforward/effort_commands", "/diagnostics")]
+        for c, t, raw in reader.messages(connections):
+            msg = reader.deserialize(raw, c.msgtype)
+            if c.topic == "/diagnostics":
+                status = msg.status[0]
+                diagnostics.append((t, int(status.level), status.message))
+            else:
+                commands.append((t, msg.data.tolist()))
+    return commands, diagnostics
+
+
+def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()) -> tuple[list[str], list[str]]:
+    """(why the run is not a measurement, what else went wrong) over the scored window.
+
+    Degraded: fewer than 30 % of the device's nominal states seen, a device stall longer than its
+    command watchdog, or the device without a fresh
+    feedforward command (its ``command_timeout`` dropped it: gaps, the node's zero commands) for
+    more than 5 % of the window. Noted only: the node's WARN/ERROR diagnostics during the motion.
+    """
+    first, last = start_ns + int(SETTLE_S * 1e9), start_ns + int(duration * 1e9)
+    window_s = (last - first) * 1e-9
+    stamp = np.asarray(record.stamp_ns, dtype=np.int64)
+    inside = stamp[(stamp >= first) & (stamp <= last)]
+    problems, notes = [], []
+    expected = window_s * DEVICE_RATE_HZ
+    # The monitor may miss states (a Python subscriber on a loaded machine: half of them in some runs
+    # here, while the node got ~90 %); fewer samples do not bias the RMS, a stalled device does.
+    if inside.size < 0.3 * expected:
+        problems.append(f"{record.name}: {inside.size} device states in the scored window, expected about "
+                        f"{expected:.0f}")
+    if inside.size > 1 and float(np.diff(inside).max()) * 1e-9 > COMMAND_TIMEOUT_S:
+        problems.append(f"{record.name}: the device published nothing for {float(np.diff(inside).max()) * 1e-6:.0f} ms "
+                        "(the simulation stalled)")
+    if record.commands:
+        times = np.asarray([t for t, c in record.commands if any(c)], dtype=np.int64)  # zeros give no torque
+        sent = np.concatenate([[first], times[(times >= first) & (times <= last)], [last]])
+        uncovered = np.clip(np.diff(sent) * 1e-9 - COMMAND_TIMEOUT_S, 0.0, None).sum()
+        if uncovered > 0.05 * window_s:
+            problems.append(f"{record.name}: the device had no fresh feedforward for {uncovered * 1e3:.0f} ms of "
+                            f"{window_s:.1f} s (its {COMMAND_TIMEOUT_S * 1e3:.0f} ms command watchdog dropped it)")
+        elif uncovered > 0:
+            notes.append(f"{record.name}: the device had no fresh feedforward for {uncovered * 1e3:.0f} ms")
+    for t, level, message in diagnostics:
+        if first + int(1e9) <= t <= last and level > 0:  # a period that lies within the motion
+            notes.append(f"{record.name}: node diagnostics {('OK', 'WARN', 'ERROR')[min(level, 2)]}: {message}")
+    return problems, notes
 
 
 def _errors(record: RunRecord, start_ns: int, motion: SumOfSines, duration: float) -> tuple[np.ndarray, np.ndarray]:
@@ -161,6 +227,8 @@ def _errors(record: RunRecord, start_ns: int, motion: SumOfSines, duration: floa
 def run_demo(options: DemoOptions, device: Device) -> dict:
     """Run the demo, write the outputs into ``options.out``, return the summary (also as JSON)."""
     options.out.mkdir(parents=True, exist_ok=True)
+    if (options.out / "recording.mcap").exists():
+        raise RuntimeError(f"{options.out} holds an earlier demo's recording.mcap: choose another --out")
     env = _env()
     motion = SumOfSines(device, HOME(device))
     runs = [("feedforward", True), ("pd_only", False)] if options.feedforward else [("pd_only", False)]
@@ -169,10 +237,12 @@ def run_demo(options: DemoOptions, device: Device) -> dict:
         print(f"run {name}: {options.duration:g} s of motion"
               f"{' (device PD + feedforward node)' if with_ff else ' (device PD alone)'} ...", flush=True)
         record, start_ns, recording = _one_run(options, name, with_ff, env)
+        diagnostics = []
         if recording is not None:
-            record.commands = _recorded_commands(recording)
+            record.commands, diagnostics = _recorded_commands(recording)
         t, error = _errors(record, start_ns, motion, options.duration)
-        results[name] = {"record": record, "start_ns": start_ns, "t": t, "error": error, "recording": recording}
+        results[name] = {"record": record, "start_ns": start_ns, "t": t, "error": error, "recording": recording,
+                         "health": run_health(record, start_ns, options.duration, diagnostics)}
     summary = _summary(options, device, results)
     (options.out / "summary.json").write_text(json.dumps(summary, indent=2))
     png = _plot(options, device, results, motion)
@@ -200,6 +270,11 @@ def _summary(options: DemoOptions, device: Device, results: dict) -> dict:
                "joints": joints, "overall_rms": overall}
     if "feedforward" in overall:
         summary["overall_factor"] = overall["pd_only"] / overall["feedforward"]
+    summary["degraded"] = [problem for r in results.values() for problem in r["health"][0]]
+    summary["notes"] = [note for r in results.values() for note in r["health"][1]]
+    counts = {name: len(r["t"]) for name, r in results.items()}
+    if len(counts) == 2 and min(counts.values()) < 0.35 * max(counts.values()):
+        summary["degraded"].append(f"the runs saw different numbers of device states ({counts}): not comparable")
     return summary
 
 
@@ -217,7 +292,18 @@ def report(summary: dict) -> str:
         if both:
             line += f" {entry['feedforward']['rms']:12.5f} {entry['feedforward']['max']:10.5f} {entry['factor']:7.1f}x"
         lines.append(line)
-    if both:
+    degraded = summary.get("degraded") or []
+    notes = summary.get("notes") or []
+    if notes:
+        lines.append(f"notes ({len(notes)}):")
+        lines += [f"  - {note[:300]}" for note in notes[:5]]
+    if degraded:
+        lines.append("DEGRADED RUN: this machine did not keep up, so the numbers above do not measure feedforward "
+                     "and no factor is given:")
+        lines += [f"  - {problem}" for problem in degraded[:10]]
+        if len(degraded) > 10:
+            lines.append(f"  - … and {len(degraded) - 10} more")
+    elif both:
         lines.append(f"all joints: RMS {summary['overall_rms']['pd_only']:.5f} → {summary['overall_rms']['feedforward']:.5f}"
                      f", feedforward reduces tracking error {summary['overall_factor']:.1f}×")
     return "\n".join(lines)

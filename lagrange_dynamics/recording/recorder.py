@@ -1,7 +1,9 @@
 """MCAP torque logs that ``ros2 bag``, Foxglove, ``rosbags`` and ``mcap_ros2`` read.
 
 :class:`TorqueRecorder` takes already-serialised CDR messages and never blocks its caller: they
-go through a bounded queue to a writer thread (a full queue drops the message and counts it).
+are appended to a bounded buffer (a ``deque``: no lock, no thread wake-up per message; a full
+buffer drops the message and counts it) that a writer thread empties in batches every
+``batch_period`` (10 ms), so recording costs the control thread one append per message.
 The file follows rosbag2's MCAP layout (design.md §2): profile ``ros2``, message encoding
 ``cdr``, ``ros2msg`` schemas from the installed ``.msg`` files, channel metadata
 ``offered_qos_profiles``. Chunks are finished at least every ``flush_period`` seconds, so a killed
@@ -13,7 +15,7 @@ writes the summary and index. An existing file is never overwritten: a free name
 
 from __future__ import annotations
 
-import queue
+import collections
 import threading
 import time
 from dataclasses import dataclass
@@ -25,7 +27,6 @@ from lagrange_dynamics.recording.schemas import ros2msg_schema
 
 __all__ = ["RecorderStats", "TorqueRecorder"]
 
-_STOP = object()
 
 
 @dataclass
@@ -52,6 +53,7 @@ class TorqueRecorder:
         path: the file to write (``.mcap``); taken as given unless a file is there already.
         flush_period: finish the open chunk at least this often [s].
         queue_size: messages waiting for the writer before new ones are dropped.
+        batch_period: how often the writer thread takes what has been queued [s].
         split_bytes: start a new file after this many bytes (0: never).
         split_seconds: start a new file after this much log time [s] (0: never).
         chunk_size: bytes of one chunk before it is finished (smaller = less lost on a kill).
@@ -61,7 +63,8 @@ class TorqueRecorder:
     """
 
     def __init__(self, path: str | Path, *, flush_period: float = 1.0, queue_size: int = 100_000,
-                 split_bytes: int = 0, split_seconds: float = 0.0, chunk_size: int = 256 * 1024) -> None:
+                 split_bytes: int = 0, split_seconds: float = 0.0, chunk_size: int = 256 * 1024,
+                 batch_period: float = 0.01) -> None:
         requested = Path(path)
         self.path = free_path(requested)
         self.renamed = self.path != requested
@@ -72,7 +75,10 @@ class TorqueRecorder:
         self._split_bytes = split_bytes
         self._split_ns = int(split_seconds * 1e9)
         self._chunk_size = chunk_size
-        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._queue: collections.deque = collections.deque()
+        self._queue_size = queue_size
+        self._batch_period = batch_period
+        self._stop = threading.Event()
         self._topics: dict[str, _Topic] = {}
         self._closed = False
         self._lock = threading.Lock()
@@ -91,6 +97,11 @@ class TorqueRecorder:
         with self._lock:
             self._topics.setdefault(topic, _Topic(topic, type_name, offered_qos_profiles))
 
+    @property
+    def backlog(self) -> int:
+        """Messages queued and not yet written."""
+        return len(self._queue)
+
     def has_topic(self, topic: str) -> bool:
         """Whether :meth:`add_topic` was called for ``topic``."""
         return topic in self._topics
@@ -101,14 +112,10 @@ class TorqueRecorder:
 
         Returns False, and counts the message as dropped, if the queue is full or closed.
         """
-        if self._closed or topic not in self._topics:
+        if self._closed or topic not in self._topics or len(self._queue) >= self._queue_size:
             self.stats.dropped += 1
             return False
-        try:
-            self._queue.put_nowait((topic, data, log_time_ns, publish_time_ns or log_time_ns))
-        except queue.Full:
-            self.stats.dropped += 1
-            return False
+        self._queue.append((topic, data, log_time_ns, publish_time_ns or log_time_ns))
         self.stats.queued += 1
         return True
 
@@ -117,7 +124,7 @@ class TorqueRecorder:
         if self._closed:
             return
         self._closed = True
-        self._queue.put(_STOP)
+        self._stop.set()
         self._thread.join()
 
     def __enter__(self) -> "TorqueRecorder":
@@ -146,34 +153,38 @@ class TorqueRecorder:
     def _run(self) -> None:
         next_flush = time.monotonic() + self._flush_period
         while True:
-            try:
-                item = self._queue.get(timeout=max(0.0, next_flush - time.monotonic()))
-            except queue.Empty:
-                item = None
-            if item is _STOP:
-                break
-            if item is not None and self.error is None:
-                topic, data, log_ns, pub_ns = item
-                try:
-                    if callable(data):
-                        data = data()
-                    self._maybe_split(log_ns)
-                    if not self._file.has_topic(topic):
-                        spec = self._topics[topic]
-                        self._file.add_topic(topic, spec.type_name, spec.offered_qos_profiles)
-                    self._file.write(topic, data, log_ns, pub_ns)
-                    self.stats.written += 1
-                except Exception as exc:  # noqa: BLE001 - reported in diagnostics, the thread must go on
-                    self.error = f"{type(exc).__name__}: {exc}"
-            elif item is not None:
-                self.stats.dropped += 1
+            stopping = self._stop.wait(self._batch_period)
+            while self._queue:
+                self._write_one(self._queue.popleft())
+                if time.monotonic() >= next_flush:  # behind or not, the file is readable up to a second ago
+                    self._flush()
+                    next_flush = time.monotonic() + self._flush_period
             if time.monotonic() >= next_flush:
                 self._flush()
                 next_flush = time.monotonic() + self._flush_period
+            if stopping:
+                break
         self._flush()
         try:
             self._file.finish()
         except OSError as exc:
+            self.error = f"{type(exc).__name__}: {exc}"
+
+    def _write_one(self, item) -> None:
+        if self.error is not None:
+            self.stats.dropped += 1
+            return
+        topic, data, log_ns, pub_ns = item
+        try:
+            if callable(data):
+                data = data()
+            self._maybe_split(log_ns)
+            if not self._file.has_topic(topic):
+                spec = self._topics[topic]
+                self._file.add_topic(topic, spec.type_name, spec.offered_qos_profiles)
+            self._file.write(topic, data, log_ns, pub_ns)
+            self.stats.written += 1
+        except Exception as exc:  # noqa: BLE001 - reported in diagnostics and the node's log; the thread goes on
             self.error = f"{type(exc).__name__}: {exc}"
 
     def _flush(self) -> None:
