@@ -7,6 +7,10 @@ a streaming setpoint: the full M(q) q̈_d + U(q, q̇) every message). Target two
 the same subscription, QoS, executor and reply message, but no dynamics (it echoes the positions):
 the rclpy floor on this machine. Prints p50/p99/max, missed replies, the target's CPU use, and the
 ratios. Nothing is asserted.
+
+``--load`` keeps every core busy (one busy-loop process per core, normal priority) while measuring;
+``--priority N`` runs the harness (as a driver would be), the echo node and the feedforward node
+(``thread_priority``) under SCHED_FIFO at N. ``--record`` adds a run with recording on.
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 CLOCK_TICK = os.sysconf("SC_CLK_TCK")
 
 
-def echo_main() -> int:
+def echo_main(priority: int = 0) -> int:
     """The null node: JointState in, its positions out as Float64MultiArray, same QoS and executor."""
     rclpy.init()
     node = rclpy.create_node("feedforward")
@@ -52,11 +56,28 @@ def echo_main() -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     executor = EventsExecutor()
     executor.add_node(node)
+    realtime(priority)
     while not stop:
         executor.spin_once(timeout_sec=0.1)
     node.destroy_node()
     rclpy.try_shutdown()
     return 0
+
+
+def realtime(priority: int) -> None:
+    """SCHED_FIFO at ``priority`` for every thread of this process (0: leave it), or say why not."""
+    if priority:
+        from lagrange_dynamics.ros.realtime import apply_realtime
+        _, refused = apply_realtime(priority, [], False)
+        if refused:
+            print("; ".join(refused), file=sys.stderr)
+
+
+def busy_load() -> list[subprocess.Popen]:
+    """One busy loop per core, at normal priority: the CPU load of the --load runs."""
+    normal = lambda: os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # noqa: E731 - not the harness's FIFO
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"], preexec_fn=normal)
+            for _ in range(os.cpu_count() or 1)]
 
 
 def cpu_seconds(pid: int) -> float:
@@ -68,20 +89,23 @@ def key(values) -> tuple:
     return tuple(round(float(v), 7) for v in values[:4])
 
 
-def measure(target: str, samples: int, rate: float, device, names, record: Path | None = None) -> dict:
+def measure(target: str, samples: int, rate: float, device, names, record: Path | None = None,
+            priority: int = 0, load: bool = False) -> dict:
     """Start the target, stream `samples` states at `rate`, return latency figures."""
     rng = np.random.default_rng(0)
     q = rng.uniform(-0.8, 0.8, (samples, 12)) * np.where(np.arange(12) % 6 == 2, 0.5, 1.0)  # inside the limits
     qd = rng.uniform(-0.5, 0.5, (samples, 12))
     qdd = rng.uniform(-0.5, 0.5, 12)
     if target == "echo":
-        cmd = [sys.executable, __file__, "--echo"]
+        cmd = [sys.executable, __file__, "--echo", "--priority", str(priority)]
         expected = q
     else:
         cmd = [str(Path(sys.executable).parent / "feedforward_node"), "--ros-args", "-p", "state_source:=measured",
                "-p", "setpoint_timeout:=3600.0", "-p", "state_timeout:=3600.0"]
         if record is not None:
             cmd += ["-p", f"record_path:={record}"]
+        if priority:
+            cmd += ["-p", f"thread_priority:={priority}"]
         limit = device.effort_limit
         expected = np.clip(device.inverse_dynamics(q, qd, np.broadcast_to(qdd, q.shape)), -limit, limit)
     index = {key(row): k for k, row in enumerate(expected)}
@@ -91,6 +115,8 @@ def measure(target: str, samples: int, rate: float, device, names, record: Path 
     node = rclpy.create_node("latency_harness", context=context)
     executor = EventsExecutor(context=context)
     executor.add_node(node)
+    realtime(priority)
+    hogs = busy_load() if load else []
     sent = np.zeros(samples, dtype=np.int64)
     received = np.zeros(samples, dtype=np.int64)
     unmatched = [0]
@@ -138,6 +164,8 @@ def measure(target: str, samples: int, rate: float, device, names, record: Path 
     end = time.monotonic() + 1.0
     while time.monotonic() < end:
         executor.spin_once(timeout_sec=0.01)
+    for hog in hogs:
+        hog.kill()
     node.destroy_node()
     rclpy.try_shutdown(context=context)
     process.send_signal(signal.SIGTERM)
@@ -158,21 +186,26 @@ def main() -> int:
     parser.add_argument("--rate", type=float, default=1000.0, help="JointState rate [Hz]")
     parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--record", action="store_true", help="also run the node recording an MCAP (record_path)")
+    parser.add_argument("--load", action="store_true", help="keep every core busy while measuring")
+    parser.add_argument("--priority", type=int, default=0, help="SCHED_FIFO priority of harness, echo and node")
     args = parser.parse_args()
     if args.echo:
-        return echo_main()
+        return echo_main(args.priority)
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
     device = load_device(default_model_path())
     names = list(device.joint_names)
-    results = [measure(t, args.samples, args.rate, device, names) for t in ("echo", "feedforward")]
+    options = {"priority": args.priority, "load": args.load}
+    results = [measure(t, args.samples, args.rate, device, names, **options) for t in ("echo", "feedforward")]
     if args.record:
         import tempfile
         folder = Path(tempfile.mkdtemp(prefix="lagrange_latency_"))
-        recorded = measure("feedforward", args.samples, args.rate, device, names, record=folder / "run.mcap")
+        recorded = measure("feedforward", args.samples, args.rate, device, names, record=folder / "run.mcap",
+                           **options)
         recorded["target"] = "feedforward + recording"
         results.append(recorded)
     print(f"# node latency — Python {platform.python_version()}, rclpy over Fast DDS (localhost), "
-          f"{os.cpu_count()} cores, {args.samples} JointState at {args.rate:g} Hz, EventsExecutor on both ends")
+          f"{os.cpu_count()} cores, {args.samples} JointState at {args.rate:g} Hz, EventsExecutor on both ends"
+          f"{', all cores busy' if args.load else ''}{f', SCHED_FIFO {args.priority}' if args.priority else ''}")
     print("| target | replies | missed | p50 µs | p99 µs | max µs | target CPU % of one core | achieved Hz |")
     print("|---|---|---|---|---|---|---|---|")
     for r in results:
@@ -186,7 +219,8 @@ def main() -> int:
     if len(results) > 2:
         rec = results[2]
         print(f"with recording: p50 {rec['p50'] / echo['p50']:.2f}×, p99 {rec['p99'] / echo['p99']:.2f}× the floor, "
-              f"missed {rec['missed']}, CPU {rec['cpu']:.0f} %")
+              f"missed {rec['missed']}, CPU {rec['cpu']:.0f} %; recording on/off: p50 {rec['p50'] / ff['p50']:.2f}×, "
+              f"p99 {rec['p99'] / ff['p99']:.2f}× (target ≤ 1.1)")
     print(f"\nratio feedforward/echo: p50 {ff['p50'] / echo['p50']:.2f} (target ≤ 1.25), "
           f"p99 {ff['p99'] / echo['p99']:.2f} (target ≤ 1.5); missed {ff['missed']} (target 0); "
           f"node CPU {ff['cpu']:.0f} % (target < 60 %)")

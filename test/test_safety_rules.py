@@ -12,6 +12,7 @@ from lagrange_dynamics import default_model_path, load_device
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward import FeedforwardController, Level
 from lagrange_dynamics.feedforward.messages import TrajectoryFields, take_fields
+from lagrange_dynamics.feedforward.rates import InputRate, rate_problems
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.model import device_from_dict
 
@@ -156,3 +157,34 @@ def test_replay_arrays_and_node_lists_give_the_same_commands():
         assert finite[row] == result.finite
         if result.finite:
             assert [NAMES[k] for k in np.nonzero(saturated[row])[0]] == result.saturated
+
+
+def test_losses_are_counted_from_the_stamps_of_a_periodic_stream_only():
+    rate = InputRate()
+    stamps = [T0 + k * MS for k in range(1000) if k not in (10, 11, 12, 500)]  # four states never arrived
+    for s in stamps:
+        rate.add(s, s)
+    summary = rate.summary()
+    assert summary["count"] == 996 and summary["lost"] == 4 and summary["regular"]
+    assert summary["interval_s"] == pytest.approx(1e-3)
+    rng = np.random.default_rng(0)  # a simulator catching up: irregular, says nothing about losses
+    for s in np.cumsum(rng.choice([1, 1, 2, 5], 500)) * MS + T0 + 10 ** 10:
+        rate.add(int(s), int(s))
+    irregular = rate.summary()
+    assert irregular["lost"] == 0 and not irregular["regular"]
+
+
+def test_rate_rules_warn_on_slow_cycles_long_compute_and_losses():
+    healthy = {"count": 1000, "lost": 0, "interval_s": 1e-3, "regular": True}
+    assert rate_problems(trigger="joint_states", period_s=1.0, cycles=1000, compute_p99_us=80.0,
+                         inputs=healthy, rate_hz=1000.0)[2] == []
+    expected, achieved, problems = rate_problems(trigger="joint_states", period_s=1.0, cycles=9, compute_p99_us=120_000.0,
+                                                 inputs={"count": 9, "lost": 991, "interval_s": 1e-3, "regular": True},
+                                                 rate_hz=1000.0)
+    assert (expected, achieved) == (1000.0, 9.0)
+    assert any("cycle rate 9 Hz below 90 % of the input rate 1000 Hz" in p for p in problems)
+    assert any("compute time p99 120000 us above half the cycle period (1.00 ms)" in p for p in problems)
+    assert any("991 joint_states lost before the node" in p for p in problems)
+    timer = rate_problems(trigger="timer", period_s=1.0, cycles=850, compute_p99_us=100.0, inputs=healthy,
+                          rate_hz=1000.0)[2]
+    assert timer == ["cycle rate 850 Hz below 90 % of the timer rate 1000 Hz"]

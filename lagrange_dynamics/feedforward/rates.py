@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["InputRate"]
+__all__ = ["InputRate", "rate_problems"]
 
 
 class InputRate:
@@ -44,3 +44,30 @@ class InputRate:
         self.lost_total += lost
         return {"count": count, "interval_s": median * 1e-9 if regular else float("nan"), "lost": lost,
                 "regular": bool(regular)}
+
+
+def rate_problems(*, trigger: str, period_s: float, cycles: int, compute_p99_us: float, inputs: dict,
+                  rate_hz: float) -> tuple[float, float, list[str]]:
+    """The diagnostics rules on rates (README "Safety behaviour", rule 8), for one period.
+
+    Args: trigger ``joint_states`` or ``timer``; period_s: the diagnostics period; cycles: cycles
+    computed in it; compute_p99_us; inputs: :meth:`InputRate.summary` of the period; rate_hz: the
+    timer rate. Returns (expected rate [Hz], achieved rate [Hz], problems: each a WARN).
+    WARN when the cycle rate is below 90 % of the input (publisher) or timer rate, when compute time
+    (p99) exceeds half the cycle period, or when inputs were lost before the node.
+    """
+    achieved = cycles / period_s
+    if trigger == "timer":
+        expected, cycle_period, source = rate_hz, 1.0 / rate_hz, "timer"
+    else:  # the publisher's rate: what arrived, and what its stamps say was lost on the way
+        expected, source = (inputs["count"] + inputs["lost"]) / period_s, "input"
+        cycle_period = inputs["interval_s"] if inputs["regular"] else (1.0 / expected if expected else float("nan"))
+    problems = []
+    if cycles and achieved < 0.9 * expected:
+        problems.append(f"cycle rate {achieved:.0f} Hz below 90 % of the {source} rate {expected:.0f} Hz")
+    if cycles and cycle_period == cycle_period and compute_p99_us * 1e-6 > 0.5 * cycle_period:
+        problems.append(f"compute time p99 {compute_p99_us:.0f} us above half the cycle period "
+                        f"({cycle_period * 1e3:.2f} ms)")
+    if inputs["lost"]:
+        problems.append(f"{inputs['lost']} joint_states lost before the node (gaps in their stamps)")
+    return expected, achieved, problems

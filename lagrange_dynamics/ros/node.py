@@ -53,9 +53,9 @@ from lagrange_dynamics.dynamics.device import Device, load_device
 from lagrange_dynamics.errors import LagrangeError, RecordingError, StateError
 from lagrange_dynamics.feedforward import STATE_SOURCES, CycleOutput, CycleTimes, FeedforwardController, Level
 from lagrange_dynamics.resources import default_model_path
-from lagrange_dynamics.feedforward.messages import JointIndex, joint_state_to_lists, stamp_to_ns, take_fields, \
-    trajectory_fields
-from lagrange_dynamics.feedforward.rates import InputRate
+from lagrange_dynamics.feedforward.messages import JointIndex, apply_intake, joint_state_to_lists, stamp_to_ns, \
+    trajectory_fields, trajectory_intake
+from lagrange_dynamics.feedforward.rates import InputRate, rate_problems
 from lagrange_dynamics.recording import TorqueRecorder
 from lagrange_dynamics.ros import realtime
 from lagrange_dynamics.ros.canonical_cdr import canonical_cdr, needs_canonical_cdr
@@ -216,6 +216,10 @@ class FeedforwardNode(Node):
         serialize_message(self._messages.command(out.command))
         serialize_message(self._messages.torques(out.stamp_ns, out.q, out.qd, out.effort))
         decode_trajectory(serialize_message(JointTrajectory()))
+        if self.recorder is not None:  # the input schemas, read from the installed .msg files once
+            from lagrange_dynamics.recording.schemas import ros2msg_schema
+            for type_name in ("sensor_msgs/msg/JointState", "trajectory_msgs/msg/JointTrajectory"):
+                ros2msg_schema(type_name)
 
     def _undeclared_parameters(self) -> list[tuple[str, str | None]]:
         """Parameters given to the node (params file, command line) that it does not declare, with the
@@ -457,8 +461,14 @@ class FeedforwardNode(Node):
         if fields is None:  # not for the fast path: rclpy's decoder (slow for long trajectories, rare)
             from rclpy.serialization import deserialize_message
             fields = trajectory_fields(deserialize_message(raw, JointTrajectory), limit)
+        # Validate and build the sampler without the lock (60 ms for 20,000 points here): this thread is
+        # the only one that changes setpoints, so reading them meanwhile is safe; the cycle waits only
+        # for the activation itself.
+        controller = self.controller
+        measured = controller.measured
+        intake = trajectory_intake(fields, controller.setpoints, received_ns, controller.policy, measured)
         with self.lock:
-            take_fields(fields, self.controller, received_ns)  # as at receipt: what replay reproduces
+            apply_intake(intake, controller.setpoints, measured[0] if measured else None, received_ns)
 
     def _on_timer(self) -> None:
         started = time.perf_counter_ns()
@@ -572,21 +582,9 @@ class FeedforwardNode(Node):
         inputs = self.state_rate.summary()
         ages = np.asarray(self._state_ages_ns, dtype=float) * 1e-9
         self._state_ages_ns = []
-        achieved = stats["count"] / period
-        problems = []
-        if self.settings.trigger == "timer":
-            expected, cycle_period = self.settings.rate_hz, 1.0 / self.settings.rate_hz
-        else:  # the publisher's rate: what arrived, and what its stamps say was lost on the way
-            expected = (inputs["count"] + inputs["lost"]) / period
-            cycle_period = inputs["interval_s"] if inputs["regular"] else (1.0 / expected if expected else float("nan"))
-        if stats["count"] and achieved < 0.9 * expected:
-            problems.append(f"cycle rate {achieved:.0f} Hz below 90 % of the "
-                            f"{'timer' if self.settings.trigger == 'timer' else 'input'} rate {expected:.0f} Hz")
-        if stats["count"] and cycle_period == cycle_period and stats["p99_us"] * 1e-6 > 0.5 * cycle_period:
-            problems.append(f"compute time p99 {stats['p99_us']:.0f} us above half the cycle period "
-                            f"({cycle_period * 1e3:.2f} ms)")
-        if inputs["lost"]:
-            problems.append(f"{inputs['lost']} joint_states lost before the node (gaps in their stamps)")
+        expected, achieved, problems = rate_problems(
+            trigger=self.settings.trigger, period_s=period, cycles=stats["count"], compute_p99_us=stats["p99_us"],
+            inputs=inputs, rate_hz=self.settings.rate_hz)
         return {"expected_hz": expected, "achieved_hz": achieved, "inputs": inputs, "problems": problems,
                 "age_p50": float(np.median(ages)) if ages.size else float("nan"),
                 "age_max": float(ages.max()) if ages.size else float("nan")}
