@@ -1,6 +1,7 @@
 """Model files: the default device loads and is mirrored; every bad file names what is wrong."""
 
 import copy
+import re
 from pathlib import Path
 
 import numpy as np
@@ -146,3 +147,18 @@ def test_missing_and_unparsable_files_are_named(tmp_path):
     bad.write_text("arms: [unclosed")
     with pytest.raises(ModelError, match=f"{bad}: not valid YAML"):
         load_device(bad)
+
+
+@pytest.mark.parametrize("limits, message", [
+    ("position_limits: [0.5, -0.5]", "field 'position_limits': expected [lower, upper] with lower < upper"),
+    ("position_limits: [0.5]", "field 'position_limits': expected 2 numbers, got 1"),
+    ("velocity_limit: -1.0", "field 'velocity_limit': must be > 0"),
+    ("acceleration_limit: 0.0", "field 'acceleration_limit': must be > 0"),
+])
+def test_bad_plausibility_limits_are_named(tmp_path, limits, message):
+    text = default_model_path().read_text().replace("position_limits: [-0.5, 0.5], velocity_limit: 2.0, "
+                                                    "acceleration_limit: 50.0", limits, 1)
+    path = tmp_path / "device.yaml"
+    path.write_text(text)
+    with pytest.raises(ModelError, match=re.escape(message)):
+        load_device(path)

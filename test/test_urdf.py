@@ -198,3 +198,28 @@ def test_demo_runs_a_urdf_arm(tmp_path, iiwa_urdf):
     print(f"iiwa14 from URDF: feedforward reduces RMS tracking error {summary['overall_factor']:.1f}x")
     assert set(summary["joints"]) == {f"joint_a{k}" for k in range(1, 8)}
     assert summary["overall_factor"] >= 3.0
+
+
+def test_urdf_limits_become_the_plausibility_limits():
+    """<limit lower upper velocity> → position and velocity limits; without lower < upper, the
+    <safety_controller> soft limits; continuous joints have no position limits (issue 9, point 3)."""
+    text = _ur('<joint name="elbow_joint" type="revolute">', '<joint name="elbow_joint" type="continuous">')
+    text = text.replace('<limit effort="28.0" lower="-6.283" upper="6.283" velocity="3.14"/></joint>',
+                        '<limit effort="28.0" lower="0" upper="0" velocity="2.5"/><safety_controller '
+                        'soft_lower_limit="-1.5" soft_upper_limit="2.0" k_position="10" k_velocity="1"/></joint>', 1)
+    device = Device(device_from_urdf(text, [("ur", "base_link", "tool0")]))
+    names = list(device.joint_names)
+    limits = dict(zip(names, device.position_limits.tolist()))
+    velocity = dict(zip(names, device.velocity_limit.tolist()))
+    assert limits["shoulder_pan_joint"] == [-6.283, 6.283] and velocity["shoulder_pan_joint"] == 3.14
+    assert limits["elbow_joint"] == [-np.inf, np.inf]  # continuous
+    assert limits["wrist_1_joint"] == [-1.5, 2.0] and velocity["wrist_1_joint"] == 2.5  # soft limits
+    assert np.isinf(device.acceleration_limit).all()  # URDF has none
+
+
+def test_master_arm_limits_survive_the_urdf_round_trip():
+    spec = read_device_file(default_model_path())
+    back = Device(device_from_urdf(spec_to_urdf(spec), [("left", "world", "left_link_6"), ("right", "world", "right_link_6")]))
+    device = load_device(default_model_path())
+    np.testing.assert_array_equal(back.position_limits, device.position_limits)
+    np.testing.assert_array_equal(back.velocity_limit, device.velocity_limit)
