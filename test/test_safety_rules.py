@@ -188,3 +188,13 @@ def test_rate_rules_warn_on_slow_cycles_long_compute_and_losses():
     timer = rate_problems(trigger="timer", period_s=1.0, cycles=850, compute_p99_us=100.0, inputs=healthy,
                           rate_hz=1000.0)[2]
     assert timer == ["cycle rate 850 Hz below 90 % of the timer rate 1000 Hz"]
+
+
+def test_losses_by_dds_sequence_number_where_known():
+    rate = InputRate()
+    for seq in [5, 6, 7, 10, 11, 15]:  # 8, 9, 12, 13, 14 never arrived
+        rate.add(0, 0, sequence=seq)
+    assert rate.summary()["lost"] == 5
+    for seq in [16, 17, 3, 18]:  # a second publisher: the numbers say nothing any more
+        rate.add(0, 0, sequence=seq)
+    assert rate.summary()["lost"] == 0

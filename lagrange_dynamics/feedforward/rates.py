@@ -4,7 +4,9 @@ Losses are counted from the inputs' stamps, where the stream is periodic (nine i
 within 25 % of the median, as a driver's state broadcaster is): a gap of k median intervals
 between two stamps then means k − 1 states never reached the node (lost in DDS or dropped from a
 full subscription queue). An irregular stream (a simulator catching up, several publishers) says
-nothing about losses, and none are counted. Zero stamps are not counted. Times in ns.
+nothing about losses, and none are counted. Zero stamps are not counted. Where the DDS message info
+is available (the node's ``--executor single``), the publisher's sequence numbers count losses
+instead, exactly, as long as they come from one publisher (they only grow). Times in ns.
 """
 
 from __future__ import annotations
@@ -22,10 +24,20 @@ class InputRate:
         self._last_stamp = 0
         self._deltas: list[int] = []
         self.lost_total = 0
+        self._last_sequence: int | None = None
+        self._sequence_lost = 0  # this period's losses by sequence number
+        self._sequences_usable = True  # false once they went back (a second publisher, a restart)
 
-    def add(self, stamp_ns: int, now_ns: int) -> None:
-        """Note one input (its header stamp, 0 = none)."""
+    def add(self, stamp_ns: int, now_ns: int, sequence: int | None = None) -> None:
+        """Note one input (its header stamp, 0 = none; its DDS publication sequence number, if known)."""
         self._count += 1
+        if sequence is not None:
+            if self._last_sequence is not None:
+                if sequence > self._last_sequence:
+                    self._sequence_lost += sequence - self._last_sequence - 1
+                else:
+                    self._sequences_usable = False
+            self._last_sequence = sequence
         if stamp_ns > 0:
             if self._last_stamp and stamp_ns > self._last_stamp:
                 self._deltas.append(stamp_ns - self._last_stamp)
@@ -35,12 +47,18 @@ class InputRate:
         """count, median interval [s] (nan without stamps) and inputs lost in the period; starts a new one."""
         count, deltas = self._count, np.asarray(self._deltas, dtype=float)
         self._count, self._deltas = 0, []
+        known = self._last_sequence is not None and self._sequences_usable
+        by_sequence, self._sequence_lost = (self._sequence_lost if known else None), 0
         if deltas.size < 3:
-            return {"count": count, "interval_s": float("nan"), "lost": 0, "regular": False}
+            lost = by_sequence or 0
+            self.lost_total += lost
+            return {"count": count, "interval_s": float("nan"), "lost": lost, "regular": False}
         median = float(np.median(deltas))
         regular = np.mean(np.abs(deltas - median) <= 0.25 * median) >= 0.9
         long = deltas[deltas > 1.5 * median]
         lost = int(np.round(long / median).sum() - long.size) if regular else 0
+        if by_sequence is not None:
+            lost = by_sequence
         self.lost_total += lost
         return {"count": count, "interval_s": median * 1e-9 if regular else float("nan"), "lost": lost,
                 "regular": bool(regular)}

@@ -191,7 +191,7 @@ class FeedforwardNode(Node):
         """Subscribe and start the timers: the last step of start-up, after recorder, warm-up and
         GC freeze, so that no input waits in a queue while the node is still busy starting."""
         overridable = QoSOverridingOptions.with_default_policies()
-        if self.recorder is None or not self._message_info:  # recorded publish time = receive time
+        if not self._message_info:  # recorded publish time = receive time; losses from stamps only
             on_state = lambda msg: self._on_joint_state(msg, {})  # noqa: E731
             on_trajectory = lambda raw: self._on_trajectory(raw, {})  # noqa: E731
         else:  # with the DDS message info, for the publish time of what is recorded
@@ -415,7 +415,7 @@ class FeedforwardNode(Node):
         started = time.perf_counter_ns()
         now = self._now_ns()
         stamp = stamp_to_ns(msg.header.stamp)
-        self.state_rate.add(stamp, now)
+        self.state_rate.add(stamp, now, info.get("publication_sequence_number") if info else None)
         try:
             q, qd = joint_state_to_lists(msg, self._state_index)
             with self.lock:
@@ -428,8 +428,8 @@ class FeedforwardNode(Node):
                 self._state_ages_ns.append(age)
             if self.settings.trigger == "joint_states":
                 self._run_cycle(now, started)
-        if info is not None and self.recorder is not None:
-            self._record_input(self.state_sub, "sensor_msgs/msg/JointState", msg, info, now)
+        if self.recorder is not None:
+            self._record_input(self.state_sub, "sensor_msgs/msg/JointState", msg, info or {}, now)
 
     def _on_trajectory(self, raw: bytes, info: dict | None = None) -> None:
         """Hand the serialised trajectory to the worker thread (the cycle never waits for intake)."""
@@ -438,8 +438,8 @@ class FeedforwardNode(Node):
             self._trajectories.put_nowait((raw, now))
         except queue.Full:
             self._reject("joint_trajectory", f"{self._trajectories.maxsize} trajectories already waiting: dropped")
-        if info is not None and self.recorder is not None:
-            self._record_input(self.trajectory_sub, "trajectory_msgs/msg/JointTrajectory", raw, info, now)
+        if self.recorder is not None:
+            self._record_input(self.trajectory_sub, "trajectory_msgs/msg/JointTrajectory", raw, info or {}, now)
 
     def _trajectory_worker(self) -> None:
         while True:
