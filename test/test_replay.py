@@ -131,6 +131,8 @@ def test_bag_written_by_rosbags_replays_correctly(tmp_path, storage, bare):
                           DEVICE.inverse_dynamics(q[10:], qd[10:], np.broadcast_to(qdd_d, (30, 12)))])
     np.testing.assert_allclose(table[:, 1:13], expected, rtol=0, atol=1e-9)
     np.testing.assert_allclose(table[:, 13:25], q, rtol=0, atol=1e-9)
+    limit = DEVICE.effort_limit  # the commands the robot received: the node's policy, in replay too
+    np.testing.assert_allclose(table[:, 37:49], np.clip(expected, -limit, limit), rtol=0, atol=1e-9)
 
 
 def test_chunk_size_does_not_change_the_result(tmp_path):
@@ -232,3 +234,15 @@ def test_existing_output_is_not_overwritten(tmp_path, capsys):
     csv.write_text("keep")
     assert replay_main([str(path), "--csv", str(csv)]) == 2
     assert csv.read_text() == "keep" and "not overwritten" in capsys.readouterr().err
+
+
+def test_replay_commands_follow_torque_scale_and_clamp(tmp_path):
+    rng = np.random.default_rng(5)
+    path, states, _ = _foreign_bag(tmp_path, StoragePlugin.MCAP, rng)
+    csv = tmp_path / "scaled.csv"
+    assert replay_main([str(path), "--state-source", "measured", "--setpoint-timeout", "1.0", "--torque-scale", "2.0",
+                        "--csv", str(csv), "--no-progress"]) == 0
+    table = np.loadtxt(csv, delimiter=",", skiprows=1)
+    limit = DEVICE.effort_limit
+    np.testing.assert_allclose(table[:, 37:49], np.clip(2.0 * table[:, 1:13], -limit, limit), rtol=0, atol=1e-9)
+    assert replay_main([str(path), "--torque-scale", "5.0", "--no-progress"]) == 2  # as the node: [0, 2]
