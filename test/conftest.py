@@ -6,6 +6,17 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+# The public rosbag2 recordings of a simulated iiwa14 (design brief): CI has them beside the clone,
+# a newcomer's clone does not. Tests that read them ask for this and skip, saying why, without them.
+SHARED_BAGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "bags"
+
+
+def need_shared_bags() -> Path:
+    """The shared bags folder, or skip the calling test (a clone with nothing beside it)."""
+    if not (SHARED_BAGS / "iiwa14_sim_effort_jointspace").exists():
+        pytest.skip(f"needs the public bags in {SHARED_BAGS} (../shared beside the clone, as CI has it)")
+    return SHARED_BAGS
+
 # Real DDS, kept on this machine and apart from parallel runs: a domain id per test run (from the
 # pid: 1…100) and discovery limited to localhost. Set before any rclpy import initialises.
 os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))

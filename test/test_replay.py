@@ -8,6 +8,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
+from conftest import need_shared_bags
 from ros_harness import InProcess, joint_state, make_trajectory
 
 from lagrange_dynamics import default_model_path, load_device
@@ -198,7 +199,7 @@ def test_bag_without_the_topic_lists_what_it_has(tmp_path, capsys):
 
 
 def test_joints_missing_from_the_model_are_named(capsys):
-    bag = str(Path(__file__).resolve().parents[2] / "shared/data/bags/iiwa14_sim_effort_jointspace")
+    bag = str(need_shared_bags() / "iiwa14_sim_effort_jointspace")
     assert replay_main([bag, "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "missing required joints ['left_joint_1'" in err and "joint_a1" in err

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import need_shared_bags
 from reference import assert_close
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
@@ -15,14 +16,14 @@ from lagrange_dynamics.model import read_device_file
 from lagrange_dynamics.urdf import arm_from_urdf, device_from_urdf, spec_to_urdf
 
 DATA = Path(__file__).resolve().parent / "data"
-BAGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "bags"
 
 
 @pytest.fixture(scope="module")
 def iiwa_urdf() -> str:
     """KUKA LBR iiwa 14 R820: the complete URDF with inertials that the robot published on
     /robot_description in ../shared/data/bags/iiwa14_sim_effort_jointspace (origin: see that README)."""
-    with AnyReader([BAGS / "iiwa14_sim_effort_jointspace"], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
+    bags = need_shared_bags()
+    with AnyReader([bags / "iiwa14_sim_effort_jointspace"], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
         connections = [c for c in r.connections if c.topic == "/robot_description"]
         return next(r.deserialize(raw, c.msgtype).data for c, _, raw in r.messages(connections=connections))
 
@@ -122,7 +123,7 @@ def test_model_file_may_name_a_urdf_and_its_arms(tmp_path, iiwa_urdf):
 def test_replay_takes_a_urdf_model(tmp_path, iiwa_urdf, capsys):
     from lagrange_dynamics.replay.cli import main as replay_main
     (tmp_path / "iiwa.urdf").write_text(iiwa_urdf)
-    bag = BAGS / "iiwa14_sim_effort_jointspace"
+    bag = need_shared_bags() / "iiwa14_sim_effort_jointspace"
     assert replay_main([str(bag), "--model", str(tmp_path / "iiwa.urdf"), "--state-source", "measured",
                         "--no-progress", "--csv", str(tmp_path / "out.csv")]) == 0
     out = capsys.readouterr().out
