@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rclpy.duration
 from ros_harness import joint_state, make_trajectory, status_values
 from std_msgs.msg import Float64MultiArray
 from test_safety_rules import unlimited_model_text
@@ -282,31 +283,41 @@ def test_diagnostics_warn_when_the_cycle_cannot_keep_its_rate(tmp_path, peer):
 
 def test_nothing_is_lost_at_start_up(tmp_path, peer):
     """A 500 Hz publisher that starts the moment the node's subscription is discovered: every state
-    is answered and recorded (issue 9, point 14)."""
+    is answered and recorded (issue 9, point 14). Answers are read from the node's own recording
+    (its ~/torques carry the measured q), so the peer's own receive queue cannot lose any."""
     record = tmp_path / "start.mcap"
     process = start(tmp_path, f"record_path: {record}\nstate_timeout: 1.0")
+    count, period = 600, 0.002
     try:
         assert peer.spin_until(lambda: peer.state_pub.get_subscription_count() > 0, timeout=20)
-        count = 600
+        due = time.monotonic()
         for k in range(count):
+            if k == 1:  # state 0 is acknowledged: the node's reader has matched us too (DDS's own race, design §2)
+                assert peer.state_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5))
+                due = time.monotonic()
             q = Q.copy()
             q[0] = k * 1e-3  # the index, inside joint 1's limits
             msg = joint_state(NAMES, q, np.zeros(12))
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(peer.now_ns(), 1_000_000_000)
             peer.state_pub.publish(msg)
-            peer.spin_for(0.002)
+            due += period
+            while time.monotonic() < due:
+                peer.executor.spin_once(timeout_sec=0)
+        elapsed = time.monotonic() - (due - count * period)
         peer.spin_for(0.5)
     finally:
         stop(process)
-    answered = {round(m.position[0] * 1e3) for m in peer.torques}
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
     with AnyReader([record], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        connections = [c for c in reader.connections if c.topic == "/joint_states"]
-        recorded = {round(reader.deserialize(raw, c.msgtype).position[0] * 1e3)
-                    for c, _, raw in reader.messages(connections)}
+        by_topic: dict[str, set[int]] = {"/joint_states": set(), "/feedforward/torques": set()}
+        connections = [c for c in reader.connections if c.topic in by_topic]
+        for c, _, raw in reader.messages(connections):
+            by_topic[c.topic].add(round(reader.deserialize(raw, c.msgtype).position[0] * 1e3))
+    recorded, answered = by_topic["/joint_states"], by_topic["/feedforward/torques"]
     missing = sorted(set(range(count)) - answered)
-    print(f"start-up: {count - len(missing)} of {count} states answered, {len(recorded)} recorded")
+    print(f"start-up: {count} states at {count / elapsed:.0f} Hz; {count - len(missing)} answered, "
+          f"{len(recorded)} recorded")
     assert not missing, f"states not answered: {missing[:20]}"
     assert recorded == set(range(count))
 
