@@ -1,7 +1,5 @@
 """Offline replay: the node's own recording gives back its torques; foreign bags; outputs; bad input."""
 
-from pathlib import Path
-
 import matplotlib.image
 import numpy as np
 import pytest

@@ -163,13 +163,13 @@ def test_losses_are_counted_from_the_stamps_of_a_periodic_stream_only():
     rate = InputRate()
     stamps = [T0 + k * MS for k in range(1000) if k not in (10, 11, 12, 500)]  # four states never arrived
     for s in stamps:
-        rate.add(s, s)
+        rate.add(s)
     summary = rate.summary()
     assert summary["count"] == 996 and summary["lost"] == 4 and summary["regular"]
     assert summary["interval_s"] == pytest.approx(1e-3)
     rng = np.random.default_rng(0)  # a simulator catching up: irregular, says nothing about losses
     for s in np.cumsum(rng.choice([1, 1, 2, 5], 500)) * MS + T0 + 10 ** 10:
-        rate.add(int(s), int(s))
+        rate.add(int(s))
     irregular = rate.summary()
     assert irregular["lost"] == 0 and not irregular["regular"]
 
@@ -193,8 +193,8 @@ def test_rate_rules_warn_on_slow_cycles_long_compute_and_losses():
 def test_losses_by_dds_sequence_number_where_known():
     rate = InputRate()
     for seq in [5, 6, 7, 10, 11, 15]:  # 8, 9, 12, 13, 14 never arrived
-        rate.add(0, 0, sequence=seq)
+        rate.add(0, sequence=seq)
     assert rate.summary()["lost"] == 5
     for seq in [16, 17, 3, 18]:  # a second publisher: the numbers say nothing any more
-        rate.add(0, 0, sequence=seq)
+        rate.add(0, sequence=seq)
     assert rate.summary()["lost"] == 0

@@ -135,23 +135,19 @@ class CyclePolicy:
         return (f"{what}: {j} = {value:.6g} {unit} is outside the model's {bound} {unit} "
                 f"(+ limit_margin {self.limit_margin:g})")
 
-    def check_state(self, q: Sequence[float], qd: Sequence[float] | None, indices: Sequence[int] | None = None,
-                    what: tuple[str, str] = ("position", "velocity")) -> None:
-        """Rule 1, lists: raise StateError naming the first joint outside its limits.
-
-        ``indices``: the device index of each entry (None: the whole device in order).
-        """
-        idx = range(len(q)) if indices is None else indices
+    def check_state(self, q: Sequence[float], qd: Sequence[float] | None) -> None:
+        """Rule 1, lists: q, q̇ (n,) in device order (q̇ None: not measured); raise StateError naming
+        the first joint outside its limits."""
         if self._has_position:
             lower, upper = self._lower, self._upper
-            for value, k in zip(q, idx):
+            for k, value in enumerate(q):
                 if not lower[k] <= value <= upper[k]:
-                    raise StateError(self._describe(what[0], 0, k, value))
+                    raise StateError(self._describe("position", 0, k, value))
         if qd is not None and self._has_velocity:
             bound = self._vel
-            for value, k in zip(qd, idx):
+            for k, value in enumerate(qd):
                 if abs(value) > bound[k]:
-                    raise StateError(self._describe(what[1], 1, k, value))
+                    raise StateError(self._describe("velocity", 1, k, value))
 
     def state_violations(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, list[str]]:
         """Rule 1, arrays: q, qd (N, n) → bad (N,) bool and the reason of the first bad row (or none)."""

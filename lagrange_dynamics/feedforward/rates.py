@@ -28,7 +28,7 @@ class InputRate:
         self._sequence_lost = 0  # this period's losses by sequence number
         self._sequences_usable = True  # false once they went back (a second publisher, a restart)
 
-    def add(self, stamp_ns: int, now_ns: int, sequence: int | None = None) -> None:
+    def add(self, stamp_ns: int, sequence: int | None = None) -> None:
         """Note one input (its header stamp, 0 = none; its DDS publication sequence number, if known)."""
         self._count += 1
         if sequence is not None:

@@ -100,9 +100,8 @@ class Trajectory:
         self.points = count
         self._times = times.tolist()
         self._times_array = times
-        self._coefficient_array = _segment_coefficients(positions[:-1], vel[:-1], acc[:-1], positions[1:], vel[1:],
-                                                        acc[1:], np.diff(times), order)
-        self._coefficients = self._coefficient_array  # (S, 6, m), indexed per segment
+        self._coefficients = _segment_coefficients(positions[:-1], vel[:-1], acc[:-1], positions[1:], vel[1:],
+                                                   acc[1:], np.diff(times), order)  # (S, 6, m)
         self._first = Setpoint(positions[0].tolist(), [0.0] * m, [0.0] * m)
         self._last = Setpoint(positions[-1].tolist(), [0.0] * m, [0.0] * m)
         if self.streaming:
@@ -157,7 +156,7 @@ class Trajectory:
                 np.stack([zeros, ones, 2.0 * tau, 3.0 * t2, 4.0 * t3, 5.0 * t2 * t2], axis=-1),
                 np.stack([zeros, zeros, 2.0 * ones, 6.0 * tau, 12.0 * t2, 20.0 * t3], axis=-1),
             ], axis=1)  # (Ni, 3, 6)
-            values = np.einsum("nrc,ncm->nrm", basis, self._coefficient_array[k])
+            values = np.einsum("nrc,ncm->nrm", basis, self._coefficients[k])
             for r, arr in enumerate(out):
                 arr[inside] = values[:, r]
         return out[0], out[1], out[2]

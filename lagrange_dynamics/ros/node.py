@@ -415,7 +415,7 @@ class FeedforwardNode(Node):
         started = time.perf_counter_ns()
         now = self._now_ns()
         stamp = stamp_to_ns(msg.header.stamp)
-        self.state_rate.add(stamp, now, info.get("publication_sequence_number") if info else None)
+        self.state_rate.add(stamp, info.get("publication_sequence_number") if info else None)
         try:
             q, qd = joint_state_to_lists(msg, self._state_index)
             with self.lock:
@@ -514,7 +514,7 @@ class FeedforwardNode(Node):
             return
         if out is None:
             return
-        if not out.zero:
+        if not out.zero and not self._state_event.is_set():
             self._state_event.set()  # something to stop now: the watchdog reads its deadline
         elapsed = time.perf_counter_ns() - started_ns
         self.times.add(elapsed)
