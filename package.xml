@@ -11,6 +11,9 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
@@ -21,7 +24,10 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>urdfdom_py</exec_depend>
-  <!-- mcap and rosbags have no rosdep keys: installed with pip (setup.py install_requires) -->
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- The Python mcap library has no rosdep key (rosdistro's python.yaml, checked 2026-12):
+       pip install mcap, as setup.py's install_requires does. Only recording and replay need it. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>pinocchio</test_depend>

@@ -43,13 +43,13 @@ setup(
     },
     zip_safe=True,
     entry_points={
-        "console_scripts": [
+        "console_scripts": [  # every name says which package it is from (a pip venv's bin/ is shared)
             "lagrange-demo = lagrange_dynamics.cli.demo:main",
-            "feedforward_node = lagrange_dynamics.ros.node:main",
             "lagrange-replay = lagrange_dynamics.replay.cli:main",
-            "replay = lagrange_dynamics.replay.cli:main",
-            "device_sim = lagrange_dynamics.demo.sim_node:main",
-            "setpoint_source = lagrange_dynamics.demo.setpoint_node:main",
+            "lagrange_feedforward_node = lagrange_dynamics.ros.node:main",
+            "lagrange_device_sim = lagrange_dynamics.demo.sim_node:main",
+            "lagrange_setpoint_source = lagrange_dynamics.demo.setpoint_node:main",
+            "lagrange_trajectory_feedforward = lagrange_dynamics.ros.trajectory_feedforward_node:main",
         ],
     },
 )

@@ -1,8 +1,8 @@
-"""Round-trip latency of feedforward_node against a null echo node, over real DDS.
+"""Round-trip latency of lagrange_feedforward_node against a null echo node, over real DDS.
 
 Run: ``python benchmarks/node_latency.py [--samples 10000] [--rate 1000]``. A harness (this
 process) publishes 12-joint JointState at ``--rate`` and times each matching reply on
-``~/effort_commands``. Target one: ``feedforward_node`` (trigger joint_states, state_source measured,
+``~/effort_commands``. Target one: ``lagrange_feedforward_node`` (trigger joint_states, state_source measured,
 a streaming setpoint: the full M(q) q̈_d + U(q, q̇) every message). Target two: a null echo node with
 the same subscription, QoS, executor and reply message, but no dynamics (it echoes the positions):
 the rclpy floor on this machine. Prints p50/p99/max, missed replies, the target's CPU use, and the
@@ -100,7 +100,7 @@ def measure(target: str, samples: int, rate: float, device, names, record: Path 
         cmd = [sys.executable, __file__, "--echo", "--priority", str(priority)]
         expected = q
     else:
-        cmd = [str(Path(sys.executable).parent / "feedforward_node"), "--ros-args", "-p", "state_source:=measured",
+        cmd = [str(Path(sys.executable).parent / "lagrange_feedforward_node"), "--ros-args", "-p", "state_source:=measured",
                "-p", "setpoint_timeout:=3600.0", "-p", "state_timeout:=3600.0"]
         if record is not None:
             cmd += ["-p", f"record_path:={record}"]

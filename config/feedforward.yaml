@@ -1,4 +1,4 @@
-# Parameters of feedforward_node (ros2 run lagrange_dynamics feedforward_node --ros-args
+# Parameters of lagrange_feedforward_node (ros2 run lagrange_dynamics lagrange_feedforward_node --ros-args
 # --params-file config/feedforward.yaml). Doubles must be written with a decimal point.
 feedforward:
   ros__parameters:

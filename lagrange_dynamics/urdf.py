@@ -287,7 +287,7 @@ def _single_tip(robot, where: str) -> str:
 
 def spec_to_urdf(spec: DeviceSpec) -> str:
     """The device as URDF text (every arm under one root link ``world``): for RViz/Foxglove and tests."""
-    out = [f'<?xml version="1.0"?>', f'<robot name="{spec.name}">', '  <link name="world"/>']
+    out = ['<?xml version="1.0"?>', f'<robot name="{spec.name}">', '  <link name="world"/>']
 
     def fmt(values) -> str:
         return " ".join(repr(float(v)) for v in values)

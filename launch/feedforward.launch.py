@@ -1,4 +1,4 @@
-"""Launch feedforward_node with config/feedforward.yaml (needs a full ROS 2 install with launch_ros).
+"""Launch lagrange_feedforward_node with config/feedforward.yaml (needs a full ROS 2 install with launch_ros).
 
     ros2 launch lagrange_dynamics feedforward.launch.py commands_topic:=/effort_controller/commands
 """
@@ -23,7 +23,7 @@ def generate_launch_description():
                               description='the ForwardCommandController (interface_name: effort) command topic'),
         Node(
             package='lagrange_dynamics',
-            executable='feedforward_node',
+            executable='lagrange_feedforward_node',
             name='feedforward',
             output='screen',
             parameters=[params],

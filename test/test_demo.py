@@ -80,10 +80,10 @@ def test_setpoint_motion_derivatives_are_exact():
 def test_gravity_only_feedforward_holds_the_simulated_device_still():
     """Exact plant, no PD, no setpoint: the node's gravity compensation alone must hold the arms."""
     env = dict(os.environ)
-    sim = subprocess.Popen([str(BIN / "device_sim"), "--ros-args", "-p", "mass_error:=0.0", "-p", "payload_kg:=0.0",
+    sim = subprocess.Popen([str(BIN / "lagrange_device_sim"), "--ros-args", "-p", "mass_error:=0.0", "-p", "payload_kg:=0.0",
                             "-p", "bandwidth_hz:=0.0", "-p", "wait_for_command:=true", "-p", "command_timeout:=3600.0",
                             "-r", "effort_commands:=/feedforward/effort_commands"], env=env, stderr=subprocess.PIPE)
-    node = subprocess.Popen([str(BIN / "feedforward_node")], env=env, stderr=subprocess.PIPE)
+    node = subprocess.Popen([str(BIN / "lagrange_feedforward_node")], env=env, stderr=subprocess.PIPE)
     context = Context()
     rclpy.init(context=context)
     peer = Peer(context)

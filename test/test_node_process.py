@@ -1,4 +1,4 @@
-"""feedforward_node as its own process: params file, answers over DDS, clean signals, bad config."""
+"""lagrange_feedforward_node as its own process: params file, answers over DDS, clean signals, bad config."""
 
 import os
 import signal
@@ -12,7 +12,7 @@ from ros_harness import joint_state, make_trajectory
 
 from lagrange_dynamics import default_model_path, load_device
 
-EXECUTABLE = Path(sys.executable).parent / "feedforward_node"
+EXECUTABLE = Path(sys.executable).parent / "lagrange_feedforward_node"
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -89,4 +89,78 @@ def test_bad_model_file_is_named_at_start_up(tmp_path):
 def test_launch_file_is_valid_python_naming_the_node_and_params():
     source = (ROOT / "launch" / "feedforward.launch.py").read_text()
     compile(source, "feedforward.launch.py", "exec")
-    assert "executable='feedforward_node'" in source and "feedforward.yaml" in source
+    assert "executable='lagrange_feedforward_node'" in source and "feedforward.yaml" in source
+
+
+BLOCK_RECORDING_LIBRARIES = """
+import sys
+class Absent:  # as on a ROS install where nobody ran pip install mcap rosbags
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] in ('mcap', 'rosbags'):
+            raise ModuleNotFoundError(f"No module named '{name}'", name=name)
+sys.meta_path.insert(0, Absent())
+from lagrange_dynamics.ros.node import main
+sys.argv[0] = 'lagrange_feedforward_node'
+sys.exit(main())
+"""
+
+
+def test_node_runs_without_mcap_and_rosbags_until_recording_is_asked_for(tmp_path, peer):
+    """Recording off: neither library is imported; recording on: exit 2 saying what to install."""
+    env = dict(os.environ)
+    command = [sys.executable, "-c", BLOCK_RECORDING_LIBRARIES, "--ros-args", "-p", "state_source:=measured"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        peer.wait_connected(timeout=20)
+        device = load_device(default_model_path())
+        names = list(device.joint_names)
+        q = np.full(12, 0.1)
+        for _ in range(100):
+            peer.state_pub.publish(joint_state(names, q, np.zeros(12)))
+            if peer.spin_until(lambda: peer.torques, timeout=0.1):
+                break
+        np.testing.assert_allclose(peer.torques[-1].effort, device.inverse_dynamics(q, np.zeros(12), np.zeros(12)),
+                                   rtol=0, atol=1e-9)
+    finally:
+        code, err = _stop(process, signal.SIGINT)
+    assert code == 0, err
+    refused = subprocess.run(command + ["-p", f"record_path:={tmp_path / 'r.mcap'}"], capture_output=True, text=True,
+                             timeout=60, env=env)
+    assert refused.returncode == 2, refused.stderr
+    assert "record_path" in refused.stderr and "pip install mcap rosbags" in refused.stderr, refused.stderr
+
+
+def test_model_from_the_robot_description_topic_as_robot_state_publisher_latches_it(tmp_path, peer):
+    """The URDF is published (transient local) before the node starts; the node waits for it, builds
+    the device from it and says so; without a publisher it exits 2 naming the topic."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from lagrange_dynamics.model import read_device_file
+    from lagrange_dynamics.urdf import spec_to_urdf
+
+    spec = read_device_file(default_model_path())
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    description = peer.node.create_publisher(String, "/robot_description", latched)
+    description.publish(String(data=spec_to_urdf(spec)))
+    arms = "arm_names: [left, right]\narm_base_links: [world, world]\narm_tip_links: [left_link_6, right_link_6]"
+    process = start(tmp_path, f"robot_description_topic: /robot_description\n{arms}\nstate_source: measured")
+    try:
+        peer.wait_connected(timeout=20)
+        device = load_device(default_model_path())
+        names = list(device.joint_names)
+        q = np.full(12, 0.2)
+        for _ in range(100):
+            peer.state_pub.publish(joint_state(names, q, np.zeros(12)))
+            if peer.spin_until(lambda: peer.torques, timeout=0.1):
+                break
+        np.testing.assert_allclose(peer.torques[-1].effort, device.gravity_forces(q), rtol=0, atol=1e-9)
+    finally:
+        code, err = _stop(process, signal.SIGINT)
+    assert code == 0, err
+    assert "waiting up to 10 s for the URDF on /robot_description" in err, err
+    assert "from the URDF on /robot_description" in err and "master_arm.yaml" not in err, err
+    missing = start(tmp_path, "robot_description_topic: /nobody/robot_description\nrobot_description_timeout: 0.5")
+    _, err = missing.communicate(timeout=30)
+    assert missing.returncode == 2, err
+    assert "robot_description_topic: no URDF on /nobody/robot_description within 0.5 s" in err, err

@@ -163,7 +163,7 @@ def test_full_queue_drops_and_counts_without_blocking(tmp_path):
 
 def test_sigkill_mid_recording_leaves_everything_up_to_the_last_flush(tmp_path):
     path = tmp_path / "killed.mcap"
-    process = subprocess.Popen([str(Path(sys.executable).parent / "feedforward_node"), "--ros-args",
+    process = subprocess.Popen([str(Path(sys.executable).parent / "lagrange_feedforward_node"), "--ros-args",
                                 "-p", f"record_path:={path}"], stderr=subprocess.PIPE, text=True)
     context = Context()
     rclpy.init(context=context)

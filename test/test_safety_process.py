@@ -1,4 +1,4 @@
-"""Fault injection against feedforward_node as its own process, over real DDS (README "Safety behaviour").
+"""Fault injection against lagrange_feedforward_node as its own process, over real DDS (README "Safety behaviour").
 
 Each test starts the installed executable with a params file, drives it from a peer node and
 injects one fault: the state publisher stops, only bad states arrive, the model gives ±inf, a
@@ -22,7 +22,7 @@ from test_safety_rules import unlimited_model_text
 
 from lagrange_dynamics import default_model_path, load_device
 
-EXECUTABLE = Path(sys.executable).parent / "feedforward_node"
+EXECUTABLE = Path(sys.executable).parent / "lagrange_feedforward_node"
 DEVICE = load_device(default_model_path())
 NAMES = list(DEVICE.joint_names)
 Q = np.where(np.arange(12) % 6 == 2, 0.1, 0.3)  # a plausible posture

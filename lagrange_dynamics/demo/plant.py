@@ -12,7 +12,7 @@ from typing import Sequence
 
 import numpy as np
 
-from lagrange_dynamics.model import ArmSpec, DeviceSpec, LinkSpec
+from lagrange_dynamics.model import DeviceSpec, LinkSpec
 
 __all__ = ["perturbed_spec", "with_point_mass"]
 

@@ -1,6 +1,6 @@
 """The closed-loop demo: simulated device + setpoint source (+ feedforward node), twice, over DDS.
 
-Run A: ``device_sim``, ``setpoint_source`` and ``feedforward_node`` (recording an MCAP) as
+Run A: ``lagrange_device_sim``, ``lagrange_setpoint_source`` and ``lagrange_feedforward_node`` (recording an MCAP) as
 processes; run B: the same without the feedforward node (the device's PD loop alone). A monitor
 in this process records the device's joint states; the tracking error is q − q_d(t) against the
 analytic motion. Then a report per joint (RMS and max error, both runs, the factor), a JSON
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -28,6 +29,7 @@ import numpy as np
 from lagrange_dynamics.demo.setpoints import SumOfSines
 from lagrange_dynamics.demo.sim_node import HOME
 from lagrange_dynamics.dynamics.device import Device
+from lagrange_dynamics.resources import PACKAGE
 
 __all__ = ["DemoOptions", "RunRecord", "run_demo"]
 
@@ -37,7 +39,7 @@ SETTLE_S = 0.5  # the first half second of motion is not scored (fade-in)
 # took 88-99 % of a core on this project's 2-core machine and, with the node beside it, fell to 300-600
 # states a second (measured): the demo then measured the machine, not feedforward.
 DEVICE_RATE_HZ = 500.0
-COMMAND_TIMEOUT_S = 0.05  # device_sim's default command_timeout: older feedforward is dropped
+COMMAND_TIMEOUT_S = 0.05  # lagrange_device_sim's default command_timeout: older feedforward is dropped
 # No thread_priority for the node here: measured on the 2-core machine, a SCHED_FIFO node starved the
 # simulated device beside it (870 instead of ~2000 device states in 2.5 s): the demo's load is its own.
 
@@ -74,8 +76,20 @@ def _env() -> dict[str, str]:
 
 
 def _executable(name: str) -> str:
-    candidate = Path(sys.executable).parent / name
-    return str(candidate) if candidate.exists() else name
+    """Where this package's executable ``name`` is: beside the running script (a colcon install puts
+    them all in ``lib/lagrange_dynamics/``, where ``ros2 run`` looks), beside the interpreter (a pip
+    venv's ``bin/``), under each AMENT_PREFIX_PATH prefix, else on PATH."""
+    places = [Path(sys.argv[0]).resolve().parent, Path(sys.executable).parent]
+    places += [Path(prefix) / "lib" / PACKAGE for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)
+               if prefix]
+    for place in places:
+        if (place / name).is_file():
+            return str(place / name)
+    found = shutil.which(name)
+    if found is None:
+        raise FileNotFoundError(f"{name}: not found in {', '.join(map(str, places))} nor on PATH; "
+                                "is lagrange_dynamics installed (pip install, or a sourced colcon workspace)?")
+    return found
 
 
 def _spawn(name: str, params: dict, remaps: dict, env: dict, log: Path) -> subprocess.Popen:
@@ -84,7 +98,10 @@ def _spawn(name: str, params: dict, remaps: dict, env: dict, log: Path) -> subpr
         args += ["-p", f"{key}:={value}"]
     for src, dst in remaps.items():
         args += ["-r", f"{src}:={dst}"]
-    return subprocess.Popen(args, stdout=log.open("w"), stderr=subprocess.STDOUT, env=env)
+    stream = log.open("w")
+    stream.write(f"# {' '.join(args)}\n")  # which install ran, first line of each node's log
+    stream.flush()
+    return subprocess.Popen(args, stdout=stream, stderr=subprocess.STDOUT, env=env)
 
 
 def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict) -> tuple[RunRecord, int, Path | None]:
@@ -107,17 +124,17 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
     common = {"model_file": options.model_file}
     trajectory_topic = "/feedforward/joint_trajectory"
     processes = [
-        _spawn("device_sim", {**common, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
+        _spawn("lagrange_device_sim", {**common, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
                               "rate_hz": DEVICE_RATE_HZ},
                {"effort_commands": "/feedforward/effort_commands", "joint_trajectory": trajectory_topic}, env,
                options.out / f"{name}_device_sim.log"),
-        _spawn("setpoint_source", {**common, "start_ns": start_ns}, {"joint_trajectory": trajectory_topic}, env,
+        _spawn("lagrange_setpoint_source", {**common, "start_ns": start_ns}, {"joint_trajectory": trajectory_topic}, env,
                options.out / f"{name}_setpoint_source.log"),
     ]
     recording = None
     if with_feedforward:
         recording = options.out / "recording.mcap"
-        processes.append(_spawn("feedforward_node", {**common, "record_path": str(recording),
+        processes.append(_spawn("lagrange_feedforward_node", {**common, "record_path": str(recording),
                                                      "state_source": options.state_source},
                                 {}, env, options.out / f"{name}_feedforward.log"))
     executor = EventsExecutor(context=context)

@@ -1,4 +1,4 @@
-"""``setpoint_source``: the demo's sum-of-sines motion as short JointTrajectory windows.
+"""``lagrange_setpoint_source``: the demo's sum-of-sines motion as short JointTrajectory windows.
 
 Every 1/``rate_hz`` s it publishes a trajectory stamped now with ``points`` points ``spacing`` s
 apart (positions, velocities, accelerations: quintic segments), which each consumer samples at its
@@ -17,8 +17,9 @@ from builtin_interfaces.msg import Duration
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from lagrange_dynamics.demo.setpoints import SumOfSines
-from lagrange_dynamics.demo.sim_node import HOME, run_node
+from lagrange_dynamics.demo.sim_node import HOME
 from lagrange_dynamics.dynamics.device import load_device
+from lagrange_dynamics.ros.process import run_node
 from lagrange_dynamics.resources import default_model_path
 
 __all__ = ["SetpointSourceNode", "main"]
@@ -62,7 +63,7 @@ class SetpointSourceNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node(SetpointSourceNode, argv)
+    return run_node(SetpointSourceNode, argv, "lagrange_setpoint_source")
 
 
 if __name__ == "__main__":

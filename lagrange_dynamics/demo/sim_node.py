@@ -1,4 +1,4 @@
-"""``device_sim``: the simulated device over ROS, like a ros2_control effort interface.
+"""``lagrange_device_sim``: the simulated device over ROS, like a ros2_control effort interface.
 
 Integrates the plant (:mod:`.simulator`, RK4 at ``rate_hz``) on a timer; publishes
 ``joint_states`` (position, velocity, effort = applied torque) every step; takes feedforward on
@@ -11,16 +11,12 @@ from __future__ import annotations
 
 import array
 import math
-import signal
 import sys
-import threading
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
@@ -28,11 +24,12 @@ from trajectory_msgs.msg import JointTrajectory
 from lagrange_dynamics.demo.plant import perturbed_spec
 from lagrange_dynamics.demo.simulator import DeviceSimulator, default_gains
 from lagrange_dynamics.dynamics.device import Device
-from lagrange_dynamics.errors import LagrangeError, StateError
+from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.messages import apply_intake, trajectory_fields, trajectory_intake
 from lagrange_dynamics.feedforward.setpoints import SetpointStore
 from lagrange_dynamics.model import read_device_file
 from lagrange_dynamics.resources import default_model_path
+from lagrange_dynamics.ros.process import run_node
 
 __all__ = ["DeviceSimNode", "HOME", "main"]
 
@@ -156,33 +153,8 @@ class DeviceSimNode(Node):
         self.pub.publish(msg)
 
 
-def run_node(factory, argv: list[str] | None = None) -> int:
-    """Run one node until SIGINT/SIGTERM (exit 0), or exit 2 with the reason if it cannot start."""
-    rclpy.init(args=argv if argv is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    try:
-        node = factory()
-    except (LagrangeError, ValueError, rclpy.exceptions.ParameterException) as exc:
-        print(f"{factory.__name__}: error: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    from rclpy.experimental import EventsExecutor
-    executor = EventsExecutor()
-    executor.add_node(node)
-    try:
-        while rclpy.ok() and not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
-    finally:
-        executor.remove_node(node)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
-
-
 def main(argv: list[str] | None = None) -> int:
-    return run_node(DeviceSimNode, argv)
+    return run_node(DeviceSimNode, argv, "lagrange_device_sim")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Forward simulation of a device: q̈ = M⁻¹ (P − U) (the library's forward dynamics), RK4.
 
-No ROS: the ``device_sim`` node steps it from a timer. The applied torque is the commanded
+No ROS: the ``lagrange_device_sim`` node steps it from a timer. The applied torque is the commanded
 feedforward plus the device's own PD tracking loop, held for the step as a digital joint
 controller would (zero-order hold), clamped to the effort limits.
 """

@@ -20,7 +20,7 @@ from lagrange_dynamics.feedforward.policy import CyclePolicy
 from lagrange_dynamics.feedforward.setpoints import SetpointStore
 from lagrange_dynamics.feedforward.trajectory import Trajectory
 
-__all__ = ["JointIndex", "TrajectoryFields", "TrajectoryIntake", "apply_intake", "joint_state_to_lists",
+__all__ = ["JointIndex", "TrajectoryFields", "TrajectoryIntake", "apply_intake", "check_points", "joint_state_to_lists",
            "stamp_to_ns", "take_fields", "take_trajectory", "trajectory_fields", "trajectory_intake"]
 
 
@@ -143,6 +143,31 @@ def trajectory_fields(msg: Any, max_points: int | None = None) -> TrajectoryFiel
     return TrajectoryFields(stamp_to_ns(msg.header.stamp), joints, np.asarray(times, float), *arrays)
 
 
+def check_points(fields: TrajectoryFields) -> tuple[bool, bool]:
+    """The point rules every trajectory meets: accelerations only with velocities, finite values,
+    times ≥ 0 and strictly increasing. Returns (has velocities, has accelerations).
+
+    Raises:
+        StateError: naming the point and field.
+    """
+    has_vel, has_acc = fields.velocities.shape[1] > 0, fields.accelerations.shape[1] > 0
+    if has_acc and not has_vel:
+        raise StateError("points[0]: accelerations without velocities")
+    for name, arr in (("time_from_start", fields.times), ("positions", fields.positions),
+                      ("velocities", fields.velocities), ("accelerations", fields.accelerations)):
+        if not np.isfinite(arr).all():
+            bad = int(np.argmax(~np.isfinite(arr).reshape(arr.shape[0], -1).all(axis=1)))
+            raise StateError(f"points[{bad}].{name}: non-finite value")
+    if fields.count and fields.times[0] < 0.0:
+        raise StateError(f"points[0].time_from_start: negative ({fields.times[0]} s)")
+    late = np.nonzero(np.diff(fields.times) <= 0.0)[0]
+    if late.size:
+        k = int(late[0]) + 1
+        raise StateError(f"points[{k}].time_from_start: {fields.times[k]:.9g} s is not after points[{k - 1}] "
+                         f"({fields.times[k - 1]:.9g} s)")
+    return has_vel, has_acc
+
+
 def trajectory_intake(fields: TrajectoryFields, store: SetpointStore, now_ns: int, policy: CyclePolicy | None = None,
                       measured: tuple[list[float], list[float] | None] | None = None) -> TrajectoryIntake:
     """Validate a trajectory as joint_trajectory_controller would and build its sampler.
@@ -162,14 +187,7 @@ def trajectory_intake(fields: TrajectoryFields, store: SetpointStore, now_ns: in
     if not joints:
         raise StateError("joint_names: empty")
     arms = store.arms_of(joints)  # unknown, duplicate or partial-arm joint names
-    has_vel, has_acc = fields.velocities.shape[1] > 0, fields.accelerations.shape[1] > 0
-    if has_acc and not has_vel:
-        raise StateError("points[0]: accelerations without velocities")
-    for name, arr in (("time_from_start", fields.times), ("positions", fields.positions),
-                      ("velocities", fields.velocities), ("accelerations", fields.accelerations)):
-        if not np.isfinite(arr).all():
-            bad = int(np.argmax(~np.isfinite(arr).reshape(arr.shape[0], -1).all(axis=1)))
-            raise StateError(f"points[{bad}].{name}: non-finite value")
+    has_vel, has_acc = check_points(fields)
     indices = store.indices(joints)
     if policy is not None:
         policy.check_setpoints(indices, fields.positions, fields.velocities if has_vel else None,

@@ -1,4 +1,4 @@
-"""``feedforward_node``: the thin rclpy adapter around the dynamics and the feedforward cycle.
+"""``lagrange_feedforward_node``: the thin rclpy adapter around the dynamics and the feedforward cycle.
 
 Topics (relative names; remap as usual):
 
@@ -26,7 +26,6 @@ import argparse
 import difflib
 import gc
 import queue
-import signal
 import sys
 import threading
 import time
@@ -37,28 +36,25 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rclpy.qos_overriding_options import QoSOverridingOptions
-from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from lagrange_dynamics.dynamics.device import Device, load_device
+from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import LagrangeError, RecordingError, StateError
 from lagrange_dynamics.feedforward import STATE_SOURCES, CycleOutput, CycleTimes, FeedforwardController, Level
-from lagrange_dynamics.resources import default_model_path
 from lagrange_dynamics.feedforward.messages import JointIndex, apply_intake, joint_state_to_lists, stamp_to_ns, \
     trajectory_fields, trajectory_intake
 from lagrange_dynamics.feedforward.rates import InputRate, rate_problems
-from lagrange_dynamics.recording import TorqueRecorder
 from lagrange_dynamics.ros import realtime
-from lagrange_dynamics.ros.canonical_cdr import canonical_cdr, needs_canonical_cdr
+from lagrange_dynamics.ros.model_source import ModelSourceError, declare_model_parameters, load_model
+from lagrange_dynamics.ros.process import init_ros, make_executor, parse_error, spin_until_stopped, stop_on_signals
 from lagrange_dynamics.ros.ros_io import TorqueMessages, ns_to_time, qos_profiles_yaml
 from lagrange_dynamics.ros.trajectory_cdr import decode_trajectory
 
@@ -183,7 +179,7 @@ class FeedforwardNode(Node):
             hint = f" (did you mean '{closest}'?)" if closest else ""
             self.get_logger().warning(f"parameter '{name}' is not a parameter of this node: ignored{hint}")
         self.get_logger().info(
-            f"{self.device!r} from {self.settings.model_file}; trigger {self.settings.trigger}"
+            f"{self.device!r} from {self.model_source}; trigger {self.settings.trigger}"
             f"{f' at {self.settings.rate_hz:g} Hz' if self.settings.trigger == 'timer' else ''}, "
             f"state_source {self.controller.state_source}; commands in order {self.command_joints}")
 
@@ -237,17 +233,7 @@ class FeedforwardNode(Node):
     # --- parameters ---------------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
         d = ParameterDescriptor
-        self.declare_parameter("model_file", str(default_model_path()), d(
-            description="device model: YAML (see README 'Model file') or .urdf", read_only=True))
-        self.declare_parameter("robot_description", "", d(
-            description="URDF text, as robot_state_publisher publishes it; used instead of model_file when set",
-            read_only=True))
-        for key, what in (("arm_names", "names"), ("arm_base_links", "base links"), ("arm_tip_links", "tip links")):
-            self.declare_parameter(key, Parameter.Type.STRING_ARRAY, d(
-                description=f"with robot_description: the arms' {what}, one per arm (unset: the URDF's single chain)",
-                read_only=True))
-        self.declare_parameter("gravity", [0.0, 0.0, -9.81], d(
-            description="with robot_description: gravity in the URDF root frame [m/s²]", read_only=True))
+        declare_model_parameters(self)
         self.declare_parameter("trigger", "joint_states", d(
             description="what starts a cycle: each joint_states message (lowest latency) or a timer at rate_hz",
             additional_constraints="one of: " + ", ".join(TRIGGERS), read_only=True))
@@ -311,23 +297,12 @@ class FeedforwardNode(Node):
             return []
 
     def _load_model(self) -> Device:
-        """The model: ``robot_description`` (URDF text) with its arms when set, else ``model_file``."""
-        description = self._param("robot_description")
-        if not description:
-            try:
-                return load_device(self.settings.model_file)
-            except LagrangeError as exc:
-                raise ConfigurationError(f"model_file: {exc}") from None
-        names, bases, tips = (self._string_list(k) for k in ("arm_names", "arm_base_links", "arm_tip_links"))
-        if not (len(names) == len(bases) == len(tips)):
-            raise ConfigurationError(f"arm_names, arm_base_links, arm_tip_links: {len(names)}, {len(bases)} and "
-                                     f"{len(tips)} entries; give one of each per arm")
-        from lagrange_dynamics.urdf import device_from_urdf
         try:
-            return Device(device_from_urdf(description, list(zip(names, bases, tips)) or None,
-                                           gravity=list(self._param("gravity"))))
-        except LagrangeError as exc:
-            raise ConfigurationError(f"robot_description: {exc}") from None
+            loaded = load_model(self)
+        except ModelSourceError as exc:
+            raise ConfigurationError(str(exc)) from None
+        self.model_source = loaded.source
+        return loaded.device
 
     def _read_settings(self) -> NodeSettings:
         trigger = self._param("trigger")
@@ -345,9 +320,18 @@ class FeedforwardNode(Node):
                             int(self._param("thread_priority")), cores, bool(self._param("lock_memory")))
 
     # --- recording ------------------------------------------------------------------------------------
-    def _start_recorder(self) -> TorqueRecorder | None:
+    def _start_recorder(self):
+        """The TorqueRecorder, or None with recording off (then mcap and rosbags are never imported)."""
         if not self.settings.record_path:
             return None
+        try:
+            from lagrange_dynamics.recording import TorqueRecorder
+            from lagrange_dynamics.ros import canonical_cdr
+        except ImportError as exc:
+            raise ConfigurationError(
+                f"record_path is set but recording needs the Python package '{exc.name}' ({exc}): "
+                "pip install mcap rosbags") from None
+        self._canonical = canonical_cdr
         try:
             recorder = TorqueRecorder(self.settings.record_path, split_bytes=int(self.settings.record_split_mb * 1e6),
                                       split_seconds=self.settings.record_split_s)
@@ -372,8 +356,8 @@ class FeedforwardNode(Node):
             self.recorder.add_topic(topic, type_name, qos_profiles_yaml(offered))
         if isinstance(msg, bytes):
             data = msg
-        elif needs_canonical_cdr(msg, type_name):
-            data = lambda: canonical_cdr(msg, type_name)  # noqa: E731 - in the writer thread
+        elif self._canonical.needs_canonical_cdr(msg, type_name):
+            data = lambda: self._canonical.canonical_cdr(msg, type_name)  # noqa: E731 - in the writer thread
         else:
             data = lambda: serialize_message(msg)  # noqa: E731 - in the writer thread (rclpy gave us this object)
         self.recorder.write(topic, data, now, info.get("source_timestamp") or now)
@@ -636,47 +620,34 @@ class FeedforwardNode(Node):
         return array_msg
 
 
-def _make_executor(kind: str):
-    if kind == "events":
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
-    return SingleThreadedExecutor()
-
-
-def _parse_error(exc: Exception) -> str:
-    text = str(exc).strip().splitlines()
-    return " ".join(line.strip() for line in text if line.strip()) or type(exc).__name__
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit 0 on a clean stop, 2 on a configuration error."""
     argv = sys.argv if argv is None else argv
-    parser = argparse.ArgumentParser(prog="feedforward_node", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="lagrange_feedforward_node", description=__doc__.splitlines()[0])
     parser.add_argument("--executor", choices=("events", "single"), default="events",
                         help="rclpy executor: events (less CPU, lower latency) or single-threaded")
     try:
         args = parser.parse_args(remove_ros_args(argv)[1:])
-        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - rcl's argument parser: an unreadable --params-file, a bad -p
-        print(f"feedforward_node: error: cannot read the ROS arguments (--params-file, -p): {_parse_error(exc)}",
+        print(f"lagrange_feedforward_node: error: cannot read the ROS arguments (--params-file, -p): {parse_error(exc)}",
               file=sys.stderr)
         return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    if not init_ros(argv, "lagrange_feedforward_node"):
+        return 2
+    stop = stop_on_signals()
     try:
         node = FeedforwardNode(message_info=args.executor != "events")
     except ConfigurationError as exc:
-        print(f"feedforward_node: error: {exc}", file=sys.stderr)
+        print(f"lagrange_feedforward_node: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
     except Exception as exc:  # noqa: BLE001 - e.g. rclpy refusing a parameter file's value
-        print(f"feedforward_node: error: {type(exc).__name__}: {_parse_error(exc)}", file=sys.stderr)
+        print(f"lagrange_feedforward_node: error: {type(exc).__name__}: {parse_error(exc)}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
     # The trajectory worker must get the GIL back to the cycle quickly (default: every 5 ms).
     sys.setswitchinterval(0.0005)
-    executor = _make_executor(args.executor)
+    executor = make_executor(args.executor)
     executor.add_node(node)
     settings = node.settings
     applied, refused = realtime.apply_realtime(settings.thread_priority, settings.cpu_affinity, settings.lock_memory)
@@ -690,10 +661,7 @@ def main(argv: list[str] | None = None) -> int:
     gc.freeze()
     node.start()
     try:
-        while rclpy.ok() and not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_stopped(executor, stop)
     finally:
         executor.remove_node(node)
         node.close()

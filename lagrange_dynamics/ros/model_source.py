@@ -1,0 +1,135 @@
+"""Where a node's device model comes from: ``model_file``, the ``robot_description`` parameter, or
+the ``robot_description`` topic, as robot_state_publisher publishes it (transient local).
+
+Shared by ``lagrange_feedforward_node`` and ``lagrange_trajectory_feedforward``: the same
+parameters, the same errors, the same start-up log line naming the real source. Order: the
+``robot_description`` parameter when set; else the topic named by ``robot_description_topic``
+when set (the node waits up to ``robot_description_timeout`` for it, saying so); else ``model_file``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from lagrange_dynamics.dynamics.device import Device, load_device
+from lagrange_dynamics.errors import LagrangeError
+from lagrange_dynamics.resources import default_model_path
+
+__all__ = ["MODEL_PARAMETERS", "ModelSourceError", "LoadedModel", "declare_model_parameters", "load_model"]
+
+# robot_state_publisher's latched URDF: what a late joiner still receives.
+ROBOT_DESCRIPTION_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
+MODEL_PARAMETERS = ("model_file", "robot_description", "robot_description_topic", "robot_description_timeout",
+                    "arm_names", "arm_base_links", "arm_tip_links", "gravity")
+
+
+class ModelSourceError(LagrangeError):
+    """The model cannot be loaded; the message names the parameter and the reason."""
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    """The device and where it came from, in words for the start-up log."""
+
+    device: Device
+    source: str
+
+
+def declare_model_parameters(node: Node) -> None:
+    """Declare the model parameters (all read-only) on ``node``."""
+    d = ParameterDescriptor
+    node.declare_parameter("model_file", str(default_model_path()), d(
+        description="device model: YAML (see doc/model.md) or .urdf; used when no robot_description is given",
+        read_only=True))
+    node.declare_parameter("robot_description", "", d(
+        description="URDF text, as robot_state_publisher publishes it; used instead of model_file when set",
+        read_only=True))
+    node.declare_parameter("robot_description_topic", "", d(
+        description="with robot_description empty: wait for the URDF on this topic (std_msgs/String, transient "
+                    "local, as robot_state_publisher publishes /robot_description); empty = use model_file",
+        read_only=True))
+    node.declare_parameter("robot_description_timeout", 10.0, d(
+        description="how long to wait for the URDF on robot_description_topic at start-up [s]",
+        floating_point_range=[FloatingPointRange(from_value=0.1, to_value=3600.0, step=0.0)], read_only=True))
+    for key, what in (("arm_names", "names"), ("arm_base_links", "base links"), ("arm_tip_links", "tip links")):
+        node.declare_parameter(key, Parameter.Type.STRING_ARRAY, d(
+            description=f"with a URDF: the arms' {what}, one per arm (unset: the URDF's single chain)",
+            read_only=True))
+    node.declare_parameter("gravity", [0.0, 0.0, -9.81], d(
+        description="with a URDF: gravity in the URDF root frame [m/s²]", read_only=True))
+
+
+def _string_list(node: Node, name: str) -> list[str]:
+    try:
+        return list(node.get_parameter(name).value)
+    except rclpy.exceptions.ParameterUninitializedException:
+        return []
+
+
+def wait_for_description(node: Node, topic: str, timeout_s: float) -> str:
+    """The URDF text on ``topic`` (transient local), spinning ``node`` on a scratch executor for at
+    most ``timeout_s`` [s]. Raises ModelSourceError naming the topic when none comes."""
+    received: list[str] = []
+    subscription = node.create_subscription(String, topic, lambda msg: received.append(msg.data),
+                                            ROBOT_DESCRIPTION_QOS)
+    node.get_logger().info(f"waiting up to {timeout_s:g} s for the URDF on {subscription.topic_name} "
+                           "(robot_description_topic)")
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    deadline = time.monotonic() + timeout_s
+    try:
+        while not received and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=min(0.1, max(deadline - time.monotonic(), 0.0)))
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+        name = subscription.topic_name
+        node.destroy_subscription(subscription)
+    if not received:
+        raise ModelSourceError(f"robot_description_topic: no URDF on {name} within {timeout_s:g} s "
+                               "(robot_description_timeout); is robot_state_publisher running on this domain?")
+    return received[-1]
+
+
+def load_model(node: Node) -> LoadedModel:
+    """The device named by ``node``'s model parameters (see the module docstring for the order).
+
+    Raises:
+        ModelSourceError: naming the parameter (model_file, robot_description, …) and the problem.
+    """
+    param = lambda name: node.get_parameter(name).value  # noqa: E731
+    description, source = param("robot_description"), "the robot_description parameter"
+    topic = param("robot_description_topic")
+    if not description and topic:
+        description = wait_for_description(node, topic, float(param("robot_description_timeout")))
+        source = f"the URDF on {node.resolve_topic_name(topic)}"
+        if not description:
+            raise ModelSourceError(f"robot_description_topic: {topic} carried an empty URDF")
+    if not description:
+        path = param("model_file")
+        try:
+            return LoadedModel(load_device(path), path)
+        except LagrangeError as exc:
+            raise ModelSourceError(f"model_file: {exc}") from None
+    names, bases, tips = (_string_list(node, k) for k in ("arm_names", "arm_base_links", "arm_tip_links"))
+    if not (len(names) == len(bases) == len(tips)):
+        raise ModelSourceError(f"arm_names, arm_base_links, arm_tip_links: {len(names)}, {len(bases)} and "
+                               f"{len(tips)} entries; give one of each per arm")
+    from lagrange_dynamics.urdf import device_from_urdf
+    try:
+        device = Device(device_from_urdf(description, list(zip(names, bases, tips)) or None,
+                                         gravity=list(param("gravity"))))
+    except LagrangeError as exc:
+        key = "robot_description" if source.startswith("the robot_description") else "robot_description_topic"
+        raise ModelSourceError(f"{key}: {exc}") from None
+    return LoadedModel(device, source)
