@@ -106,7 +106,10 @@ def test_joint_state_is_mapped_by_name_with_shuffled_order_and_extra_joints(ros)
     np.testing.assert_allclose(command[:6], left, rtol=0, atol=TOL)
     np.testing.assert_allclose(command[6:], ros.device.gravity_forces(q_m)[6:], rtol=0, atol=TOL)
     np.testing.assert_allclose(torques.position, np.r_[q[:6], q_m[6:]], rtol=0, atol=0)
-    np.testing.assert_allclose(torques.velocity, np.r_[qd[:6], qd_m[6:]], rtol=0, atol=0)
+    # ~/torques reports the velocity the model used: gravity compensation is U(q, 0)
+    np.testing.assert_allclose(torques.velocity, np.r_[qd[:6], np.zeros(6)], rtol=0, atol=0)
+    np.testing.assert_allclose(torques.effort, ros.device.inverse_dynamics(torques.position, torques.velocity,
+                                                                           np.r_[qdd[:6], np.zeros(6)]), rtol=0, atol=TOL)
 
 
 @pytest.mark.parametrize("order", [5, 3, 1])
@@ -255,7 +258,7 @@ def _bad_joint_states(names):
     yield "effort: 5 values for 12 names", bad
     yield "position: non-finite value for left_joint_3", joint_state(names, q[:2] + [float("nan")] + q[3:])
     yield "velocity: non-finite value for right_joint_1", joint_state(names, q, [0.0] * 6 + [float("inf")] + [0.0] * 5)
-    yield "missing required joints ['right_joint_6']", joint_state(names[:11], q[:11])
+    yield "missing required joints ['right_joint_6'] (a message covers whole arms)", joint_state(names[6:11], q[6:11])
     yield "appears twice", joint_state(names[:11] + [names[0]], q)
 
 

@@ -1,6 +1,5 @@
 """MCAP logs from the running node, read back by independent readers (rosbags, mcap_ros2)."""
 
-import os
 import signal
 import subprocess
 import sys
@@ -201,3 +200,92 @@ def test_recovering_a_complete_file_keeps_every_message(recorded, tmp_path):
     original = read_with_rosbags(path)
     copy = read_with_rosbags(tmp_path / "copy.mcap")
     assert {t: len(v) for t, v in copy.items()} == {t: len(v) for t, v in original.items()}
+
+
+# --- rosbag2-conformant bags ----------------------------------------------------------------------
+def rosbag2_record(path: Path) -> dict:
+    """The BagMetadata in a file's MCAP metadata record ``rosbag2`` (as rosbag2's MCAP plugin reads it)."""
+    with open(path, "rb") as stream:
+        records = [m for m in make_reader(stream).iter_metadata() if m.name == "rosbag2"]
+    assert len(records) == 1, records
+    return yaml.safe_load(records[0].metadata["serialized_metadata"])
+
+
+ROSBAG2_KEYS = ["version", "storage_identifier", "duration", "starting_time", "message_count",
+                "topics_with_message_count", "compression_format", "compression_mode", "relative_file_paths",
+                "files", "custom_data", "ros_distro"]  # rosbag2_storage/yaml.hpp (Jazzy), in its order
+
+
+def test_record_path_naming_a_directory_records_a_bag_directory_with_splits(tmp_path):
+    bag = tmp_path / "session"
+    recorder = TorqueRecorder(f"{bag}/", split_bytes=20_000, chunk_size=4096)
+    _fill(recorder, 3000)
+    recorder.close()
+    files = sorted(bag.glob("*.mcap"))
+    assert len(files) > 1 and [f.name for f in files] == [f"session_{k}.mcap" for k in range(len(files))]
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert list(meta) == ROSBAG2_KEYS
+    assert meta["version"] == 9 and meta["storage_identifier"] == "mcap" and meta["ros_distro"] == "jazzy"
+    assert meta["relative_file_paths"] == [f.name for f in files] == [f["path"] for f in meta["files"]]
+    assert meta["message_count"] == 3000 == sum(f["message_count"] for f in meta["files"])
+    topic = meta["topics_with_message_count"][0]
+    assert topic["message_count"] == 3000 and topic["topic_metadata"]["name"] == "/joint_states"
+    assert topic["topic_metadata"]["type_description_hash"].startswith("RIHS01_")
+    assert meta["starting_time"]["nanoseconds_since_epoch"] == 1_000_000_000
+    assert meta["duration"]["nanoseconds"] == 2999 * 1_000_000
+    # rosbags opens the directory as a bag; every message is there, in order
+    positions = [m.position[0] for _, m in read_with_rosbags(bag)["/joint_states"]]
+    assert positions == [float(k) for k in range(3000)]
+    # each file's rosbag2 record: the bag as it was when that file was finished; the last one = metadata.yaml
+    records = [rosbag2_record(f) for f in files]
+    assert [len(r["files"]) for r in records] == list(range(1, len(files) + 1))
+    assert records[-1] == meta
+    # a directory that holds something is never written into
+    again = TorqueRecorder(bag)
+    again.close()
+    assert again.path == tmp_path / "session_1" and again.renamed
+
+
+def test_a_single_mcap_file_carries_the_rosbag2_record_and_type_hashes(tmp_path):
+    recorder = TorqueRecorder(tmp_path / "one.mcap")
+    _fill(recorder, 10)
+    recorder.close()
+    assert recorder.paths == [tmp_path / "one.mcap"] and not (tmp_path / "metadata.yaml").exists()
+    record = rosbag2_record(tmp_path / "one.mcap")
+    assert list(record) == ROSBAG2_KEYS and record["relative_file_paths"] == ["one.mcap"]
+    assert record["message_count"] == 10
+
+
+def test_node_bag_directory_matches_what_rosbag2_would_write(tmp_path):
+    """The node records a bag directory; its topics' type hashes are those the DDS graph gives for the
+    node's publishers (what rosbag2's recorder stores); outputs are logged at their cycle's time."""
+    bag = tmp_path / "live"
+    ros = InProcess(record_path=f"{bag}/", diagnostics_period=0.2, state_source="measured")
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        ros.peer.exchange(ros.names, *rng.uniform(-0.5, 0.5, (2, 12)))
+    graph = {}
+    for topic in ("/feedforward/torques", "/feedforward/effort_commands", "/diagnostics", "/joint_states"):
+        infos = ros.peer.node.get_publishers_info_by_topic(topic)
+        graph[topic] = {str(i.topic_type_hash) for i in infos}
+    ros.peer.spin_for(0.3)
+    ros.close()
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    hashes = {t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"]
+              for t in meta["topics_with_message_count"]}
+    for topic, seen in graph.items():
+        assert seen == {hashes[topic]}, (topic, seen, hashes[topic])
+    with open(bag / "live_0.mcap", "rb") as stream:
+        reader = make_reader(stream)
+        channels = reader.get_summary().channels.values()
+        assert {c.topic: c.metadata["topic_type_hash"] for c in channels} == hashes
+        assert all(c.metadata["offered_qos_profiles"] for c in channels)
+    assert rosbag2_record(bag / "live_0.mcap") == meta
+    messages = read_with_rosbags(bag)
+    assert {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]} == \
+        {topic: len(v) for topic, v in messages.items()}
+    # trigger joint_states: each answer is logged at the log time of the state that started its cycle
+    # (the watchdog's zero commands, when the states pause, at the watchdog's time)
+    state_times = {t for t, _ in messages["/joint_states"]}
+    answers = [t for t, m in messages["/feedforward/torques"] if any(m.effort)]
+    assert len(answers) >= 20 and set(answers) <= state_times

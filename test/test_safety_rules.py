@@ -46,6 +46,38 @@ def controller(**kw):
     return FeedforwardController(DEVICE, **kw)
 
 
+def test_each_arm_has_its_own_state_and_freshness():
+    """One JointState per arm: the newest state of each arm is used; a silent arm gets zero torque
+    while the other runs on; the watchdog stops the silent arm at its own deadline."""
+    c = controller(state_timeout=0.05)
+    left, right = DEVICE.slices["left"], DEVICE.slices["right"]
+    q = np.linspace(-0.3, 0.3, 12)
+    c.set_measured(q.tolist(), None, T0, arms=("left",))
+    out = c.cycle(T0)  # the right arm was never measured: zero for it
+    np.testing.assert_allclose(out.command[left], DEVICE.gravity_forces(q)[left], rtol=0, atol=1e-12)
+    assert not any(out.command[right]) and out.level == Level.ERROR and "right: no fresh joint_states" in out.message
+    assert c.measured is None  # not every arm measured yet: no start state for trajectories
+    for k in range(1, 10):  # the right arm at 100 Hz, the left one silent after T0
+        c.set_measured((q + 0.01).tolist(), [0.0] * 12, T0 + 10 * k * MS, arms=("right",))
+        out = c.cycle(T0 + 10 * k * MS)
+        np.testing.assert_allclose(out.command[right], DEVICE.gravity_forces(q + 0.01)[right], rtol=0, atol=1e-12)
+        if 10 * k <= 50:
+            np.testing.assert_allclose(out.command[left], DEVICE.gravity_forces(q)[left], rtol=0, atol=1e-12)
+        else:
+            assert not any(out.command[left]) and "left: no fresh joint_states" in out.message
+    assert c.counters.stale_arm_cycles == 1 + 4
+    # the watchdog alone: the left arm fresh, the right one stops sending
+    c.set_measured(q.tolist(), [0.0] * 12, T0 + 100 * MS, arms=("left",))
+    assert not c.cycle(T0 + 100 * MS).zero
+    assert c.watchdog_deadline_ns() == T0 + 140 * MS  # the right arm's last state (T0 + 90 ms) + 50 ms
+    assert c.watchdog(T0 + 140 * MS) is None
+    stop_right = c.watchdog(T0 + 141 * MS)  # a cycle: right zero, left still computed
+    assert not stop_right.zero and not any(stop_right.command[right]) and any(stop_right.command[left])
+    assert c.watchdog(T0 + 142 * MS) is None and c.watchdog_deadline_ns() == T0 + 150 * MS
+    zero = c.watchdog(T0 + 151 * MS)
+    assert zero.zero and not any(zero.command) and c.watchdog(T0 + 200 * MS) is None
+
+
 def test_watchdog_zero_once_after_state_timeout_then_silence_until_a_fresh_state():
     c = controller(state_timeout=0.05)
     assert c.watchdog(T0) is None and c.cycle(T0) is None  # never a state, nothing commanded: nothing to stop

@@ -15,11 +15,14 @@ Modes (``state_source``) for an arm with a fresh setpoint (q_d, q̇_d, q̈_d):
 
 Watchdogs: an arm without a fresh setpoint (none yet, or a streaming setpoint older than
 ``setpoint_timeout``) gets gravity compensation at the measured state, U(q, 0), status WARN.
-Without a usable measured state within ``state_timeout`` (none yet, none accepted since, or its
-stamp too old), :meth:`FeedforwardController.watchdog` — called by the node on a timer in every
-trigger mode, and by every cycle — returns zero torques once after the last command, and later
-cycles return nothing until a fresh state comes, status ERROR: the measured state is the robot's
-sign of life in both modes. Before the first command there is nothing to stop and nothing is sent. A non-finite P never leaves as a command (zeros instead, ERROR), and is never clamped.
+The measured state is kept per arm (a cell may run one joint_state_broadcaster per arm): each
+arm's freshness is its own. An arm without a usable measured state within ``state_timeout`` (none
+yet, none accepted since, or its stamp too old) gets zero torque while the other arms run on,
+status ERROR. When no arm has one, :meth:`FeedforwardController.watchdog` — called by the node's
+watchdog thread in every trigger mode, and by every cycle — returns zero torques once after the last
+command, and later cycles return nothing until a fresh state comes: the measured state is the
+robot's sign of life in both modes. Before the first command there is nothing to stop and nothing
+is sent. A non-finite P never leaves as a command (zeros instead, ERROR), and is never clamped.
 """
 
 from __future__ import annotations
@@ -79,6 +82,7 @@ class Counters:
     non_finite: int = 0
     gravity_only: int = 0
     stale_states: int = 0
+    stale_arm_cycles: int = 0
 
 
 class FeedforwardController:
@@ -102,11 +106,15 @@ class FeedforwardController:
                        state_timeout=state_timeout, torque_scale=torque_scale, limit_margin=limit_margin)
         self.counters = Counters()
         self._arm_parts = [(name, device.slices[name], chain.generated) for name, chain in device.arms.items()]
-        self._q: list[float] | None = None
-        self._qd: list[float] | None = None
-        self._state_ns = 0
-        self._stamp_ns = 0
-        self._zero_sent = True  # nothing commanded yet, so nothing to stop: no zero before the first command
+        self._arm_indices = {name: list(range(device.n))[part] for name, part, _ in self._arm_parts}
+        self._q: list[float] | None = None  # device order; arms never measured hold 0.0 (never used)
+        self._qd: list[float] = [0.0] * device.n
+        self._qd_known = {name: False for name in device.arms}  # whether the arm's last state had velocities
+        self._state_ns: dict[str, int | None] = {name: None for name in device.arms}  # receipt [ns], per arm
+        self._stamp_ns = {name: 0 for name in device.arms}  # header stamp [ns], per arm (0 = none)
+        # Per arm: its last command was zero (nothing to stop). Nothing commanded yet: no zero before
+        # the first command.
+        self._zeroed = {name: True for name in device.arms}
 
     @staticmethod
     def check_settings(*, state_source: str | None = None, setpoint_timeout: float | None = None,
@@ -142,14 +150,17 @@ class FeedforwardController:
         return self.setpoints.setpoint_timeout
 
     # --- inputs ------------------------------------------------------------------------------------
-    def set_measured(self, q: list[float], qd: list[float] | None, now_ns: int, stamp_ns: int = 0) -> None:
+    def set_measured(self, q: list[float], qd: list[float] | None, now_ns: int, stamp_ns: int = 0,
+                     arms: tuple[str, ...] | None = None) -> None:
         """Take a measured state (device order; qd None when the velocity is unknown; ``stamp_ns`` its
-        header stamp, 0 = none).
+        header stamp, 0 = none) for ``arms`` (None: every arm); values of other arms are ignored.
 
         Raises:
             StateError: outside the model's limits, or stale by its stamp (the state is not taken).
         """
-        self.policy.check_state(q, qd)
+        arms = tuple(self.device.arms) if arms is None else arms
+        indices = None if len(arms) == len(self._zeroed) else [k for arm in arms for k in self._arm_indices[arm]]
+        self.policy.check_state(q, qd, indices)
         if self.check_stamps and stamp_ns > 0:
             age = self.policy.stamp_age_ns(stamp_ns, now_ns)
             if age is not None and age > self._state_timeout_ns:
@@ -158,16 +169,37 @@ class FeedforwardController:
                     f"header.stamp: {age * 1e-9:.4f} s old at receipt, more than state_timeout "
                     f"{self.state_timeout:g} s (a backlog, or a driver clock {age * 1e-9:.4f} s behind the "
                     "node's: set check_state_stamps false if the driver's clock is not the node's)")
-        self._q, self._qd, self._state_ns, self._stamp_ns = q, qd, now_ns, stamp_ns
+        if indices is None:
+            self._q = list(q)
+            if qd is not None:
+                self._qd = list(qd)
+        else:
+            if self._q is None:
+                self._q = [0.0] * self.device.n
+            for k in indices:
+                self._q[k] = q[k]
+                if qd is not None:
+                    self._qd[k] = qd[k]
+        for arm in arms:
+            self._state_ns[arm], self._stamp_ns[arm], self._qd_known[arm] = now_ns, stamp_ns, qd is not None
 
     @property
     def measured(self) -> tuple[list[float], list[float] | None] | None:
-        """The last accepted measured state (q, q̇ or None), None before the first."""
-        return None if self._q is None else (self._q, self._qd)
+        """The newest accepted measured state of every arm (q, q̇; q̇ None unless every arm's last
+        state had velocities); None until every arm has had one."""
+        if self._q is None or None in self._state_ns.values():
+            return None
+        return self._q, (self._qd if all(self._qd_known.values()) else None)
 
     def state_age(self, now_ns: int) -> float | None:
-        """Seconds since the last accepted measured state, None if there was none."""
-        return None if self._q is None else (now_ns - self._state_ns) * 1e-9
+        """Seconds since the last accepted measured state of the arm that had one longest ago; None
+        if some arm had none yet."""
+        received = self._state_ns.values()
+        return None if None in received else (now_ns - min(received)) * 1e-9
+
+    def arm_state_ages(self, now_ns: int) -> dict[str, float | None]:
+        """Seconds since each arm's last accepted measured state (None: never)."""
+        return {arm: None if t is None else (now_ns - t) * 1e-9 for arm, t in self._state_ns.items()}
 
     def setpoint_age(self, now_ns: int) -> float | None:
         """Seconds since the newest setpoint message, None if there was none."""
@@ -187,7 +219,8 @@ class FeedforwardController:
 
     def hold(self, arms: tuple[str, ...], now_ns: int) -> None:
         """Stop these arms: hold the measured position at rest (an empty trajectory)."""
-        self.setpoints.hold(arms, self._q, now_ns)
+        measured = self.measured
+        self.setpoints.hold(arms, measured[0] if measured else None, now_ns)
 
     def setpoint_for(self, arm: str, now_ns: int) -> ActiveTrajectory | None:
         """The arm's trajectory if it is fresh at ``now_ns``, else None (gravity compensation)."""
@@ -198,46 +231,61 @@ class FeedforwardController:
         return self.setpoints.active_trajectories()
 
     # --- the cycle ------------------------------------------------------------------------------------
-    def state_is_fresh(self, now_ns: int) -> bool:
-        """Whether an accepted measured state is younger than ``state_timeout`` at ``now_ns`` (by its
+    def arm_is_fresh(self, arm: str, now_ns: int) -> bool:
+        """Whether the arm's measured state is younger than ``state_timeout`` at ``now_ns`` (by its
         receipt, and by its stamp where that is on the node's clock)."""
-        if self._q is None or now_ns - self._state_ns > self._state_timeout_ns:
+        received = self._state_ns[arm]
+        if received is None or now_ns - received > self._state_timeout_ns:
             return False
-        return not (self.check_stamps and self.policy.is_stale(self._stamp_ns, now_ns))
+        return not (self.check_stamps and self.policy.is_stale(self._stamp_ns[arm], now_ns))
+
+    def state_is_fresh(self, now_ns: int) -> bool:
+        """Whether some arm has a fresh measured state at ``now_ns``."""
+        return any(self.arm_is_fresh(arm, now_ns) for arm in self._zeroed)
 
     def watchdog_deadline_ns(self) -> int | None:
-        """Node time at which the current state stops being fresh; None when there is nothing to stop
-        (no command since the last zero, or no state yet): what the node's watchdog thread sleeps until."""
-        if self._zero_sent or self._q is None:
-            return None
-        deadline = self._state_ns + self._state_timeout_ns
-        if self.check_stamps and 0 < self._stamp_ns <= self._state_ns:
-            deadline = min(deadline, self._stamp_ns + self._state_timeout_ns)
-        return deadline
+        """Node time at which the state of an arm still commanded stops being fresh; None when there
+        is nothing to stop (every arm zero since its last state): what the node's watchdog thread sleeps until."""
+        deadlines = []
+        for arm, zeroed in self._zeroed.items():
+            received = self._state_ns[arm]
+            if zeroed or received is None:
+                continue
+            deadline = received + self._state_timeout_ns
+            stamp = self._stamp_ns[arm]
+            if self.check_stamps and 0 < stamp <= received:
+                deadline = min(deadline, stamp + self._state_timeout_ns)
+            deadlines.append(deadline)
+        return min(deadlines) if deadlines else None
 
     def watchdog(self, now_ns: int) -> CycleOutput | None:
-        """The state watchdog alone: the zero command, once, when the state is not fresh; else None."""
-        if self.state_is_fresh(now_ns) or self._zero_sent:
+        """The state watchdog alone: when an arm still commanded has no fresh state, the command that
+        stops it (zero for that arm; a cycle for the arms still fresh), once; else None."""
+        expired = [arm for arm, zeroed in self._zeroed.items() if not zeroed and not self.arm_is_fresh(arm, now_ns)]
+        if not expired:
             return None
+        if self.state_is_fresh(now_ns):
+            return self.cycle(now_ns)
         return self._zero_output(now_ns)
 
     def _zero_output(self, now_ns: int) -> CycleOutput:
-        self._zero_sent = True
+        self._zeroed = dict.fromkeys(self._zeroed, True)
         self.counters.zero_commands += 1
         n = self.device.n
-        age = "never received" if self._q is None else f"{(now_ns - self._state_ns) * 1e-9:.3f} s old"
+        received = [t for t in self._state_ns.values() if t is not None]
+        age = f"{(now_ns - max(received)) * 1e-9:.3f} s old" if received else "never received"
         zeros = [0.0] * n
-        return CycleOutput(now_ns, list(self._q or zeros), list(self._qd or zeros), zeros, list(zeros),
+        return CycleOutput(now_ns, list(self._q or zeros), list(self._qd), zeros, list(zeros),
                            Level.ERROR, f"no fresh joint_states ({age}): zero torques sent, waiting", zero=True)
 
     def cycle(self, now_ns: int) -> CycleOutput | None:
         """Compute one cycle at node time ``now_ns``; None when nothing is to be published."""
-        if not self.state_is_fresh(now_ns):
-            if self._zero_sent:
+        fresh = {arm: self.arm_is_fresh(arm, now_ns) for arm in self._zeroed}
+        if not any(fresh.values()):
+            if all(self._zeroed.values()):
                 self.counters.cycles_skipped += 1
                 return None
             return self._zero_output(now_ns)
-        self._zero_sent = False
         self.counters.cycles_run += 1
         q, qd_measured = self._q, self._qd
         cache: dict = {}
@@ -246,13 +294,25 @@ class FeedforwardController:
         source = self.state_source
         for name, part, gen in self._arm_parts:
             q_arm = q[part]
-            qd_arm = qd_measured[part] if qd_measured is not None else None
+            if not fresh[name]:  # this arm's broadcaster is silent: zero for it, the others run on
+                self._zeroed[name] = True
+                self.counters.stale_arm_cycles += 1
+                received = self._state_ns[name]
+                age = "never received" if received is None else f"{(now_ns - received) * 1e-9:.3f} s old"
+                effort += [0.0] * len(q_arm)
+                q_used += q_arm
+                qd_used += qd_measured[part]
+                level = Level.ERROR
+                notes.append(f"{name}: no fresh joint_states ({age}): zero torque")
+                continue
+            self._zeroed[name] = False
+            qd_arm = qd_measured[part] if self._qd_known[name] else None
             setpoint = self.setpoints.sample_arm(name, now_ns, cache)
             if setpoint is None:
                 effort += gen.gravity_list(q_arm)
                 q_used += q_arm
-                qd_used += qd_arm if qd_arm is not None else [0.0] * len(q_arm)
-                level = Level.WARN
+                qd_used += [0.0] * len(q_arm)  # the velocity the model used: U(q, 0)
+                level = max(level, Level.WARN)
                 notes.append(f"{name}: no fresh setpoint, gravity compensation")
                 self.counters.gravity_only += 1
                 continue

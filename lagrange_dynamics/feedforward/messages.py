@@ -32,33 +32,51 @@ def stamp_to_ns(stamp: Any) -> int:
 class JointIndex:
     """Where each wanted joint sits in a message's ``name`` list; rebuilt only when names change.
 
+    A message may carry some arms only (a joint_state_broadcaster per arm): the arms all of whose
+    joints it names are taken, the others are left as they were.
+
     Args:
         joints: the joints wanted, in the order the caller wants them (the device order).
+        arms: ``{arm: its joints}`` (each a run of ``joints``); None: one group, every joint required.
     """
 
-    def __init__(self, joints: Sequence[str]) -> None:
+    def __init__(self, joints: Sequence[str], arms: dict[str, Sequence[str]] | None = None) -> None:
         self.joints = list(joints)
+        self.arms = {name: list(names) for name, names in (arms or {"all": self.joints}).items()}
+        self._position = {j: k for k, j in enumerate(self.joints)}
         self._names: list[str] | None = None
-        self._index: list[int] = []
+        self._found: tuple[tuple[str, ...], list[int], list[int]] = ((), [], [])
 
-    def lookup(self, names: list[str]) -> list[int]:
-        """Positions in ``names`` of the wanted joints; raises StateError on missing/duplicate names."""
+    def lookup(self, names: list[str]) -> tuple[tuple[str, ...], list[int], list[int]]:
+        """(arms the message covers, their joints' positions in ``joints``, and in ``names``).
+
+        Raises:
+            StateError: a name twice, or no arm covered whole (naming the missing joints).
+        """
         if names == self._names:
-            return self._index
+            return self._found
         position: dict[str, int] = {}
         for k, name in enumerate(names):
             if name in position:
                 raise StateError(f"name: joint {name!r} appears twice")
             position[name] = k
-        missing = [j for j in self.joints if j not in position]
-        if missing:
-            raise StateError(f"name: missing required joints {missing}")
-        self._names, self._index = list(names), [position[j] for j in self.joints]
-        return self._index
+        covered = tuple(arm for arm, joints in self.arms.items() if all(j in position for j in joints))
+        if not covered:
+            partial = [j for joints in self.arms.values() if any(j in position for j in joints)
+                       for j in joints if j not in position]
+            missing = partial or [j for joints in self.arms.values() for j in joints]
+            raise StateError(f"name: missing required joints {missing}"
+                             + (" (a message covers whole arms)" if len(self.arms) > 1 else ""))
+        joints = [j for arm in covered for j in self.arms[arm]]
+        self._names = list(names)
+        self._found = (covered, [self._position[j] for j in joints], [position[j] for j in joints])
+        return self._found
 
 
-def joint_state_to_lists(msg: Any, index: JointIndex) -> tuple[list[float], list[float] | None]:
-    """(q, q̇) in the index's joint order; q̇ is None when the message carries no velocities."""
+def joint_state_to_lists(msg: Any, index: JointIndex
+                         ) -> tuple[tuple[str, ...], list[float], list[float] | None]:
+    """(arms covered, q, q̇) with q, q̇ in the index's joint order — only the covered arms' entries
+    are set, the others are 0.0; q̇ is None when the message carries no velocities."""
     names, position, velocity = msg.name, msg.position, msg.velocity
     count = len(names)
     if len(position) != count:
@@ -67,18 +85,28 @@ def joint_state_to_lists(msg: Any, index: JointIndex) -> tuple[list[float], list
         raise StateError(f"velocity: {len(velocity)} values for {count} names")
     if len(msg.effort) not in (0, count):
         raise StateError(f"effort: {len(msg.effort)} values for {count} names")
-    idx = index.lookup(names)
-    q = [float(position[i]) for i in idx]
+    arms, targets, sources = index.lookup(names)
+    full = len(targets) == len(index.joints)
+    q = [float(position[i]) for i in sources]
     if not all(map(math.isfinite, q)):
-        bad = next(index.joints[k] for k, v in enumerate(q) if not math.isfinite(v))
+        bad = next(index.joints[targets[k]] for k, v in enumerate(q) if not math.isfinite(v))
         raise StateError(f"position: non-finite value for {bad}")
+    if not full:
+        q = _scatter(q, targets, len(index.joints))
     if not velocity:
-        return q, None
-    qd = [float(velocity[i]) for i in idx]
+        return arms, q, None
+    qd = [float(velocity[i]) for i in sources]
     if not all(map(math.isfinite, qd)):
-        bad = next(index.joints[k] for k, v in enumerate(qd) if not math.isfinite(v))
+        bad = next(index.joints[targets[k]] for k, v in enumerate(qd) if not math.isfinite(v))
         raise StateError(f"velocity: non-finite value for {bad}")
-    return q, qd
+    return arms, q, (qd if full else _scatter(qd, targets, len(index.joints)))
+
+
+def _scatter(values: list[float], targets: list[int], n: int) -> list[float]:
+    out = [0.0] * n
+    for k, v in zip(targets, values):
+        out[k] = v
+    return out
 
 
 @dataclass

@@ -135,19 +135,21 @@ class CyclePolicy:
         return (f"{what}: {j} = {value:.6g} {unit} is outside the model's {bound} {unit} "
                 f"(+ limit_margin {self.limit_margin:g})")
 
-    def check_state(self, q: Sequence[float], qd: Sequence[float] | None) -> None:
+    def check_state(self, q: Sequence[float], qd: Sequence[float] | None,
+                    indices: Sequence[int] | None = None) -> None:
         """Rule 1, lists: q, q̇ (n,) in device order (q̇ None: not measured); raise StateError naming
-        the first joint outside its limits."""
+        the first joint outside its limits. ``indices``: check only these joints (None: all)."""
+        joints = range(len(q)) if indices is None else indices
         if self._has_position:
             lower, upper = self._lower, self._upper
-            for k, value in enumerate(q):
-                if not lower[k] <= value <= upper[k]:
-                    raise StateError(self._describe("position", 0, k, value))
+            for k in joints:
+                if not lower[k] <= q[k] <= upper[k]:
+                    raise StateError(self._describe("position", 0, k, q[k]))
         if qd is not None and self._has_velocity:
             bound = self._vel
-            for k, value in enumerate(qd):
-                if abs(value) > bound[k]:
-                    raise StateError(self._describe("velocity", 1, k, value))
+            for k in joints:
+                if abs(qd[k]) > bound[k]:
+                    raise StateError(self._describe("velocity", 1, k, qd[k]))
 
     def state_violations(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, list[str]]:
         """Rule 1, arrays: q, qd (N, n) → bad (N,) bool and the reason of the first bad row (or none)."""

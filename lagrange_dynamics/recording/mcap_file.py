@@ -1,8 +1,10 @@
-"""One ROS 2 MCAP file, written synchronously: rosbag2's layout (design.md §2).
+"""One ROS 2 MCAP file, written synchronously: rosbag2 Jazzy's layout (design.md §2).
 
 Profile ``ros2``; per topic a ``ros2msg`` schema from the installed ``.msg`` files and a ``cdr``
-channel with ``offered_qos_profiles`` metadata. Opened with "x": an existing file is never
-overwritten. Used by the node's threaded recorder and by replay.
+channel with ``offered_qos_profiles`` and ``topic_type_hash`` metadata; at the end a metadata
+record ``rosbag2`` with the serialized BagMetadata (:mod:`.bag_metadata`), as rosbag2's MCAP
+storage plugin writes it. Opened with "x": an existing file is never overwritten. Used by the
+node's threaded recorder and by replay.
 """
 
 from __future__ import annotations
@@ -12,7 +14,8 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from lagrange_dynamics.errors import RecordingError
-from lagrange_dynamics.recording.schemas import ros2msg_schema
+from lagrange_dynamics.recording.bag_metadata import FileSummary, TopicSummary, bag_metadata, serialized_metadata
+from lagrange_dynamics.recording.schemas import ros2msg_schema, type_description_hash
 
 __all__ = ["Ros2McapFile", "free_path"]
 
@@ -47,6 +50,8 @@ class Ros2McapFile:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
+        self.topics: dict[str, TopicSummary] = {}
+        self.summary = FileSummary(self.path.name)
         self._finished = False
 
     def add_topic(self, topic: str, type_name: str, offered_qos_profiles: str = "") -> None:
@@ -57,9 +62,11 @@ class Ros2McapFile:
         if schema is None:
             schema = self._writer.register_schema(type_name, "ros2msg", ros2msg_schema(type_name).encode())
             self._schemas[type_name] = schema
+        type_hash = type_description_hash(type_name)
         self._channels[topic] = self._writer.register_channel(
-            topic, "cdr", schema, {"offered_qos_profiles": offered_qos_profiles})
+            topic, "cdr", schema, {"offered_qos_profiles": offered_qos_profiles, "topic_type_hash": type_hash})
         self._sequence[topic] = 0
+        self.topics[topic] = TopicSummary(topic, type_name, offered_qos_profiles, type_hash)
 
     def has_topic(self, topic: str) -> bool:
         return topic in self._channels
@@ -70,6 +77,7 @@ class Ros2McapFile:
         self._sequence[topic] = sequence + 1
         self._writer.add_message(self._channels[topic], log_time=log_time_ns, data=data,
                                  publish_time=publish_time_ns, sequence=sequence)
+        self.summary.add(topic, log_time_ns)
 
     def tell(self) -> int:
         """Bytes written to the file so far."""
@@ -79,10 +87,14 @@ class Ros2McapFile:
         """Finish the open chunk and hand everything to the OS (a killed process keeps it)."""
         self._writer.flush()
 
-    def finish(self) -> None:
-        """Write summary and index and close. Idempotent."""
+    def finish(self, metadata: dict | None = None) -> None:
+        """Write the ``rosbag2`` metadata record (``metadata``: the bag's BagMetadata; None: this file
+        as a bag of its own), then summary and index, and close. Idempotent."""
         if not self._finished:
             self._finished = True
+            if metadata is None:
+                metadata = bag_metadata([self.summary], list(self.topics.values()))
+            self._writer.add_metadata("rosbag2", {"serialized_metadata": serialized_metadata(metadata)})
             self._writer.finish()
             self._stream.close()
 

@@ -10,7 +10,14 @@ The file follows rosbag2's MCAP layout (design.md §2): profile ``ros2``, messag
 process leaves everything up to the last flush readable (see :mod:`.recover`); :meth:`close`
 writes the summary and index. An existing file is never overwritten: a free name
 ``<stem>_<k>.mcap`` is taken instead. Optional splitting by size or duration continues in
-``<stem>_<k>.mcap`` files. No rclpy here.
+``<stem>_<k>.mcap`` files.
+
+A path that is not a ``.mcap`` file (an existing directory, a path ending in ``/``, or any name
+without the ``.mcap`` suffix) records a bag directory, as ``ros2 bag record -o <dir>`` does:
+``<dir>/<dir name>_<k>.mcap`` files and ``metadata.yaml`` (rosbag2 Jazzy's BagMetadata,
+:mod:`.bag_metadata`). ``metadata.yaml`` is written when each file starts and when it ends, so a
+killed recording's directory still opens. A non-empty existing directory is never written into:
+``<dir>_<k>`` is taken instead. No rclpy here.
 """
 
 from __future__ import annotations
@@ -22,11 +29,30 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from lagrange_dynamics.errors import RecordingError
+from lagrange_dynamics.recording.bag_metadata import FileSummary, TopicSummary, bag_metadata, write_metadata_yaml
 from lagrange_dynamics.recording.mcap_file import Ros2McapFile, free_path
-from lagrange_dynamics.recording.schemas import ros2msg_schema
+from lagrange_dynamics.recording.schemas import ros2msg_schema, type_description_hash
 
-__all__ = ["RecorderStats", "TorqueRecorder"]
+__all__ = ["RecorderStats", "TorqueRecorder", "is_bag_directory"]
 
+
+def is_bag_directory(path: str | Path) -> bool:
+    """Whether a record path names a bag directory (not a ``.mcap`` file)."""
+    text = str(path)
+    return text.endswith(("/", "\\")) or Path(text).is_dir() or Path(text).suffix != ".mcap"
+
+
+def free_directory(path: Path) -> Path:
+    """``path`` if it does not exist or is an empty directory, else the first free ``<path>_<k>``."""
+    def free(candidate: Path) -> bool:
+        return not candidate.exists() or (candidate.is_dir() and not any(candidate.iterdir()))
+    if free(path):
+        return path
+    k = 1
+    while not free(candidate := path.with_name(f"{path.name}_{k}")):
+        k += 1
+    return candidate
 
 
 @dataclass
@@ -37,13 +63,6 @@ class RecorderStats:
     written: int = 0
     dropped: int = 0
     files: int = 0
-
-
-@dataclass(frozen=True)
-class _Topic:
-    name: str
-    type_name: str
-    offered_qos_profiles: str
 
 
 class TorqueRecorder:
@@ -66,9 +85,11 @@ class TorqueRecorder:
                  split_bytes: int = 0, split_seconds: float = 0.0, chunk_size: int = 256 * 1024,
                  batch_period: float = 0.01) -> None:
         requested = Path(path)
-        self.path = free_path(requested)
+        self.bag_directory = is_bag_directory(path)
+        self.path = free_directory(requested) if self.bag_directory else free_path(requested)
         self.renamed = self.path != requested
-        self.paths: list[Path] = []
+        self.paths: list[Path] = []  # the MCAP files, in order
+        self._finished_files: list[FileSummary] = []
         self.stats = RecorderStats()
         self.error: str | None = None
         self._flush_period = flush_period
@@ -79,10 +100,15 @@ class TorqueRecorder:
         self._queue_size = queue_size
         self._batch_period = batch_period
         self._stop = threading.Event()
-        self._topics: dict[str, _Topic] = {}
+        self._topics: dict[str, TopicSummary] = {}
         self._closed = False
         self._lock = threading.Lock()
-        self._open(self.path)  # fail now, in the caller, if the file cannot be created
+        if self.bag_directory:
+            try:
+                self.path.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise RecordingError(f"{self.path}: cannot create the bag directory: {exc.strerror or exc}") from None
+        self._open(self._file_path(0))  # fail now, in the caller, if the file cannot be created
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
 
@@ -95,7 +121,8 @@ class TorqueRecorder:
         """
         ros2msg_schema(type_name)  # check now, not in the writer thread
         with self._lock:
-            self._topics.setdefault(topic, _Topic(topic, type_name, offered_qos_profiles))
+            self._topics.setdefault(topic, TopicSummary(topic, type_name, offered_qos_profiles,
+                                                        type_description_hash(type_name)))
 
     @property
     def backlog(self) -> int:
@@ -134,11 +161,37 @@ class TorqueRecorder:
         self.close()
 
     # --- writer thread ---------------------------------------------------------------------------------
+    def _file_path(self, index: int) -> Path:
+        """The path of file ``index``: ``<dir>/<dir name>_<index>.mcap``, or ``<stem>_<index>.mcap``
+        beside the first file (index 0: the path itself)."""
+        if self.bag_directory:
+            return self.path / f"{self.path.name}_{index}.mcap"
+        if index == 0:
+            return self.path
+        return free_path(self.path.with_name(f"{self.path.stem}_{index}{self.path.suffix}"))
+
+    def _bag_metadata(self) -> dict:
+        files = self._finished_files + [self._file.summary]
+        with self._lock:
+            topics = list(self._topics.values())
+        return bag_metadata(files, topics)
+
     def _open(self, path: Path) -> None:
         self._file = Ros2McapFile(path, chunk_size=self._chunk_size)
         self._file_start_ns: int | None = None
         self.paths.append(path)
         self.stats.files += 1
+        if self.bag_directory:
+            write_metadata_yaml(self.path, self._bag_metadata())
+
+    def _finish_file(self) -> None:
+        """Finish the open file (its ``rosbag2`` record: the bag so far) and, for a bag directory,
+        rewrite ``metadata.yaml``."""
+        metadata = self._bag_metadata() if self.bag_directory else None
+        self._file.finish(metadata)
+        self._finished_files.append(self._file.summary)
+        if self.bag_directory:
+            write_metadata_yaml(self.path, metadata)
 
     def _maybe_split(self, log_time_ns: int) -> None:
         if self._file_start_ns is None:
@@ -146,8 +199,8 @@ class TorqueRecorder:
         too_big = self._split_bytes and self._file.tell() >= self._split_bytes
         too_long = self._split_ns and log_time_ns - self._file_start_ns >= self._split_ns
         if too_big or too_long:
-            self._file.finish()
-            self._open(free_path(self.path.with_name(f"{self.path.stem}_{len(self.paths)}{self.path.suffix}")))
+            self._finish_file()
+            self._open(self._file_path(len(self.paths)))
             self._file_start_ns = log_time_ns
 
     def _run(self) -> None:
@@ -166,7 +219,7 @@ class TorqueRecorder:
                 break
         self._flush()
         try:
-            self._file.finish()
+            self._finish_file()
         except OSError as exc:
             self.error = f"{type(exc).__name__}: {exc}"
 

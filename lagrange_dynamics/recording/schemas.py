@@ -8,6 +8,7 @@ and this interpreter's prefix (where the PyPI ROS wheels put them).
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import sys
@@ -16,7 +17,7 @@ from pathlib import Path
 
 from lagrange_dynamics.errors import RecordingError
 
-__all__ = ["find_msg_file", "ros2msg_schema"]
+__all__ = ["find_msg_file", "ros2msg_schema", "type_description_hash"]
 
 PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
               "uint32", "int64", "uint64", "string", "wstring"}
@@ -89,3 +90,18 @@ def ros2msg_schema(type_name: str) -> str:
         parts.append(f"{SEPARATOR}\nMSG: {nested}\n{text.rstrip(chr(10))}")
         stack.extend(reversed([t for t in _nested_types(text, nested.split('/')[0]) if t not in seen]))
     return "\n".join(parts) + "\n"
+
+
+@lru_cache(maxsize=None)
+def type_description_hash(type_name: str) -> str:
+    """The RIHS01 type hash of ``pkg/msg/Type``, from the ``.json`` type description installed beside
+    its ``.msg`` (what the DDS graph reports for a publisher, and rosbag2 records as
+    ``topic_type_hash``); "" when none is installed (rosbag2 too writes "" when it cannot tell)."""
+    package, name = _split(type_name)
+    for prefix in _prefixes():
+        path = prefix / "share" / package / "msg" / f"{name}.json"
+        if path.is_file():
+            hashes = json.loads(path.read_text(encoding="utf-8")).get("type_hashes", [])
+            wanted = f"{package}/msg/{name}"
+            return next((h["hash_string"] for h in hashes if h.get("type_name") == wanted), "")
+    return ""

@@ -237,6 +237,7 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
         gravity = np.nonzero(source == -1)[0]
         if gravity.size:
             effort[gravity, part] = chain.gravity_forces(q_all[gravity, part])
+            qd_used[gravity, part] = 0.0  # the velocity the model used: U(q, 0)
         for k, active in enumerate(actives):
             idx = np.nonzero(source == k)[0]
             sq, sqd, sqdd = active.trajectory.sample_many(stamp[idx])

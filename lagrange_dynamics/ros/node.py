@@ -142,7 +142,7 @@ class FeedforwardNode(Node):
         position = {j: k for k, j in enumerate(joints)}
         self._command_pick = [position[j] for j in self.command_joints]
         self._identity_command = self._command_pick == list(range(len(joints)))
-        self._state_index = JointIndex(joints)
+        self._state_index = JointIndex(joints, {name: chain.joint_names for name, chain in self.device.arms.items()})
         self._messages = TorqueMessages(joints)
         self.rejected = {"joint_states": 0, "joint_trajectory": 0}
         self.internal_errors = 0
@@ -278,8 +278,10 @@ class FeedforwardNode(Node):
         self.declare_parameter("diagnostics_period", 1.0, d(
             description="period of /diagnostics [s]", floating_point_range=_range(0.05, 60.0), read_only=True))
         self.declare_parameter("record_path", "", d(
-            description="MCAP file to record inputs, outputs and diagnostics to; empty = off. An existing "
-                        "file is never overwritten (a free name <stem>_<k>.mcap is used)", read_only=True))
+            description="record inputs, outputs and diagnostics; empty = off. A .mcap path: one MCAP file; any "
+                        "other path (a directory, or ending in /): a rosbag2 bag directory as ros2 bag record -o "
+                        "writes it (metadata.yaml + <name>_<k>.mcap). Nothing existing is ever overwritten (a "
+                        "free name <stem>_<k> is used)", read_only=True))
         self.declare_parameter("record_split_mb", 0.0, d(
             description="start a new MCAP file after this many MB (0 = never)",
             floating_point_range=_range(0.0, 1e6), read_only=True))
@@ -401,9 +403,9 @@ class FeedforwardNode(Node):
         stamp = stamp_to_ns(msg.header.stamp)
         self.state_rate.add(stamp, info.get("publication_sequence_number") if info else None)
         try:
-            q, qd = joint_state_to_lists(msg, self._state_index)
+            arms, q, qd = joint_state_to_lists(msg, self._state_index)
             with self.lock:
-                self.controller.set_measured(q, qd, now, stamp)
+                self.controller.set_measured(q, qd, now, stamp, arms)
         except StateError as exc:
             self._reject("joint_states", str(exc))
         else:
@@ -596,6 +598,9 @@ class FeedforwardNode(Node):
             "rejected_trajectories": self.rejected["joint_trajectory"], "last_rejection": self._last_rejection,
             "internal_errors": self.internal_errors,
         }
+        for arm, age in self.controller.arm_state_ages(now).items():
+            values[f"state_age_{arm}_s"] = "never" if age is None else f"{age:.4f}"
+        values["stale_arm_cycles"] = c.stale_arm_cycles
         if self.recorder is not None:
             rec = self.recorder.stats
             values.update({"record_file": str(self.recorder.paths[-1]), "record_files": rec.files,
