@@ -24,7 +24,7 @@ Per arm: ``name``, ``base`` pose (``xyz`` [m], ``rpy`` [rad], R_0 = Rz(yaw)·Ry(
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -41,6 +41,7 @@ __all__ = [
     "device_from_dict",
     "read_device_file",
     "rpy_to_matrix",
+    "with_gravity",
 ]
 
 Vec3 = tuple[float, float, float]
@@ -113,6 +114,8 @@ class ArmSpec:
     base_rpy: Vec3 = _ZERO3
     gravity: Vec3 = (0.0, 0.0, -9.81)
     base_rotation: Mat3 | None = None  # exact matrix (from URDF), used instead of base_rpy when set
+    # (joint, position [rad | m]) of the URDF's movable joints off this chain, locked and merged
+    locked_joints: tuple[tuple[str, float], ...] = field(default=(), compare=False)
 
     @property
     def base_matrix(self) -> np.ndarray:
@@ -133,6 +136,16 @@ class DeviceSpec:
     arms: tuple[ArmSpec, ...]
     gravity: Vec3 = (0.0, 0.0, -9.81)
     source: str = field(default="<dict>", compare=False)
+
+
+def with_gravity(spec: DeviceSpec, gravity: Sequence[float]) -> DeviceSpec:
+    """The same device with another gravity vector [m/s²] (device frame), on every arm.
+
+    Raises:
+        ModelError: ``gravity`` is not three finite numbers.
+    """
+    g = _vector(gravity, _Where(spec.source), "gravity")
+    return replace(spec, gravity=g, arms=tuple(replace(arm, gravity=g) for arm in spec.arms))
 
 
 class _Where:
@@ -329,7 +342,7 @@ def device_from_dict(data: Any, source: str = "<dict>") -> DeviceSpec:
     return DeviceSpec(name=name, arms=arms, gravity=gravity, source=source)  # type: ignore[arg-type]
 
 
-_URDF_DEVICE_KEYS = {"name", "gravity", "urdf", "arms"}
+_URDF_DEVICE_KEYS = {"name", "gravity", "urdf", "arms", "locked_joints"}
 _URDF_ARM_KEYS = {"name", "base_link", "tip_link"}
 
 
@@ -337,7 +350,8 @@ def read_device_file(path: str | Path) -> DeviceSpec:
     """Read and validate a device model: a YAML file (the seed's form, or ``urdf:`` + arms) or a ``.urdf``.
 
     A YAML with ``urdf: file.urdf`` (relative to the YAML) takes its chains from the URDF:
-    ``arms: [{name, base_link, tip_link}, …]`` (without arms: the URDF's single chain).
+    ``arms: [{name, base_link, tip_link}, …]`` (without arms: the URDF's single chain), and
+    ``locked_joints: {joint: position}`` for movable joints off the chains (others are locked at 0).
 
     Raises:
         ModelError: the file is missing, not YAML/URDF, or invalid (the message names the file).
@@ -376,5 +390,9 @@ def _device_from_urdf_yaml(data: Mapping[str, Any], path: Path) -> DeviceSpec:
             if not isinstance(arm.get(key), str):
                 raise arm_where.error(key, "missing (the URDF link where the chain starts / ends)")
         arms.append((str(arm.get("name", arm["tip_link"])), arm["base_link"], arm["tip_link"]))
+    locked = data.get("locked_joints") or {}
+    if not isinstance(locked, Mapping):
+        raise where.error("locked_joints", f"expected a mapping joint: position, got {locked!r}")
+    locked = {str(k): _number(v, where.at(link=str(k)), "locked_joints") for k, v in locked.items()}
     return device_from_urdf((path.parent / urdf).resolve(), arms or None, gravity,
-                            name=data.get("name") if isinstance(data.get("name"), str) else None)
+                            name=data.get("name") if isinstance(data.get("name"), str) else None, locked_joints=locked)

@@ -21,24 +21,30 @@ joint's frame after the motion; ``<inertial>`` gives the COM and inertia in the 
   ``<safety_controller>`` soft limits where it has them; continuous joints have none). URDF has no
   acceleration limit.
 
-Refused, with the joint or link named: ``floating`` and ``planar`` joints on the chain, a movable
-joint branching off between base and tip (model it as its own arm), a base not rigidly fixed to
-the root, a tip not below the base, unknown links. Movable joints below the tip are not part of
-the chain.
+Movable joints off the chain — a gripper's other finger branching off between base and tip, a
+sensor or tool joint below the tip — are locked, as Pinocchio's ``buildReducedModel`` locks them:
+at 0, or at the value ``locked_joints`` gives (rad | m); the subtree each carries is merged into the
+body it hangs from, at that configuration. The arm spec lists them (``ArmSpec.locked_joints``), and
+the nodes log them at start-up.
+
+Refused, with the joint or link named: ``floating`` and ``planar`` joints on the chain or hanging
+off it, a base not rigidly fixed to the root, a tip not below the base, unknown links, a
+``locked_joints`` name that is not a movable joint off the chain.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from lagrange_dynamics.errors import ModelError
 from lagrange_dynamics.model import ArmSpec, DeviceSpec, LinkSpec, rpy_to_matrix
 
-__all__ = ["arm_from_urdf", "device_from_urdf", "read_urdf", "spec_to_urdf"]
+__all__ = ["arm_from_urdf", "device_from_urdf", "locked_joints_line", "parse_locked_joints", "read_urdf",
+           "spec_to_urdf"]
 
 MOVABLE = {"revolute": "revolute", "continuous": "revolute", "prismatic": "prismatic"}
 
@@ -147,9 +153,10 @@ class _Tree:
             link = joint.parent
         return T
 
-    def rigid_body(self, link: str, frame: np.ndarray, skip: set[str], tip: bool,
-                   mass_points: list) -> None:
-        """Collect (mass, COM, inertia) of ``link`` and everything fixed to it, in the body frame."""
+    def rigid_body(self, link: str, frame: np.ndarray, skip: set[str], locked: Mapping[str, float],
+                   mass_points: list, locked_seen: list) -> None:
+        """Collect (mass, COM, inertia) of ``link`` and everything fixed or locked to it, in the body
+        frame; movable joints off the chain are locked at ``locked`` (default 0) and listed in ``locked_seen``."""
         m, c, J = _inertial(self.links[link], self.where)
         if m > 0:
             _check_inertia(J, self.where, link)
@@ -159,10 +166,33 @@ class _Tree:
             if joint.child in skip:
                 continue
             if joint.type == "fixed":
-                self.rigid_body(joint.child, frame @ _transform(joint.origin), skip, tip, mass_points)
-            elif not tip:
-                raise ModelError(f"{self.where}: link '{link}' branches: {joint.type} joint '{joint.name}' "
-                                 "leads off the chain between base and tip (make it an arm of its own, or fix it)")
+                self.rigid_body(joint.child, frame @ _transform(joint.origin), skip, locked, mass_points, locked_seen)
+            elif joint.type in MOVABLE:
+                value = float(locked.get(joint.name, 0.0))
+                locked_seen.append((joint.name, value))
+                motion = _joint_motion(joint, value, self.where)
+                self.rigid_body(joint.child, frame @ _transform(joint.origin) @ motion, skip, locked, mass_points,
+                                locked_seen)
+            else:
+                raise ModelError(f"{self.where}: link '{link}': {joint.type} joint '{joint.name}' hangs off the "
+                                 "chain and cannot be locked (revolute, continuous and prismatic joints can)")
+
+
+def _joint_motion(joint, value: float, where: str) -> np.ndarray:
+    """The child-frame motion of a revolute/continuous (rotation by ``value`` rad about the axis) or
+    prismatic (translation by ``value`` m along it) joint, (4, 4)."""
+    axis = np.asarray(joint.axis if joint.axis is not None else (1.0, 0.0, 0.0), float)
+    norm = np.linalg.norm(axis)
+    if norm < 1e-12:
+        raise ModelError(f"{where}: joint '{joint.name}': field 'axis' is zero")
+    u = axis / norm
+    T = np.eye(4)
+    if MOVABLE[joint.type] == "prismatic":
+        T[:3, 3] = value * u
+    else:
+        K = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+        T[:3, :3] = np.eye(3) + math.sin(value) * K + (1.0 - math.cos(value)) * (K @ K)
+    return T
 
 
 def _combine(points: list) -> tuple[float, np.ndarray, np.ndarray]:
@@ -182,12 +212,17 @@ def _mat(matrix: np.ndarray):
 
 
 def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None,
-                  gravity: Sequence[float] = (0.0, 0.0, -9.81), robot=None) -> ArmSpec:
+                  gravity: Sequence[float] = (0.0, 0.0, -9.81), robot=None,
+                  locked_joints: Mapping[str, float] | None = None) -> ArmSpec:
     """The serial chain from ``base_link`` to ``tip_link`` as an :class:`ArmSpec` (see the module docstring).
+
+    Args:
+        locked_joints: ``{joint: position}`` [rad | m] for movable joints off the chain (others: 0).
 
     Raises:
         ModelError: naming the joint, link or field that cannot be modelled.
     """
+    locked = dict(locked_joints or {})
     if robot is None:
         robot, where = read_urdf(source)
     else:
@@ -209,6 +244,7 @@ def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None
     for joint in path[:movable[0] + 1]:
         base = base @ _transform(joint.origin)
     links: list[LinkSpec] = []
+    locked_seen: list[tuple[str, float]] = []
     rotation_into = np.eye(3)  # from our previous link's frame into this joint's frame (joint 1: in the base)
     for n_index, k in enumerate(movable):
         joint = path[k]
@@ -221,7 +257,7 @@ def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None
         points: list = []
         for link_name, frame in frames.items():
             skip = on_path - {link_name}
-            tree.rigid_body(link_name, frame, skip, tip=last and link_name == tip_link, mass_points=points)
+            tree.rigid_body(link_name, frame, skip, locked, points, locked_seen)
         mass, com, inertia = _combine(points)
         if last:
             next_point, next_rotation = None, None
@@ -242,8 +278,14 @@ def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None
             position_limits=_position_limits(joint), velocity_limit=float(velocity),
         ))
         rotation_into = next_rotation
+    chain = {j.name for j in path}
+    for joint_name in locked:
+        if joint_name in chain:
+            raise ModelError(f"{where}: locked_joints: '{joint_name}' is on the chain {base_link} → {tip_link} "
+                             "(only joints hanging off it are locked)")
     return ArmSpec(name=name or tip_link, links=tuple(links), base_xyz=tuple(base[:3, 3].tolist()),
-                   base_rotation=_mat(base[:3, :3]), gravity=tuple(float(g) for g in gravity))
+                   base_rotation=_mat(base[:3, :3]), gravity=tuple(float(g) for g in gravity),
+                   locked_joints=tuple(locked_seen))
 
 
 def _position_limits(joint) -> tuple[float, float]:
@@ -258,19 +300,28 @@ def _position_limits(joint) -> tuple[float, float]:
 
 
 def device_from_urdf(source, arms: Sequence[tuple[str, str, str]] | None = None,
-                     gravity: Sequence[float] = (0.0, 0.0, -9.81), name: str | None = None) -> DeviceSpec:
+                     gravity: Sequence[float] = (0.0, 0.0, -9.81), name: str | None = None,
+                     locked_joints: Mapping[str, float] | None = None) -> DeviceSpec:
     """A device of one or more chains of one URDF; ``arms``: (name, base_link, tip_link) each.
 
     Without ``arms``: one chain from the root to the single leaf that movable joints lead to.
+    ``locked_joints``: ``{joint: position}`` [rad | m] for movable joints off the chains (others at 0).
     """
     robot, where = read_urdf(source)
     if not arms:
         arms = [(robot.name or "arm", robot.get_root(), _single_tip(robot, where))]
+    locked = dict(locked_joints or {})
     specs = tuple(arm_from_urdf(where if where != "robot_description" else source, base, tip, arm_name, gravity,
-                                robot=robot) for arm_name, base, tip in arms)
+                                robot=robot, locked_joints=locked) for arm_name, base, tip in arms)
     joints = [j for s in specs for j in s.joint_names]
     if len(set(joints)) != len(joints):
         raise ModelError(f"{where}: arms share joints ({joints}): give each arm its own chain")
+    used = {j for s in specs for j, _ in s.locked_joints}
+    unknown = sorted(set(locked) - used - set(joints))
+    if unknown:
+        movable = sorted(j.name for j in robot.joints if j.type in MOVABLE and j.name not in joints)
+        raise ModelError(f"{where}: locked_joints: {unknown} hang off none of the chains (movable joints off "
+                         f"them: {movable})")
     return DeviceSpec(name=name or robot.name or "robot", arms=specs, gravity=tuple(float(g) for g in gravity),
                       source=where)
 
@@ -327,3 +378,27 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
             origin_rot = np.eye(3)
     out.append("</robot>")
     return "\n".join(out) + "\n"
+
+
+def parse_locked_joints(entries: list[str], what: str = "locked_joints") -> dict[str, float]:
+    """``['joint:position', …]`` → ``{joint: position}``; raises ModelError naming a bad entry."""
+    locked: dict[str, float] = {}
+    for entry in entries:
+        name, _, value = entry.partition(":")
+        try:
+            position = float(value) if value else 0.0
+        except ValueError:
+            position = float("nan")
+        if not name or not math.isfinite(position):
+            raise ModelError(f"{what}: {entry!r} is not 'joint:position' (a finite number, rad | m)")
+        locked[name] = position
+    return locked
+
+
+def locked_joints_line(device) -> str | None:  # device: a dynamics Device (not imported here: no cycle)
+    """The start-up INFO line naming the joints locked off the chains, or None when there are none."""
+    entries = [f"{joint} at {value:g}" for arm in device.spec.arms for joint, value in arm.locked_joints]
+    if not entries:
+        return None
+    return ("locked (movable joints off the arms' chains, merged into the body they hang from; set with "
+            f"locked_joints): {', '.join(entries)}")

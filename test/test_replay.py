@@ -196,11 +196,30 @@ def test_bag_without_the_topic_lists_what_it_has(tmp_path, capsys):
     assert "no topic /robot/joint_states" in err and "/joint_states (sensor_msgs/msg/JointState)" in err
 
 
-def test_joints_missing_from_the_model_are_named(capsys):
+def test_joints_missing_from_the_model_are_named_and_model_suggested(capsys):
     bag = str(need_shared_bags() / "iiwa14_sim_effort_jointspace")
-    assert replay_main([bag, "--no-progress"]) == 2
+    assert replay_main([bag, "--no-progress", "--model", str(default_model_path())]) == 2
     err = capsys.readouterr().err
     assert "missing required joints ['left_joint_1'" in err and "joint_a1" in err
+    assert "give the bag's own model with --model" in err
+
+
+def test_a_bag_with_robot_description_replays_with_its_own_urdf_and_gravity_can_be_overridden(tmp_path, capsys):
+    """No --model: the URDF on /robot_description is used (and said); gravity compensation is linear
+    in g, so --gravity 0 0 -19.62 doubles every torque."""
+    bag = str(need_shared_bags() / "iiwa14_sim_effort_jointspace")
+    assert replay_main([bag, "--no-progress", "--csv", str(tmp_path / "own.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "from the URDF on /robot_description in the bag" in out
+    assert replay_main([bag, "--no-progress", "--csv", str(tmp_path / "heavy.csv"), "--gravity", "0", "0",
+                        "-19.62"]) == 0
+    assert "--gravity" in capsys.readouterr().out
+    own, heavy = (np.loadtxt(tmp_path / f"{n}.csv", delimiter=",", skiprows=1) for n in ("own", "heavy"))
+    effort = slice(1, 8)
+    assert np.abs(own[:, effort]).max() > 1.0
+    np.testing.assert_allclose(heavy[:, effort], 2.0 * own[:, effort], rtol=1e-12, atol=1e-12)
+    velocity = slice(15, 22)  # the velocity the model used: 0 for gravity compensation
+    assert not own[:, velocity].any()
 
 
 def test_corrupt_file_is_refused(tmp_path, capsys):
@@ -220,6 +239,7 @@ def test_truncated_recording_reports_what_was_read_and_exits_non_zero(tmp_path, 
     err = capsys.readouterr().err
     assert code in (1, 2) and str(cut) in err
     assert "truncated or corrupt" in err or "cannot open" in err
+    assert "--recover FIXED.mcap" in err
     fixed = tmp_path / "fixed.mcap"
     assert replay_main([str(cut), "--recover", str(fixed)]) == 0
     assert "cut short" in capsys.readouterr().out

@@ -147,12 +147,76 @@ def test_floating_and_planar_joints_are_refused(kind):
         arm_from_urdf(text, "base_link", "tool0")
 
 
-def test_movable_branch_between_base_and_tip_is_refused():
-    text = _ur("</robot>", '<link name="finger"/><joint name="finger_joint" type="revolute"><parent link="forearm_link"/>'
-                           '<child link="finger"/><axis xyz="0 0 1"/><limit effort="1" lower="-1" upper="1" velocity="1"/>'
-                           '</joint></robot>')
-    with pytest.raises(ModelError, match="link 'forearm_link' branches: revolute joint 'finger_joint'"):
-        arm_from_urdf(text, "base_link", "tool0")
+def _inertial(mass: float, xyz: str, i: float) -> str:
+    return (f'<inertial><origin xyz="{xyz}" rpy="0.3 0 0.2"/><mass value="{mass}"/>'
+            f'<inertia ixx="{i}" ixy="{i / 10}" ixz="0" iyy="{1.5 * i}" iyz="0" izz="{2 * i}"/></inertial>')
+
+
+def gripper_ur5e() -> str:
+    """The UR5e with a two-finger gripper on tool0 and a camera on a revolute mount on the forearm:
+    the arm to its left finger tip has the right finger (branching at the gripper) and the camera
+    (branching between base and tip) hanging off the chain, and a sensor joint below its tip."""
+    extra = (
+        f'<link name="gripper">{_inertial(0.8, "0 0 0.04", 1e-3)}</link>'
+        '<joint name="tool0-gripper" type="fixed"><parent link="tool0"/><child link="gripper"/>'
+        '<origin xyz="0 0 0.01" rpy="0 0 0.4"/></joint>'
+        f'<link name="left_finger">{_inertial(0.1, "0 0.01 0.02", 2e-5)}</link>'
+        '<joint name="left_finger_joint" type="prismatic"><parent link="gripper"/><child link="left_finger"/>'
+        '<origin xyz="0 0.02 0.08" rpy="0 0 0"/><axis xyz="0 1 0"/>'
+        '<limit effort="50" lower="0" upper="0.04" velocity="0.1"/></joint>'
+        '<link name="left_finger_tip"/>'
+        '<joint name="left_finger-tip" type="fixed"><parent link="left_finger"/><child link="left_finger_tip"/>'
+        '<origin xyz="0 0 0.04" rpy="0 0 0"/></joint>'
+        f'<link name="right_finger">{_inertial(0.12, "0 -0.01 0.02", 3e-5)}</link>'
+        '<joint name="right_finger_joint" type="prismatic"><parent link="gripper"/><child link="right_finger"/>'
+        '<origin xyz="0 -0.02 0.08" rpy="0 0 0"/><axis xyz="0 -1 0"/>'
+        '<limit effort="50" lower="0" upper="0.04" velocity="0.1"/></joint>'
+        f'<link name="tip_sensor">{_inertial(0.05, "0.01 0 0", 1e-5)}</link>'
+        '<joint name="tip_sensor_joint" type="revolute"><parent link="left_finger_tip"/><child link="tip_sensor"/>'
+        '<origin xyz="0 0 0.01" rpy="0 0 0"/><axis xyz="1 0 0"/>'
+        '<limit effort="1" lower="-1" upper="1" velocity="1"/></joint>'
+        f'<link name="camera">{_inertial(0.6, "0.05 0 0.03", 8e-4)}</link>'
+        '<joint name="camera_joint" type="revolute"><parent link="forearm_link"/><child link="camera"/>'
+        '<origin xyz="-0.2 0.05 0.1" rpy="0.1 0 0"/><axis xyz="0 0 1"/>'
+        '<limit effort="5" lower="-2" upper="2" velocity="1"/></joint>')
+    return _ur("</robot>", extra + "</robot>")
+
+
+def test_joints_off_the_chain_are_locked_as_pinocchio_buildReducedModel_locks_them():
+    text = gripper_ur5e()
+    locked = {"right_finger_joint": 0.015, "camera_joint": 0.7}  # tip_sensor_joint: at 0
+    spec = device_from_urdf(text, [("arm", "base_link", "left_finger_tip")], locked_joints=locked)
+    arm = spec.arms[0]
+    assert arm.joint_names[-1] == "left_finger_joint" and len(arm.joint_names) == 7
+    assert dict(arm.locked_joints) == {"camera_joint": 0.7, "right_finger_joint": 0.015, "tip_sensor_joint": 0.0}
+    chain = Chain(arm)
+    full = pin.buildModelFromXML(text)
+    reference = pin.neutral(full)
+    for name, value in {**locked, "tip_sensor_joint": 0.0}.items():
+        reference[full.joints[full.getJointId(name)].idx_q] = value
+    lock_ids = [full.getJointId(n) for n in ("right_finger_joint", "camera_joint", "tip_sensor_joint")]
+    model = pin.buildReducedModel(full, lock_ids, reference)
+    data = model.createData()
+    assert [model.names[i] for i in range(1, model.njoints)] == list(chain.joint_names)
+    rng = np.random.default_rng(11)
+    for _ in range(30):
+        q, v, a = rng.uniform(-1.5, 1.5, (3, 7))
+        q[6] = rng.uniform(0.0, 0.04)
+        mass = pin.crba(model, data, q)
+        assert_close(chain.mass_matrix(q), np.triu(mass) + np.triu(mass, 1).T, what="M")
+        assert_close(chain.inverse_dynamics(q, v, a), pin.rnea(model, data, q, v, a), what="P")
+    # the locked mass matters: unlocked at 0 the torques differ
+    at_zero = Chain(device_from_urdf(text, [("arm", "base_link", "left_finger_tip")]).arms[0])
+    q = np.full(7, 0.3)
+    assert not np.allclose(at_zero.gravity_forces(q), chain.gravity_forces(q))
+
+
+def test_locked_joints_that_are_not_off_the_chain_are_named():
+    text = gripper_ur5e()
+    with pytest.raises(ModelError, match=r"locked_joints: 'elbow_joint' is on the chain"):
+        device_from_urdf(text, [("arm", "base_link", "left_finger_tip")], locked_joints={"elbow_joint": 0.1})
+    with pytest.raises(ModelError, match=r"locked_joints: \['thumb_joint'\] hang off none of the chains"):
+        device_from_urdf(text, [("arm", "base_link", "left_finger_tip")], locked_joints={"thumb_joint": 0.1})
 
 
 def test_movable_joint_below_the_tip_is_not_part_of_the_chain():
@@ -224,3 +288,25 @@ def test_master_arm_limits_survive_the_urdf_round_trip():
     device = load_device(default_model_path())
     np.testing.assert_array_equal(back.position_limits, device.position_limits)
     np.testing.assert_array_equal(back.velocity_limit, device.velocity_limit)
+
+
+def test_feedforward_node_locks_joints_off_the_chain_and_says_so(capfd):
+    """The node from a robot_description with a gripper: the locked joints are named at start-up
+    and its answers are those of the locked model."""
+    from ros_harness import InProcess
+
+    text = gripper_ur5e()
+    ros = InProcess(robot_description=text, arm_names=["arm"], arm_base_links=["base_link"],
+                    arm_tip_links=["left_finger_tip"], locked_joints=["right_finger_joint:0.015", "camera_joint:0.7"],
+                    state_source="measured")
+    try:
+        q = np.r_[np.full(6, 0.3), 0.02]
+        _, torques = ros.peer.exchange(ros.names, q, np.zeros(7))
+        expected = Device(device_from_urdf(text, [("arm", "base_link", "left_finger_tip")],
+                                           locked_joints={"right_finger_joint": 0.015, "camera_joint": 0.7}))
+        np.testing.assert_allclose(torques.effort, expected.gravity_forces(q), rtol=0, atol=1e-9)
+    finally:
+        ros.close()
+    err = capfd.readouterr().err
+    assert "locked (movable joints off the arms' chains" in err
+    assert "right_finger_joint at 0.015" in err and "camera_joint at 0.7" in err and "tip_sensor_joint at 0" in err

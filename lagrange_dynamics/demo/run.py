@@ -332,33 +332,41 @@ def _plot(options: DemoOptions, device: Device, results: dict, motion: SumOfSine
     import matplotlib.pyplot as plt
 
     n = device.n
-    fig, axes = plt.subplots(n, 2, figsize=(13, 1.5 * n + 1), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(n, 2, figsize=(13, 1.5 * n + 1.6), sharex=True, squeeze=False, layout="constrained")
     colours = {"feedforward": "tab:blue", "pd_only": "tab:orange"}
+    meaning = {"feedforward": "run A: PD + the node's model feedforward", "pd_only": "run B: PD only"}
     for name, result in results.items():
         record, start_ns = result["record"], result["start_ns"]
         t_all = (np.asarray(record.stamp_ns) - start_ns) * 1e-9
         applied = np.asarray(record.applied)
         for k in range(n):
-            axes[k][0].plot(result["t"], result["error"][:, k], lw=0.7, color=colours[name], label=name)
-            axes[k][1].plot(t_all, applied[:, k], lw=0.6, color=colours[name], label=f"applied ({name})")
+            axes[k][0].plot(result["t"], result["error"][:, k], lw=0.7, color=colours[name], label=meaning[name])
+            axes[k][1].plot(t_all, applied[:, k], lw=0.6, color=colours[name],
+                            label=f"torque applied by the device, {meaning[name]}")
         if record.commands:
             tc = (np.asarray([c[0] for c in record.commands]) - start_ns) * 1e-9
             cmd = np.asarray([c[1] for c in record.commands])
             for k in range(n):
-                axes[k][1].plot(tc, cmd[:, k], lw=0.6, color="tab:green", ls="--", label="feedforward command")
+                axes[k][1].plot(tc, cmd[:, k], lw=0.6, color="tab:green", ls="--",
+                                label="feedforward command the node sent (run A)")
+    position_units, effort_units = device.units(0), device.units(-1)
     for k, joint in enumerate(device.joint_names):
-        axes[k][0].set_ylabel(f"{joint}\nerror", fontsize=7)
-        axes[k][1].set_ylabel("torque [N m | N]", fontsize=7)
+        axes[k][0].set_ylabel(f"{joint}\nerror [{position_units[k]}]", fontsize=7)
+        axes[k][1].set_ylabel(f"torque [{effort_units[k]}]", fontsize=7)
         for ax in axes[k]:
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3)
             ax.set_xlim(0, options.duration)
-    axes[0][0].legend(fontsize=7, loc="upper right")
-    axes[0][1].legend(fontsize=7, loc="upper right")
     axes[-1][0].set_xlabel("time [s]", fontsize=8)
     axes[-1][1].set_xlabel("time [s]", fontsize=8)
-    fig.suptitle("lagrange_dynamics demo: tracking error (left) and torque (right) per joint", fontsize=10)
-    fig.tight_layout()
+    handles = {}
+    for ax in axes[0]:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(label, handle)
+    fig.suptitle("lagrange_dynamics demo: tracking error = measured − setpoint position (left), "
+                 "torque (right), per joint", fontsize=10)
+    fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center", ncol=2, fontsize=7,
+               frameon=False)
     path = options.out / "demo.png"
     fig.savefig(path, dpi=90)
     plt.close(fig)

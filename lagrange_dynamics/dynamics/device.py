@@ -18,7 +18,8 @@ class Device:
 
     Attributes:
         spec: the description. arms: ordered ``{name: Chain}``. joint_names: every joint,
-        arm order then link order. n: total joint count. effort_limit: (n,).
+        arm order then link order. n: total joint count. effort_limit: (n,). revolute: (n,) bool
+        (False: prismatic).
         position_limits: (n, 2) lower, upper [rad | m]; velocity_limit, acceleration_limit: (n,)
         (±inf / inf where the model sets none: the plausibility bounds of the cycle policy).
         slices: ``{arm name: slice}`` into the device joint vector.
@@ -36,11 +37,17 @@ class Device:
             self.slices[name] = slice(start, start + chain.n)
             start += chain.n
         self.effort_limit = np.concatenate([c.effort_limit for c in self.arms.values()])
+        self.revolute = np.concatenate([c.params.revolute > 0 for c in self.arms.values()])  # (n,) bool
         links = [link for arm in spec.arms for link in arm.links]
         self.position_limits = np.array([link.position_limits for link in links], float).reshape(self.n, 2)
         self.velocity_limit = np.array([link.velocity_limit for link in links], float)
         self.acceleration_limit = np.array([link.acceleration_limit for link in links], float)
         self._parts = [(self.slices[name], chain.generated) for name, chain in self.arms.items()]
+
+    def units(self, order: int) -> list[str]:
+        """Per joint, the unit of a position (order 0), velocity (1), acceleration (2) or effort (-1)."""
+        table = {0: ("rad", "m"), 1: ("rad/s", "m/s"), 2: ("rad/s²", "m/s²"), -1: ("N m", "N")}[order]
+        return [table[0] if r else table[1] for r in self.revolute]
 
     def __repr__(self) -> str:
         return f"Device({self.name!r}, arms={list(self.arms)}, n={self.n})"

@@ -47,7 +47,12 @@ class BagSource:
             self._reader = AnyReader([self.path], default_typestore=get_typestore(Stores.ROS2_JAZZY))
             self._reader.open()
         except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds; all mean "cannot open"
-            raise ReplayError(f"{self.path}: cannot open as a bag: {exc}") from None
+            hint = ""
+            if self.path.suffix == ".mcap" or (self.path.is_dir() and any(self.path.glob("*.mcap"))):
+                hint = ("; a recording killed before it finished has no summary: lagrange-replay "
+                        f"{self.path if self.path.is_file() else '<file>.mcap'} --recover FIXED.mcap "
+                        "copies its readable part into a complete file")
+            raise ReplayError(f"{self.path}: cannot open as a bag: {exc}{hint}") from None
         self.topics: dict[str, TopicInfo] = {}
         for connection in self._reader.connections:
             info = self.topics.get(connection.topic)
@@ -79,7 +84,7 @@ class BagSource:
             raise
         except Exception as exc:  # noqa: BLE001
             raise ReplayError(f"{self.path}: unreadable after {self.messages_read} messages ({type(exc).__name__}: "
-                              f"{exc}); the file looks truncated or corrupt — lagrange-replay --recover OUT "
+                              f"{exc}); the file looks truncated or corrupt — lagrange-replay {self.path} --recover FIXED.mcap "
                               "copies its readable part into a complete file") from None
 
     def deserialize(self, raw: bytes, msgtype: str):

@@ -1,11 +1,12 @@
 """``lagrange-replay``: torques for every joint state of a recorded bag, as tables, files and plots.
 
-    lagrange-replay BAG [--model M.yaml] [--state-source setpoint|measured] [--mcap OUT.mcap]
-                        [--csv OUT.csv] [--plot OUT.png]
+    lagrange-replay BAG [--model M.yaml|M.urdf] [--arm NAME:BASE:TIP] [--gravity GX GY GZ]
+                        [--state-source setpoint|measured] [--mcap OUT.mcap] [--csv OUT.csv] [--plot OUT.png]
     lagrange-replay BAG.mcap --recover FIXED.mcap      # a killed recording → a complete file
 
-BAG is a rosbag2 directory (``.mcap`` or ``.db3``), a bare ``.mcap`` or a bare ``.db3``. Exit
-status: 0 done; 1 the bag broke off (what was read is reported and written); 2 bad input.
+BAG is a rosbag2 directory (.mcap or .db3), a bare .mcap or a bare .db3. The model: --model,
+else the URDF the bag carries on /robot_description, else the default device. Exit status: 0 done;
+1 the bag broke off (what was read is reported and written); 2 bad input.
 """
 
 from __future__ import annotations
@@ -16,16 +17,17 @@ from pathlib import Path
 
 import numpy as np
 
-from lagrange_dynamics.dynamics.device import load_device
 from lagrange_dynamics.errors import LagrangeError, RecordingError, ReplayError
 from lagrange_dynamics.feedforward import STATE_SOURCES, FeedforwardController
 from lagrange_dynamics.recording import Ros2McapFile, recover_mcap
 from lagrange_dynamics.replay.bag import BagSource
 from lagrange_dynamics.replay.engine import ReplayCounts, ReplaySettings, replay_chunks
 from lagrange_dynamics.replay.joint_state_codec import JointStateEncoder
+from lagrange_dynamics.replay.model_choice import choose_model
 from lagrange_dynamics.replay.plot import TorquePlot
 from lagrange_dynamics.replay.report import TorqueStatistics
 from lagrange_dynamics.resources import default_model_path
+from lagrange_dynamics.urdf import locked_joints_line, parse_locked_joints
 
 __all__ = ["main"]
 
@@ -45,7 +47,15 @@ TORQUES_QOS = """- history: keep_last
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lagrange-replay", description=__doc__.splitlines()[0])
     p.add_argument("bag", help="rosbag2 directory, .mcap or .db3 file")
-    p.add_argument("--model", default=str(default_model_path()), help="device model YAML (default: %(default)s)")
+    p.add_argument("--model", help="device model, YAML or URDF (default: the URDF the bag has on /robot_description, "
+                                   f"else {default_model_path().name})")
+    p.add_argument("--arm", action="append", default=[], metavar="NAME:BASE:TIP",
+                   help="with a URDF model: one arm from link BASE to link TIP (repeat per arm; default: its single chain)")
+    p.add_argument("--lock", action="append", default=[], metavar="JOINT:POSITION",
+                   help="with a URDF model: lock this movable joint off the chains at POSITION [rad | m] (repeat; "
+                        "the others are locked at 0)")
+    p.add_argument("--gravity", type=float, nargs=3, metavar=("GX", "GY", "GZ"),
+                   help="gravity [m/s²] in the model's root frame, instead of the model's")
     p.add_argument("--state-source", choices=STATE_SOURCES, default="setpoint", help="as the node's parameter")
     p.add_argument("--setpoint-timeout", type=float, default=0.1, help="as the node's parameter [s]")
     p.add_argument("--state-timeout", type=float, default=0.05, help="as the node's parameter [s]")
@@ -117,6 +127,13 @@ class _Outputs:
             self.csv.close()
 
 
+def _arm(text: str) -> tuple[str, str, str]:
+    parts = text.split(":")
+    if len(parts) != 3 or not all(parts):
+        raise ReplayError(f"--arm {text!r}: expected NAME:BASE_LINK:TIP_LINK")
+    return parts[0], parts[1], parts[2]
+
+
 def _stamp_check(args, source: BagSource) -> bool:
     if args.stamp_check != "auto":
         return args.stamp_check == "on"
@@ -143,11 +160,16 @@ def main(argv: list[str] | None = None) -> int:
         print("lagrange-replay: --chunk must be ≥ 1", file=sys.stderr)
         return 2
     try:
-        device = load_device(args.model)
+        arms = [_arm(text) for text in args.arm]
         source = BagSource(args.bag)
+        choice = choose_model(source, args.model, args.gravity, arms, parse_locked_joints(args.lock, "--lock"))
     except LagrangeError as exc:
         print(f"lagrange-replay: {exc}", file=sys.stderr)
         return 2
+    device = choice.device
+    print(f"model: {device!r} from {choice.source}")
+    if locked_joints_line(device):
+        print(locked_joints_line(device))
     names = list(device.joint_names)
     settings = ReplaySettings(args.state_source, args.setpoint_timeout, args.joint_states_topic,
                               args.trajectory_topic, args.chunk, torque_scale=args.torque_scale,
@@ -161,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     counts = ReplayCounts()
     stats = TorqueStatistics(names, device.effort_limit)
-    plot = TorquePlot(names, device.effort_limit, source.start_ns, source.end_ns) if args.plot else None
+    plot = TorquePlot(names, device.effort_limit, source.start_ns, source.end_ns,
+                      units=device.units(-1)) if args.plot else None
     failure: ReplayError | None = None
     try:
         outputs = _Outputs(args, names)

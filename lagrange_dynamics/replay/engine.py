@@ -181,7 +181,11 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
         yield from _compute(events, device, controller, settings, counts)
     if counts.states == 0:
         why = "; ".join(counts.reasons) or "the topic has no messages"
-        raise ReplayError(f"{source.path}: none of the joint states could be used: {why}")
+        hint = ""
+        if "missing required joints" in why:
+            hint = (f" — the model {device.name!r} has joints {list(device.joint_names)}: give the bag's own "
+                    "model with --model (YAML or URDF)")
+        raise ReplayError(f"{source.path}: none of the joint states could be used: {why}{hint}")
 
 
 def _compute(events, device: Device, controller: FeedforwardController, settings: ReplaySettings,

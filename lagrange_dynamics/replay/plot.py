@@ -1,5 +1,9 @@
 """Torque over time per joint, as a PNG, with each joint's max and min marked (the seed's §4 use).
 
+Each panel's torque axis is scaled to that joint's data (a wrist's 0.1 N m is not flattened by a
+shoulder's 300 N m limit); the effort limits are drawn as dashed lines where they fall in view and
+written in the panel's corner otherwise. Every axis says its unit (N m or N per joint, s).
+
 Short replays are drawn sample by sample. Long ones (more than ``exact_limit`` samples) are drawn as
 a min/max envelope over ``bins`` time bins, accumulated chunk by chunk, so an hour at 1 kHz needs
 no more memory than a short one; the marked extremes are the exact ones either way.
@@ -16,11 +20,13 @@ __all__ = ["TorquePlot"]
 
 
 class TorquePlot:
-    """Args: names (n), limits (n,), start_ns/end_ns: the time span, bins, exact_limit."""
+    """Args: names (n), limits (n,) [N m | N], start_ns/end_ns: the time span, bins, exact_limit,
+    units (n): each joint's effort unit (default "N m | N")."""
 
     def __init__(self, names: Sequence[str], limits: np.ndarray, start_ns: int, end_ns: int,
-                 bins: int = 2000, exact_limit: int = 20_000) -> None:
+                 bins: int = 2000, exact_limit: int = 20_000, units: Sequence[str] | None = None) -> None:
         self.names, self.limits = list(names), np.asarray(limits, float)
+        self.units = list(units) if units is not None else ["N m | N"] * len(self.names)
         self.start_ns, self.span_ns = start_ns, max(end_ns - start_ns, 1)
         n = len(names)
         self._bins = bins
@@ -77,10 +83,18 @@ class TorquePlot:
                 ax.plot([x], [value], marker="o", color=colour, ms=5)
                 ax.annotate(f"{label} {value:.3g} @ {x:.2f} s", (x, value), textcoords="offset points",
                             xytext=(4, 4 if label == "max" else -10), fontsize=7, color=colour)
-            if np.isfinite(self.limits[k]):
-                for sign in (1, -1):
-                    ax.axhline(sign * self.limits[k], color="grey", ls="--", lw=0.7)
-            ax.set_ylabel(f"{name}\n[N m | N]", fontsize=7)
+            low, high = float(statistics.min[k]), float(statistics.max[k])
+            pad = max(0.08 * (high - low), 1e-3 * max(abs(low), abs(high)), 1e-6)
+            ax.set_ylim(low - pad, high + pad)
+            unit, limit = self.units[k], float(self.limits[k])
+            if np.isfinite(limit):
+                shown = [s * limit for s in (1, -1) if low - pad <= s * limit <= high + pad]
+                for value in shown:
+                    ax.axhline(value, color="grey", ls="--", lw=0.8)
+                if len(shown) < 2:
+                    ax.text(0.99, 0.04, f"effort limit ±{limit:.4g} {unit}" + ("" if shown else " (off scale)"),
+                            transform=ax.transAxes, ha="right", va="bottom", fontsize=6, color="grey")
+            ax.set_ylabel(f"{name}\n[{unit}]", fontsize=7)
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3)
         for extra in range(n, rows * cols):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
@@ -21,16 +22,18 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 from lagrange_dynamics.dynamics.device import Device, load_device
-from lagrange_dynamics.errors import LagrangeError
+from lagrange_dynamics.errors import LagrangeError, ModelError
 from lagrange_dynamics.resources import default_model_path
+from lagrange_dynamics.urdf import locked_joints_line, parse_locked_joints
 
-__all__ = ["MODEL_PARAMETERS", "ModelSourceError", "LoadedModel", "declare_model_parameters", "load_model"]
+__all__ = ["MODEL_PARAMETERS", "ModelSourceError", "LoadedModel", "declare_model_parameters", "load_model",
+           "locked_joints_line", "parse_locked_joints"]
 
 # robot_state_publisher's latched URDF: what a late joiner still receives.
 ROBOT_DESCRIPTION_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
 MODEL_PARAMETERS = ("model_file", "robot_description", "robot_description_topic", "robot_description_timeout",
-                    "arm_names", "arm_base_links", "arm_tip_links", "gravity")
+                    "arm_names", "arm_base_links", "arm_tip_links", "gravity", "locked_joints")
 
 
 class ModelSourceError(LagrangeError):
@@ -67,6 +70,10 @@ def declare_model_parameters(node: Node) -> None:
             read_only=True))
     node.declare_parameter("gravity", [0.0, 0.0, -9.81], d(
         description="with a URDF: gravity in the URDF root frame [m/s²]", read_only=True))
+    node.declare_parameter("locked_joints", Parameter.Type.STRING_ARRAY, d(
+        description="with a URDF: 'joint:position' [rad | m] for movable joints off the arms' chains (a gripper's "
+                    "other finger, a tool joint), locked there and merged into the body they hang from; the "
+                    "others are locked at 0", read_only=True))
 
 
 def _string_list(node: Node, name: str) -> list[str]:
@@ -115,21 +122,28 @@ def load_model(node: Node) -> LoadedModel:
         source = f"the URDF on {node.resolve_topic_name(topic)}"
         if not description:
             raise ModelSourceError(f"robot_description_topic: {topic} carried an empty URDF")
-    if not description:
-        path = param("model_file")
-        try:
-            return LoadedModel(load_device(path), path)
-        except LagrangeError as exc:
-            raise ModelSourceError(f"model_file: {exc}") from None
     names, bases, tips = (_string_list(node, k) for k in ("arm_names", "arm_base_links", "arm_tip_links"))
     if not (len(names) == len(bases) == len(tips)):
         raise ModelSourceError(f"arm_names, arm_base_links, arm_tip_links: {len(names)}, {len(bases)} and "
                                f"{len(tips)} entries; give one of each per arm")
+    try:
+        locked = parse_locked_joints(_string_list(node, "locked_joints"))
+    except ModelError as exc:
+        raise ModelSourceError(str(exc)) from None
+    path = param("model_file")
+    urdf_file = not description and str(path).lower().endswith(".urdf") and (names or locked)
+    if not description and not urdf_file:
+        try:
+            return LoadedModel(load_device(path), path)
+        except LagrangeError as exc:
+            raise ModelSourceError(f"model_file: {exc}") from None
     from lagrange_dynamics.urdf import device_from_urdf
     try:
-        device = Device(device_from_urdf(description, list(zip(names, bases, tips)) or None,
-                                         gravity=list(param("gravity"))))
+        device = Device(device_from_urdf(Path(path) if urdf_file else description,
+                                         list(zip(names, bases, tips)) or None, gravity=list(param("gravity")),
+                                         locked_joints=locked))
     except LagrangeError as exc:
-        key = "robot_description" if source.startswith("the robot_description") else "robot_description_topic"
+        key = "model_file" if urdf_file else \
+            "robot_description" if source.startswith("the robot_description") else "robot_description_topic"
         raise ModelSourceError(f"{key}: {exc}") from None
-    return LoadedModel(device, source)
+    return LoadedModel(device, path if urdf_file else source)

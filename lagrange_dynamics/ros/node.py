@@ -53,7 +53,8 @@ from lagrange_dynamics.feedforward.messages import JointIndex, apply_intake, joi
     trajectory_fields, trajectory_intake
 from lagrange_dynamics.feedforward.rates import InputRate, rate_problems
 from lagrange_dynamics.ros import realtime
-from lagrange_dynamics.ros.model_source import ModelSourceError, declare_model_parameters, load_model
+from lagrange_dynamics.ros.model_source import ModelSourceError, declare_model_parameters, load_model, \
+    locked_joints_line
 from lagrange_dynamics.ros.process import init_ros, make_executor, parse_error, spin_until_stopped, stop_on_signals
 from lagrange_dynamics.ros.ros_io import TorqueMessages, ns_to_time, qos_profiles_yaml
 from lagrange_dynamics.ros.trajectory_cdr import decode_trajectory
@@ -304,6 +305,9 @@ class FeedforwardNode(Node):
         except ModelSourceError as exc:
             raise ConfigurationError(str(exc)) from None
         self.model_source = loaded.source
+        line = locked_joints_line(loaded.device)
+        if line:
+            self.get_logger().info(line)
         return loaded.device
 
     def _read_settings(self) -> NodeSettings:
