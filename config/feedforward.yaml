@@ -1,9 +1,31 @@
-# Parameters of lagrange_feedforward_node (ros2 run lagrange_dynamics lagrange_feedforward_node --ros-args
-# --params-file config/feedforward.yaml). Doubles must be written with a decimal point.
+# Parameters of lagrange_feedforward_node, every one of them (doc/nodes.md has the same as a table):
+#   ros2 run lagrange_dynamics lagrange_feedforward_node --ros-args --params-file config/feedforward.yaml
+# Doubles must be written with a decimal point. Read-only parameters need a restart; a bad value at
+# start-up makes the node exit 2 naming it, a bad value at run time is refused with the reason.
 feedforward:
   ros__parameters:
-    # Device model YAML; unset = the installed config/master_arm.yaml. Read-only.
+    # --- the model (read-only) -------------------------------------------------------------------
+    # Device model: YAML (doc/model.md) or .urdf; unset = the installed config/master_arm.yaml.
     # model_file: /path/to/master_arm.yaml
+    # URDF text, as robot_state_publisher publishes it; used instead of model_file when set
+    # (with launch: parameters=[{'robot_description': urdf_text}]).
+    robot_description: ""
+    # With robot_description empty: wait at start-up for the URDF on this topic (std_msgs/String,
+    # transient local, as robot_state_publisher and controller_manager use it), at most
+    # robot_description_timeout [s]. Empty = use model_file.
+    robot_description_topic: ""
+    robot_description_timeout: 10.0
+    # With a URDF: one entry per arm (unset: the URDF's single chain), e.g.
+    # arm_names: [left, right]
+    # arm_base_links: [world, world]
+    # arm_tip_links: [left_link_6, right_link_6]
+    # With a URDF: gravity in its root frame [m/s²].
+    gravity: [0.0, 0.0, -9.81]
+    # With a URDF: movable joints off the arms' chains (a gripper's other finger, a tool joint) are
+    # locked and merged into the body they hang from, at 0 or at the position given here [rad | m].
+    # locked_joints: ["right_finger_joint:0.015"]
+
+    # --- the cycle ---------------------------------------------------------------------------------
     # What starts a cycle: "joint_states" (compute on each measured state: lowest latency) or
     # "timer" (at rate_hz, on the latest measured state). Read-only.
     trigger: joint_states
@@ -14,7 +36,9 @@ feedforward:
     # A streaming setpoint older than this gives way to gravity compensation U(q, 0) [s].
     # (A multi-point trajectory runs to its end, then its last point is held.)
     setpoint_timeout: 0.1
-    # No joint_states for this long: zero torques once, then silence until a fresh one [s].
+    # An arm without a usable joint state for this long gets zero torque; no arm: zero torques
+    # once, then silence until a fresh state [s]. Each arm's freshness is its own (one
+    # joint_state_broadcaster per arm is fine).
     state_timeout: 0.05
     # Factor on every command before clamping to the model's effort_limit, in [0, 2].
     torque_scale: 1.0
@@ -26,14 +50,28 @@ feedforward:
     check_state_stamps: true
     # Trajectories with more points are refused. Read-only.
     max_trajectory_points: 50000
-    # Real-time options (read-only): 0 = normal scheduling, 1-99 = SCHED_FIFO for every thread of
-    # the node; cores to run on (unset = any), e.g. cpu_affinity: [1]; mlockall. Where the OS
-    # refuses, one WARN and the node runs on (README "Safety behaviour" says how to allow them).
+
+    # --- real time (read-only) ---------------------------------------------------------------------
+    # 0 = normal scheduling, 1-99 = SCHED_FIFO for every thread of the node; cores to run on
+    # (unset = any), e.g. cpu_affinity: [1]; mlockall. Where the OS refuses, one WARN and the node
+    # runs on (doc/safety.md says how to allow them).
     thread_priority: 0
+    # cpu_affinity: [1]
     lock_memory: false
+
+    # --- outputs (read-only) -----------------------------------------------------------------------
     # Joint order of ~/effort_commands: the ForwardCommandController's `joints`. Unset = model
-    # order (left_joint_1..6, right_joint_1..6). Read-only.
+    # order (left_joint_1..6, right_joint_1..6).
     # command_joints: [left_joint_1, left_joint_2, left_joint_3, left_joint_4, left_joint_5, left_joint_6]
     # Also publish ~/left/effort_commands and ~/right/effort_commands (one controller per arm).
     per_arm_commands: false
     diagnostics_period: 1.0
+
+    # --- recording (read-only) ---------------------------------------------------------------------
+    # Empty = off. A .mcap path: one MCAP file. Any other path (a directory, or ending in /): a
+    # rosbag2 bag directory as `ros2 bag record -o` writes it (metadata.yaml + <name>_<k>.mcap).
+    # Nothing existing is overwritten (a free name <stem>_<k> is taken, and the log says so).
+    record_path: ""
+    # Start a new file after this many MB / seconds (0 = never).
+    record_split_mb: 0.0
+    record_split_s: 0.0

@@ -82,7 +82,10 @@ def test_gravity_only_feedforward_holds_the_simulated_device_still():
     sim = subprocess.Popen([str(BIN / "lagrange_device_sim"), "--ros-args", "-p", "mass_error:=0.0", "-p", "payload_kg:=0.0",
                             "-p", "bandwidth_hz:=0.0", "-p", "wait_for_command:=true", "-p", "command_timeout:=3600.0",
                             "-r", "effort_commands:=/feedforward/effort_commands"], env=env, stderr=subprocess.PIPE)
-    node = subprocess.Popen([str(BIN / "lagrange_feedforward_node")], env=env, stderr=subprocess.PIPE)
+    # state_timeout 1 s: a stall of the 1 kHz simulator on a loaded machine must not bring the
+    # watchdog's zero (the arms would drop for a moment), which is not what this test measures.
+    node = subprocess.Popen([str(BIN / "lagrange_feedforward_node"), "--ros-args", "-p", "state_timeout:=1.0"],
+                            env=env, stderr=subprocess.PIPE)
     context = Context()
     rclpy.init(context=context)
     peer = Peer(context)
@@ -91,7 +94,8 @@ def test_gravity_only_feedforward_holds_the_simulated_device_still():
     from ros_harness import RELIABLE
     peer.node.create_subscription(JointState, "/joint_states", lambda m: states.append(np.asarray(m.position)), RELIABLE)
     try:
-        assert peer.spin_until(lambda: len(peer.commands) > 10, timeout=30), "no feedforward reached the device"
+        assert peer.spin_until(lambda: len(peer.commands) > 10 and len(states) > 10, timeout=30), \
+            "no feedforward reached the device, or its states did not reach the test"
         q0 = HOME(load_device(default_model_path()))
         start = len(states)
         peer.spin_for(2.0)

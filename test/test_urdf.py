@@ -290,23 +290,39 @@ def test_master_arm_limits_survive_the_urdf_round_trip():
     np.testing.assert_array_equal(back.velocity_limit, device.velocity_limit)
 
 
-def test_feedforward_node_locks_joints_off_the_chain_and_says_so(capfd):
-    """The node from a robot_description with a gripper: the locked joints are named at start-up
-    and its answers are those of the locked model."""
-    from ros_harness import InProcess
+def test_feedforward_node_locks_joints_off_the_chain_and_says_so(tmp_path, peer):
+    """The node (its own process) from a robot_description with a gripper: the locked joints are
+    named at start-up and its answers are those of the locked model."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    import yaml
+    from ros_harness import joint_state
 
     text = gripper_ur5e()
-    ros = InProcess(robot_description=text, arm_names=["arm"], arm_base_links=["base_link"],
-                    arm_tip_links=["left_finger_tip"], locked_joints=["right_finger_joint:0.015", "camera_joint:0.7"],
-                    state_source="measured")
+    params = {"robot_description": text, "arm_names": ["arm"], "arm_base_links": ["base_link"],
+              "arm_tip_links": ["left_finger_tip"], "locked_joints": ["right_finger_joint:0.015", "camera_joint:0.7"],
+              "state_source": "measured"}
+    config = tmp_path / "params.yaml"
+    config.write_text(yaml.safe_dump({"feedforward": {"ros__parameters": params}}))
+    process = subprocess.Popen([str(Path(sys.executable).parent / "lagrange_feedforward_node"), "--ros-args",
+                                "--params-file", str(config)], stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    expected = Device(device_from_urdf(text, [("arm", "base_link", "left_finger_tip")],
+                                       locked_joints={"right_finger_joint": 0.015, "camera_joint": 0.7}))
+    names = list(expected.joint_names)
+    q = np.r_[np.full(6, 0.3), 0.02]
     try:
-        q = np.r_[np.full(6, 0.3), 0.02]
-        _, torques = ros.peer.exchange(ros.names, q, np.zeros(7))
-        expected = Device(device_from_urdf(text, [("arm", "base_link", "left_finger_tip")],
-                                           locked_joints={"right_finger_joint": 0.015, "camera_joint": 0.7}))
-        np.testing.assert_allclose(torques.effort, expected.gravity_forces(q), rtol=0, atol=1e-9)
+        peer.wait_connected(timeout=20)
+        for _ in range(100):
+            peer.state_pub.publish(joint_state(names, q, np.zeros(7)))
+            if peer.spin_until(lambda: peer.torques, timeout=0.1):
+                break
+        np.testing.assert_allclose(peer.torques[-1].effort, expected.gravity_forces(q), rtol=0, atol=1e-9)
     finally:
-        ros.close()
-    err = capfd.readouterr().err
+        process.send_signal(signal.SIGINT)
+        _, err = process.communicate(timeout=15)
+    assert process.returncode == 0, err
     assert "locked (movable joints off the arms' chains" in err
     assert "right_finger_joint at 0.015" in err and "camera_joint at 0.7" in err and "tip_sensor_joint at 0" in err

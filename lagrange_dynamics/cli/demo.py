@@ -17,6 +17,10 @@ import numpy as np
 
 from lagrange_dynamics import LagrangeError, default_model_path, load_device
 
+PLAIN_HELP = ("The closed-loop demo of the dual-arm master device, no robot needed: a simulated device, a "
+              "setpoint source and the feedforward node over DDS, then the same motion without feedforward; "
+              "prints the tracking error of both and writes a JSON summary, a PNG and the node's MCAP.")
+
 
 def sample_state(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A reproducible, moderate state: q [rad | m], q̇ [rad/s | m/s], q̈ [rad/s² | m/s²], each (n,)."""
@@ -37,7 +41,7 @@ def print_torques(device, model: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="lagrange-demo", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="lagrange-demo", description=PLAIN_HELP)
     parser.add_argument("--model", default=str(default_model_path()), help="device model YAML (default: %(default)s)")
     parser.add_argument("--duration", type=float, default=10.0, help="seconds of motion per run (default 10)")
     parser.add_argument("--out", type=Path, help="output folder (default: ./lagrange_demo_<date-time>)")

@@ -29,14 +29,15 @@ class SetpointSourceNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("setpoint_source", **kwargs)
         d = ParameterDescriptor
-        self.declare_parameter("model_file", str(default_model_path()), d(read_only=True))
+        self.declare_parameter("model_file", str(default_model_path()), d(
+            read_only=True, description="device model (YAML or URDF): its joints and home pose"))
         self.declare_parameter("rate_hz", 20.0, d(read_only=True, description="windows per second"))
         self.declare_parameter("points", 51, d(read_only=True, description="points per window (0.5 s look-ahead: "
                                                                            "a stalled consumer still has setpoints)"))
         self.declare_parameter("spacing", 0.01, d(read_only=True, description="time between points [s]"))
         self.declare_parameter("start_ns", 0, d(read_only=True, description="when the motion starts [ns, node time]"))
         self.declare_parameter("amplitude", 0.5, d(read_only=True, description="revolute amplitude [rad]"))
-        self.declare_parameter("seed", 0, d(read_only=True))
+        self.declare_parameter("seed", 0, d(read_only=True, description="random phases and frequencies of the sines"))
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         device = load_device(p("model_file"))
         self.motion = SumOfSines(device, HOME(device), amplitude=p("amplitude"), seed=p("seed"))

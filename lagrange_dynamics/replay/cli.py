@@ -31,6 +31,14 @@ from lagrange_dynamics.urdf import locked_joints_line, parse_locked_joints
 
 __all__ = ["main"]
 
+PLAIN_HELP = """Torques for every joint state of a recorded bag, as tables, files and plots.
+
+BAG is a rosbag2 directory (.mcap or .db3), a bare .mcap or a bare .db3. The model: --model, else
+the URDF the bag carries on /robot_description, else the default device. Exit status: 0 done;
+1 the bag broke off (what was read is reported and written); 2 bad input.
+
+  lagrange-replay BAG.mcap --recover FIXED.mcap   copies the readable part of a killed recording"""
+
 # The node publishes ~/torques reliable, keep-last 10 (rosbag2's spelling of that QoS).
 TORQUES_QOS = """- history: keep_last
   depth: 10
@@ -45,7 +53,7 @@ TORQUES_QOS = """- history: keep_last
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="lagrange-replay", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="lagrange-replay", description=PLAIN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bag", help="rosbag2 directory, .mcap or .db3 file")
     p.add_argument("--model", help="device model, YAML or URDF (default: the URDF the bag has on /robot_description, "
                                    f"else {default_model_path().name})")

@@ -76,6 +76,13 @@ WATCHDOG_IDLE_S = 0.05  # the watchdog thread's longest sleep while there is not
 FOREIGN_PARAMETERS = ("use_sim_time", "start_type_description_service", "qos_overrides.")
 
 
+PLAIN_HELP = """Inverse-dynamics feedforward torques for the device model, every cycle.
+
+Topics: joint_states (in), ~/joint_trajectory (in), ~/effort_commands (out), ~/torques (out),
+/diagnostics (out). Parameters: --ros-args --params-file config/feedforward.yaml, or -p name:=value
+(doc/nodes.md lists them all). Quote private remaps: -r '~/effort_commands:=/effort_controller/commands'."""
+
+
 class ConfigurationError(LagrangeError):
     """A parameter or the model file is invalid at start-up (the node exits with this message)."""
 
@@ -632,7 +639,7 @@ class FeedforwardNode(Node):
 def main(argv: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit 0 on a clean stop, 2 on a configuration error."""
     argv = sys.argv if argv is None else argv
-    parser = argparse.ArgumentParser(prog="lagrange_feedforward_node", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="lagrange_feedforward_node", description=PLAIN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--executor", choices=("events", "single"), default="events",
                         help="rclpy executor: events (less CPU, lower latency) or single-threaded")
     try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import signal
 import sys
 import threading
@@ -67,7 +68,14 @@ def run_node(factory: Callable[[], Node], argv: list[str] | None, program: str, 
         factory: builds the node (raises LagrangeError, ValueError or a ParameterException on bad config).
         program: the executable's name, for error lines. executor: "events" or "single".
     """
-    if not init_ros(argv if argv is not None else sys.argv, program):
+    argv = argv if argv is not None else sys.argv
+    ours = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
+    if "-h" in ours or "--help" in ours:
+        module = sys.modules.get(getattr(factory, "__module__", ""))
+        text = re.sub(r":\w+:`([^`]*)`", r"\1", (getattr(module, "__doc__", None) or program)).replace("``", "")
+        print(f"usage: {program} [--ros-args ...]\n\n{text.strip()}\n\nParameters: doc/nodes.md.")
+        return 0
+    if not init_ros(argv, program):
         return 2
     stop = stop_on_signals()
     try:

@@ -42,6 +42,14 @@ from lagrange_dynamics.ros.ros_io import ns_to_time
 
 __all__ = ["TrajectoryFeedforwardNode", "main"]
 
+PLAIN_HELP = """usage: lagrange_trajectory_feedforward [--ros-args ...]
+
+JointTrajectory in on ~/joint_trajectory; the same trajectory out on ~/effort_trajectory with every
+point's effort = the model's torque there (scaled by torque_scale, clamped to the effort limits).
+Remap the output to your joint_trajectory_controller, quoting private names:
+  -r '~/effort_trajectory:=/arm_controller/joint_trajectory'
+Parameters: doc/nodes.md."""
+
 # JTC subscribes ~/joint_trajectory with rclcpp's SystemDefaultsQoS (reliable, volatile, keep last):
 # a reliable publisher with a short queue matches it.
 TRAJECTORY_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -153,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run until SIGINT/SIGTERM; exit 0 on a clean stop, 2 on a configuration error."""
     argv = sys.argv if argv is None else argv
     if any(arg in ("-h", "--help") for arg in argv[1:argv.index("--ros-args") if "--ros-args" in argv else None]):
-        print(__doc__)
+        print(PLAIN_HELP)
         return 0
     return run_node(TrajectoryFeedforwardNode, argv, "lagrange_trajectory_feedforward", executor="single")
 
