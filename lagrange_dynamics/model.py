@@ -55,7 +55,7 @@ _JOINT_TYPES = ("revolute", "prismatic")
 _LINK_KEYS = {"joint", "type", "axis", "mass", "inertia", "r_a", "r_e", "origin_rpy",
               "effort_limit", "friction", "position_limits", "velocity_limit", "acceleration_limit"}
 _LINK_REQUIRED = ("joint", "type", "axis", "mass", "inertia")
-_ARM_KEYS = {"name", "base", "links"}
+_ARM_KEYS = {"name", "base", "links", "tool"}
 _BASE_KEYS = {"xyz", "rpy"}
 _DEVICE_KEYS = {"name", "gravity", "arms"}
 _FRICTION_KEYS = {"viscous", "coulomb"}
@@ -116,6 +116,36 @@ class ArmSpec:
     base_rotation: Mat3 | None = None  # exact matrix (from URDF), used instead of base_rpy when set
     # (joint, position [rad | m]) of the URDF's movable joints off this chain, locked and merged
     locked_joints: tuple[tuple[str, float], ...] = field(default=(), compare=False)
+    # The tool point: offset [m] from the last link's end point (COM_n + R_n r̄_e,n), in the last
+    # link's frame, and the tool frame's rotation relative to that frame (None: identity).
+    tool_xyz: Vec3 = _ZERO3
+    tool_rotation: Mat3 | None = None
+    # Frame names (a wrench's header.frame_id, a pose's frame): "" = "<arm>_base" / "<arm>_tool".
+    base_frame: str = ""
+    tool_frame: str = ""
+    # The base frame's rotation in the device frame when it is not R_0 (a URDF base link before
+    # fixed joints); None: R_0.
+    base_frame_rotation: Mat3 | None = None
+
+    @property
+    def base_frame_name(self) -> str:
+        """The arm's base frame: the URDF base link, else ``<arm>_base``."""
+        return self.base_frame or f"{self.name}_base"
+
+    @property
+    def tool_frame_name(self) -> str:
+        """The arm's tool frame: the URDF tip link, else ``<arm>_tool``."""
+        return self.tool_frame or f"{self.name}_tool"
+
+    @property
+    def base_frame_matrix(self) -> np.ndarray:
+        """The base frame's rotation in the device frame, (3, 3)."""
+        return self.base_matrix if self.base_frame_rotation is None else np.asarray(self.base_frame_rotation)
+
+    @property
+    def tool_matrix(self) -> np.ndarray:
+        """The tool frame's rotation relative to the last link's frame, (3, 3)."""
+        return np.eye(3) if self.tool_rotation is None else np.asarray(self.tool_rotation)
 
     @property
     def base_matrix(self) -> np.ndarray:
@@ -306,12 +336,16 @@ def arm_from_dict(data: Mapping[str, Any], gravity: Sequence[float] = (0.0, 0.0,
         raise where.error("links", "expected a non-empty list of links")
     links = tuple(_link(item, where, i) for i, item in enumerate(links_data))
     _check_unique([link.joint for link in links], where)
+    tool = _check_keys(data.get("tool", {}) or {}, _BASE_KEYS, where, "tool")
+    tool_rpy = _vector(tool.get("rpy", _ZERO3), where, "tool.rpy")
     return ArmSpec(
         name=name,
         links=links,
         base_xyz=_vector(base.get("xyz", _ZERO3), where, "base.xyz"),  # type: ignore[arg-type]
         base_rpy=_vector(base.get("rpy", _ZERO3), where, "base.rpy"),  # type: ignore[arg-type]
         gravity=_vector(gravity, where, "gravity"),  # type: ignore[arg-type]
+        tool_xyz=_vector(tool.get("xyz", _ZERO3), where, "tool.xyz"),  # type: ignore[arg-type]
+        tool_rotation=tuple(tuple(float(v) for v in row) for row in rpy_to_matrix(tool_rpy)),  # type: ignore[arg-type]
     )
 
 

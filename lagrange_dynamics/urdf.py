@@ -259,8 +259,10 @@ def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None
             skip = on_path - {link_name}
             tree.rigid_body(link_name, frame, skip, locked, points, locked_seen)
         mass, com, inertia = _combine(points)
-        if last:
-            next_point, next_rotation = None, None
+        if last:  # the tip link's frame: r̄_e of the last link reaches it, the tool rotation turns into it
+            to_tip = frames[tip_link] if tip_link in frames else np.eye(4)
+            next_point, next_rotation = to_tip[:3, 3], to_tip[:3, :3]
+            tool_rotation = _mat(to_tip[:3, :3])
         else:
             nxt = path[stop]
             to_next = frames[nxt.parent] @ _transform(nxt.origin)
@@ -273,7 +275,7 @@ def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None
         links.append(LinkSpec(
             joint=joint.name, type=MOVABLE[joint.type], axis=tuple((axis / np.linalg.norm(axis)).tolist()),
             mass=mass, inertia=_mat(inertia), r_a=tuple((-com).tolist()),
-            r_e=tuple((next_point - com).tolist()) if next_point is not None else (0.0, 0.0, 0.0),
+            r_e=tuple((next_point - com).tolist()),
             effort_limit=float(effort), origin_rotation=_mat(rotation_into),
             position_limits=_position_limits(joint), velocity_limit=float(velocity),
         ))
@@ -285,7 +287,8 @@ def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None
                              "(only joints hanging off it are locked)")
     return ArmSpec(name=name or tip_link, links=tuple(links), base_xyz=tuple(base[:3, 3].tolist()),
                    base_rotation=_mat(base[:3, :3]), gravity=tuple(float(g) for g in gravity),
-                   locked_joints=tuple(locked_seen))
+                   locked_joints=tuple(locked_seen), tool_rotation=tool_rotation, base_frame=base_link,
+                   tool_frame=tip_link, base_frame_rotation=_mat(tree.root_to(base_link)[:3, :3]))
 
 
 def _position_limits(joint) -> tuple[float, float]:
@@ -337,7 +340,8 @@ def _single_tip(robot, where: str) -> str:
 
 
 def spec_to_urdf(spec: DeviceSpec) -> str:
-    """The device as URDF text (every arm under one root link ``world``): for RViz/Foxglove and tests."""
+    """The device as URDF text: every arm under one root link ``world``, through its base frame
+    (``<arm>_base``) to its tool frame (``<arm>_tool``); for robot_state_publisher, RViz, Foxglove and tests."""
     out = ['<?xml version="1.0"?>', f'<robot name="{spec.name}">', '  <link name="world"/>']
 
     def fmt(values) -> str:
@@ -351,6 +355,12 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
 
     for arm in spec.arms:
         parent, origin_xyz, origin_rot = "world", np.asarray(arm.base_xyz), arm.base_matrix
+        if arm.base_frame_name != "world":  # the arm's base frame, where base-frame wrenches are expressed
+            out += [f'  <link name="{arm.base_frame_name}"/>',
+                    f'  <joint name="{arm.base_frame_name}_joint" type="fixed">',
+                    f'    <origin xyz="{fmt(origin_xyz)}" rpy="{fmt(rpy(origin_rot))}"/>',
+                    '    <parent link="world"/>', f'    <child link="{arm.base_frame_name}"/>', '  </joint>']
+            parent, origin_xyz, origin_rot = arm.base_frame_name, np.zeros(3), np.eye(3)
         for k, link in enumerate(arm.links):
             child = f"{arm.name}_link_{k + 1}"
             rotation = origin_rot @ link.origin_matrix
@@ -376,6 +386,10 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
             parent = child
             origin_xyz = -np.asarray(link.r_a) + np.asarray(link.r_e)  # joint i+1 in link i's frame
             origin_rot = np.eye(3)
+        tool = origin_xyz + np.asarray(arm.tool_xyz, float)  # the tool frame after the last link's end point
+        out += [f'  <link name="{arm.tool_frame_name}"/>', f'  <joint name="{arm.tool_frame_name}_joint" type="fixed">',
+                f'    <origin xyz="{fmt(tool)}" rpy="{fmt(rpy(arm.tool_matrix))}"/>',
+                f'    <parent link="{parent}"/>', f'    <child link="{arm.tool_frame_name}"/>', '  </joint>']
     out.append("</robot>")
     return "\n".join(out) + "\n"
 

@@ -326,3 +326,16 @@ def test_feedforward_node_locks_joints_off_the_chain_and_says_so(tmp_path, peer)
     assert process.returncode == 0, err
     assert "locked (movable joints off the arms' chains" in err
     assert "right_finger_joint at 0.015" in err and "camera_joint at 0.7" in err and "tip_sensor_joint at 0" in err
+
+
+def test_iiwa_tool_frame_and_jacobian_match_pinocchio(iiwa_urdf):
+    chain = Chain.from_urdf(iiwa_urdf, "world", "tool0")
+    model = pin.buildModelFromXML(iiwa_urdf)
+    data = model.createData()
+    frame = model.getFrameId("tool0")
+    for q in np.random.default_rng(8).uniform(-2, 2, (10, chain.n)):
+        pin.framesForwardKinematics(model, data, q)
+        assert_close(chain.tool_pose(q)[:3, 3], data.oMf[frame].translation, what="p")
+        assert_close(chain.tool_pose(q)[:3, :3], data.oMf[frame].rotation, what="R")
+        pin.computeJointJacobians(model, data, q)
+        assert_close(chain.jacobian(q, "tool"), pin.getFrameJacobian(model, data, frame, pin.ReferenceFrame.LOCAL))

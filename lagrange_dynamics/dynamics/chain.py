@@ -15,6 +15,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from lagrange_dynamics.dynamics import lagrange
+from lagrange_dynamics.dynamics.kinematics import cross, forward_kinematics
 from lagrange_dynamics.dynamics.parameters import ChainParameters
 from lagrange_dynamics.dynamics.rnea_codegen import GeneratedDynamics
 from lagrange_dynamics.errors import StateError
@@ -92,6 +93,55 @@ class Chain:
 
     def __repr__(self) -> str:
         return f"Chain({self.name!r}, n={self.n}, joints={list(self.joint_names)})"
+
+    # --- kinematics at the tool point ---------------------------------------------------------
+    def _tool(self, q: Any) -> tuple[np.ndarray, np.ndarray, Any, bool]:
+        """(tool position (N, 3) relative to the base origin, tool rotation (N, 3, 3), kinematics, single)."""
+        qs, single = as_states("q", q, self.n)
+        kin = forward_kinematics(self.params, qs)
+        r_n = kin.rotation[:, -1]
+        offset = self.params.r_e[-1] + np.asarray(self.spec.tool_xyz, float)
+        point = kin.com[:, -1] + r_n @ offset
+        return point, r_n @ self.spec.tool_matrix, kin, single
+
+    def tool_pose(self, q: Any) -> np.ndarray:
+        """The tool frame in the device frame: (4, 4) or (N, 4, 4) homogeneous [m].
+
+        The tool point is the last link's end point (COM_n + R_n r̄_e,n) plus the model's
+        ``tool.xyz`` in the last link's frame; its axes are R_n · ``tool.rpy`` (URDF: the tip link).
+        """
+        point, rotation, _, single = self._tool(q)
+        pose = np.zeros((point.shape[0], 4, 4))
+        pose[:, :3, :3] = rotation
+        pose[:, :3, 3] = point + np.asarray(self.spec.base_xyz, float)
+        pose[:, 3, 3] = 1.0
+        return pose[0] if single else pose
+
+    def jacobian(self, q: Any, frame: str = "world") -> np.ndarray:
+        """The tool point's geometric Jacobian: (6, n) or (N, 6, n); rows 0–2 map q̇ to the tool
+        point's linear velocity [m/s], rows 3–5 to the tool frame's angular velocity [rad/s].
+
+        Args:
+            frame: the axes both are expressed in — ``world`` (the device frame; Pinocchio's
+                LOCAL_WORLD_ALIGNED), ``base`` (the arm's base frame) or ``tool`` (the tool frame;
+                Pinocchio's LOCAL).
+
+        Column i: revolute [W_i × (p − O_i); W_i], prismatic [W_i; 0] (W_i the joint axis, O_i a
+        point on it, p the tool point; :mod:`~.kinematics`).
+        """
+        if frame not in ("world", "base", "tool"):
+            raise ValueError(f"frame: {frame!r} is not one of world, base, tool")
+        point, rotation, kin, single = self._tool(q)
+        revolute = self.params.revolute[None, :, None]
+        lever = point[:, None, :] - kin.joint_point  # (N, n, 3)
+        linear = revolute * cross(kin.axis, lever) + (1.0 - revolute) * kin.axis
+        angular = revolute * kin.axis
+        jac = np.concatenate([linear, angular], axis=2).transpose(0, 2, 1)  # (N, 6, n)
+        if frame != "world":
+            axes = rotation if frame == "tool" else np.broadcast_to(self.spec.base_frame_matrix, rotation.shape)
+            into = np.swapaxes(axes, 1, 2)  # world → frame
+            jac = np.concatenate([into @ jac[:, :3], into @ jac[:, 3:]], axis=1)
+        return jac[0] if single else jac
 
     # --- the seed's construction -------------------------------------------------------------
     def _blocks(self, *arrays: np.ndarray, chunk: int):
