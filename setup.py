@@ -46,6 +46,7 @@ setup(
         "console_scripts": [  # every name says which package it is from (a pip venv's bin/ is shared)
             "lagrange-demo = lagrange_dynamics.cli.demo:main",
             "lagrange-replay = lagrange_dynamics.replay.cli:main",
+            "lagrange-urdf = lagrange_dynamics.cli.urdf:main",
             "lagrange_feedforward_node = lagrange_dynamics.ros.node:main",
             "lagrange_device_sim = lagrange_dynamics.demo.sim_node:main",
             "lagrange_setpoint_source = lagrange_dynamics.demo.setpoint_node:main",

@@ -51,6 +51,32 @@ feedforward:
     # Trajectories with more points are refused. Read-only.
     max_trajectory_points: 50000
 
+    # --- the hand controller (doc/hand_controller.md) -----------------------------------------------
+    # "feedforward": the model torque of the setpoints (a robot following a planner).
+    # "compensation": a hand controller; every arm's weight (and, with their gains, friction,
+    # Coriolis forces, inertia) compensated from the measured state alone; no setpoints needed.
+    mode: feedforward
+    # Compensation gains in [0, 1]. Gravity is exact and safe; friction and inertia feed measured,
+    # differentiated signals back as torque: raise them with care (noise, stability).
+    compensation_gravity: 1.0
+    compensation_friction: 0.0
+    compensation_coriolis: 0.0
+    compensation_inertia: 0.0
+    # The Coulomb term ramps over ±friction_band [rad/s | m/s] instead of switching sign.
+    friction_band: 0.01
+    # Cut-off of the causal filtered derivative that estimates the acceleration from q̇ [Hz].
+    acceleration_cutoff_hz: 20.0
+    # Force feedback: ~/<arm>/wrench (geometry_msgs/WrenchStamped, frame_id = the arm's base or tool
+    # frame) adds J(q)^T w, scaled; older than wrench_timeout [s] it is dropped (WARN); larger than
+    # max_wrench_force [N] / max_wrench_torque [N m] it is refused. In both modes.
+    wrench_timeout: 0.1
+    force_feedback_scale: 1.0
+    max_wrench_force: 50.0
+    max_wrench_torque: 5.0
+    # ~/<arm>/tool_pose (geometry_msgs/PoseStamped, in the arm's base frame) at this rate; 0 = off.
+    # Read-only.
+    tool_pose_rate_hz: 0.0
+
     # --- real time (read-only) ---------------------------------------------------------------------
     # 0 = normal scheduling, 1-99 = SCHED_FIFO for every thread of the node; cores to run on
     # (unset = any), e.g. cpu_affinity: [1]; mlockall. Where the OS refuses, one WARN and the node

@@ -126,6 +126,7 @@ class ArmSpec:
     # The base frame's rotation in the device frame when it is not R_0 (a URDF base link before
     # fixed joints); None: R_0.
     base_frame_rotation: Mat3 | None = None
+    base_frame_xyz: Vec3 | None = None  # the base frame's origin [m] in the device frame; None: base_xyz
 
     @property
     def base_frame_name(self) -> str:
@@ -141,6 +142,14 @@ class ArmSpec:
     def base_frame_matrix(self) -> np.ndarray:
         """The base frame's rotation in the device frame, (3, 3)."""
         return self.base_matrix if self.base_frame_rotation is None else np.asarray(self.base_frame_rotation)
+
+    @property
+    def base_frame_pose(self) -> np.ndarray:
+        """The base frame in the device frame, (4, 4)."""
+        pose = np.eye(4)
+        pose[:3, :3] = self.base_frame_matrix
+        pose[:3, 3] = self.base_xyz if self.base_frame_xyz is None else self.base_frame_xyz
+        return pose
 
     @property
     def tool_matrix(self) -> np.ndarray:

@@ -288,7 +288,8 @@ def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None
     return ArmSpec(name=name or tip_link, links=tuple(links), base_xyz=tuple(base[:3, 3].tolist()),
                    base_rotation=_mat(base[:3, :3]), gravity=tuple(float(g) for g in gravity),
                    locked_joints=tuple(locked_seen), tool_rotation=tool_rotation, base_frame=base_link,
-                   tool_frame=tip_link, base_frame_rotation=_mat(tree.root_to(base_link)[:3, :3]))
+                   tool_frame=tip_link, base_frame_rotation=_mat(tree.root_to(base_link)[:3, :3]),
+                   base_frame_xyz=tuple(tree.root_to(base_link)[:3, 3].tolist()))
 
 
 def _position_limits(joint) -> tuple[float, float]:

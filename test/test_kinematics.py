@@ -86,9 +86,14 @@ def test_urdf_tool_frame_is_the_tip_link_as_pinocchio_places_it(urdf, base, tip)
             assert_close(chain.jacobian(q, name), pin.getFrameJacobian(model, data, frame, reference), what=name)
 
 
-def test_the_master_arm_as_urdf_has_its_tool_frames():
-    spec = read_device_file(default_model_path())
-    text = spec_to_urdf(spec)
+def test_lagrange_urdf_exports_the_master_arm_with_its_base_and_tool_frames():
+    import subprocess
+    import sys
+    done = subprocess.run([str(Path(sys.executable).parent / "lagrange-urdf"), str(default_model_path())],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    text = done.stdout
+    assert text == spec_to_urdf(read_device_file(default_model_path()))
     model = pin.buildModelFromXML(text)
     data = model.createData()
     device = load_device(default_model_path())
@@ -101,3 +106,17 @@ def test_the_master_arm_as_urdf_has_its_tool_frames():
         placement = data.oMf[model.getFrameId(f"{arm}_tool")]
         assert_close(chain.tool_pose(q_arm)[:3, 3], placement.translation, what=f"{arm} tool")
         assert_close(chain.tool_pose(q_arm)[:3, :3], placement.rotation, what=f"{arm} tool R")
+        base = data.oMf[model.getFrameId(f"{arm}_base")]
+        assert_close(chain.spec.base_frame_pose, base.homogeneous, what=f"{arm} base")
+
+
+def test_tool_pose_in_the_base_frame_is_the_pose_relative_to_the_base_link():
+    text = (DATA / "ur5e.urdf").read_text()
+    chain = Chain.from_urdf(text, "base_link", "tool0")
+    model = pin.buildModelFromXML(text)
+    data = model.createData()
+    q = np.random.default_rng(4).uniform(-2, 2, chain.n)
+    pin.framesForwardKinematics(model, data, q)
+    relative = data.oMf[model.getFrameId("base_link")].inverse() * data.oMf[model.getFrameId("tool0")]
+    assert_close(chain.tool_pose(q, "base")[:3, 3], relative.translation)
+    assert_close(chain.tool_pose(q, "base")[:3, :3], relative.rotation)

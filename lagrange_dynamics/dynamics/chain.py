@@ -104,17 +104,22 @@ class Chain:
         point = kin.com[:, -1] + r_n @ offset
         return point, r_n @ self.spec.tool_matrix, kin, single
 
-    def tool_pose(self, q: Any) -> np.ndarray:
-        """The tool frame in the device frame: (4, 4) or (N, 4, 4) homogeneous [m].
+    def tool_pose(self, q: Any, frame: str = "world") -> np.ndarray:
+        """The tool frame: (4, 4) or (N, 4, 4) homogeneous [m], in the device frame (``world``) or
+        in the arm's base frame (``base``).
 
         The tool point is the last link's end point (COM_n + R_n r̄_e,n) plus the model's
         ``tool.xyz`` in the last link's frame; its axes are R_n · ``tool.rpy`` (URDF: the tip link).
         """
+        if frame not in ("world", "base"):
+            raise ValueError(f"frame: {frame!r} is not one of world, base")
         point, rotation, _, single = self._tool(q)
         pose = np.zeros((point.shape[0], 4, 4))
         pose[:, :3, :3] = rotation
         pose[:, :3, 3] = point + np.asarray(self.spec.base_xyz, float)
         pose[:, 3, 3] = 1.0
+        if frame == "base":
+            pose = np.linalg.inv(self.spec.base_frame_pose) @ pose
         return pose[0] if single else pose
 
     def jacobian(self, q: Any, frame: str = "world") -> np.ndarray:

@@ -13,6 +13,12 @@ Modes (``state_source``) for an arm with a fresh setpoint (q_d, q̇_d, q̈_d):
 * ``measured``: P = M(q) q̈_d + U(q, q̇) — the same at the measured state (q̇_d where the
   measured velocity is unknown).
 
+Modes (``mode``): ``feedforward`` (above: a robot following setpoints) or ``compensation`` (a hand
+controller: every arm's torque from its measured state only, the transparency compensation of
+:mod:`lagrange_dynamics.feedforward.compensation`; setpoints are not used, and their absence is
+normal, status OK). In both, a fresh wrench on an arm adds force feedback, s · J(q)ᵀ w; a wrench
+older than ``wrench_timeout`` is dropped (WARN).
+
 Watchdogs: an arm without a fresh setpoint (none yet, or a streaming setpoint older than
 ``setpoint_timeout``) gets gravity compensation at the measured state, U(q, 0), status WARN.
 The measured state is kept per arm (a cell may run one joint_state_broadcaster per arm): each
@@ -30,13 +36,20 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Sequence
+
+import numpy as np
 
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import StateError
+from lagrange_dynamics.feedforward.compensation import CompensationGains, VelocityDifferentiator, compensation_torque
 from lagrange_dynamics.feedforward.policy import STATE_SOURCES, CyclePolicy, model_inputs
 from lagrange_dynamics.feedforward.setpoints import ActiveTrajectory, SetpointStore
 
-__all__ = ["ActiveTrajectory", "CycleOutput", "FeedforwardController", "Level", "STATE_SOURCES"]
+__all__ = ["ActiveTrajectory", "CycleOutput", "FeedforwardController", "Level", "MODES", "STATE_SOURCES", "WRENCH_FRAMES"]
+
+MODES = ("feedforward", "compensation")
+WRENCH_FRAMES = ("base", "tool")
 
 
 class Level(IntEnum):
@@ -83,6 +96,8 @@ class Counters:
     gravity_only: int = 0
     stale_states: int = 0
     stale_arm_cycles: int = 0
+    wrench_cycles: int = 0
+    stale_wrenches: int = 0
 
 
 class FeedforwardController:
@@ -96,7 +111,9 @@ class FeedforwardController:
 
     def __init__(self, device: Device, state_source: str = "setpoint", setpoint_timeout: float = 0.1,
                  state_timeout: float = 0.05, torque_scale: float = 1.0, limit_margin: float = 0.05,
-                 check_stamps: bool = True) -> None:
+                 check_stamps: bool = True, mode: str = "feedforward", gains: CompensationGains | None = None,
+                 wrench_timeout: float = 0.1, force_feedback_scale: float = 1.0, max_wrench_force: float = 50.0,
+                 max_wrench_torque: float = 5.0) -> None:
         self.device = device
         self.policy = CyclePolicy(device, torque_scale=torque_scale, limit_margin=limit_margin,
                                   state_timeout=state_timeout)
@@ -115,6 +132,18 @@ class FeedforwardController:
         # Per arm: its last command was zero (nothing to stop). Nothing commanded yet: no zero before
         # the first command.
         self._zeroed = {name: True for name in device.arms}
+        self.mode = "feedforward"
+        self.gains = gains or CompensationGains()
+        self._chains = dict(device.arms)
+        self._velocity_filter: dict[str, VelocityDifferentiator] = {}
+        self._acceleration_filter: dict[str, VelocityDifferentiator] = {}
+        self._qd_estimate = {name: [0.0] * chain.n for name, chain in device.arms.items()}
+        self._qdd_estimate = {name: [0.0] * chain.n for name, chain in device.arms.items()}
+        self._wrench: dict[str, tuple[np.ndarray, str, int]] = {}  # arm → ((6,) f, m; frame; receipt ns)
+        self._wrench_warned: set[str] = set()
+        self.configure_force_feedback(wrench_timeout=wrench_timeout, force_feedback_scale=force_feedback_scale,
+                                      max_wrench_force=max_wrench_force, max_wrench_torque=max_wrench_torque)
+        self.set_mode(mode, self.gains)
 
     @staticmethod
     def check_settings(*, state_source: str | None = None, setpoint_timeout: float | None = None,
@@ -140,6 +169,63 @@ class FeedforwardController:
         if state_timeout is not None:
             self.state_timeout, self._state_timeout_ns = float(state_timeout), int(state_timeout * 1e9)
         self.policy.configure(torque_scale=torque_scale, limit_margin=limit_margin, state_timeout=state_timeout)
+
+    def set_mode(self, mode: str, gains: CompensationGains | None = None) -> None:
+        """``feedforward`` or ``compensation`` (with these gains; None keeps the current ones).
+
+        Raises:
+            ValueError: an unknown mode.
+        """
+        if mode not in MODES:
+            raise ValueError(f"mode: {mode!r} is not one of {', '.join(MODES)}")
+        self.mode = mode
+        if gains is not None:
+            if gains.cutoff_hz != self.gains.cutoff_hz:
+                self._velocity_filter, self._acceleration_filter = {}, {}
+            self.gains = gains
+
+    def configure_force_feedback(self, *, wrench_timeout: float | None = None, force_feedback_scale: float | None = None,
+                                 max_wrench_force: float | None = None, max_wrench_torque: float | None = None) -> None:
+        """Change the force feedback settings (None: unchanged); raises ValueError naming a bad one."""
+        scale, max_force, max_torque = force_feedback_scale, max_wrench_force, max_wrench_torque
+        checks = (("wrench_timeout", wrench_timeout, lambda v: v > 0.0, "> 0 s"),
+                  ("force_feedback_scale", scale, lambda v: 0.0 <= v <= 2.0, "in [0, 2]"),
+                  ("max_wrench_force", max_force, lambda v: v > 0.0, "> 0 N"),
+                  ("max_wrench_torque", max_torque, lambda v: v > 0.0, "> 0 N m"))
+        for name, value, ok, rule in checks:
+            if value is not None and not ok(value):
+                raise ValueError(f"{name}: must be {rule}, got {value}")
+        if wrench_timeout is not None:
+            self._wrench_timeout_ns = int(wrench_timeout * 1e9)
+        if scale is not None:
+            self.force_feedback_scale = float(scale)
+        if max_force is not None:
+            self.max_wrench_force = float(max_force)
+        if max_torque is not None:
+            self.max_wrench_torque = float(max_torque)
+
+    def set_wrench(self, arm: str, force: Sequence[float], torque: Sequence[float], frame: str, now_ns: int) -> None:
+        """Take a wrench for ``arm``: force [N] and torque [N m] at its tool point, in its ``base`` or
+        ``tool`` axes (``frame``), received at ``now_ns``.
+
+        Raises:
+            StateError: unknown arm or frame, non-finite values, or beyond max_wrench_force/torque.
+        """
+        if arm not in self._chains:
+            raise StateError(f"arm: {arm!r} is not one of {list(self._chains)}")
+        if frame not in WRENCH_FRAMES:
+            raise StateError(f"header.frame_id: frame {frame!r} is not one of {WRENCH_FRAMES}")
+        wrench = np.asarray(list(force) + list(torque), float)
+        if wrench.shape != (6,) or not np.isfinite(wrench).all():
+            raise StateError("wrench: non-finite value")
+        f, m = float(np.linalg.norm(wrench[:3])), float(np.linalg.norm(wrench[3:]))
+        if f > self.max_wrench_force:
+            raise StateError(f"wrench.force: |F| = {f:.4g} N is above max_wrench_force {self.max_wrench_force:g} N")
+        if m > self.max_wrench_torque:
+            raise StateError(f"wrench.torque: |M| = {m:.4g} N m is above max_wrench_torque "
+                             f"{self.max_wrench_torque:g} N m")
+        self._wrench[arm] = (wrench, frame, now_ns)
+        self._wrench_warned.discard(arm)
 
     @property
     def torque_scale(self) -> float:
@@ -182,6 +268,23 @@ class FeedforwardController:
                     self._qd[k] = qd[k]
         for arm in arms:
             self._state_ns[arm], self._stamp_ns[arm], self._qd_known[arm] = now_ns, stamp_ns, qd is not None
+        if self.mode == "compensation":
+            self._estimate_derivatives(arms, q, qd, stamp_ns or now_ns)
+
+    def _estimate_derivatives(self, arms: tuple[str, ...], q: list[float], qd: list[float] | None, t_ns: int) -> None:
+        """q̇ (where not measured) and q̈̂ of these arms, by the causal filtered derivative."""
+        for arm in arms:
+            idx = self._arm_indices[arm]
+            n = len(idx)
+            if arm not in self._acceleration_filter:
+                self._acceleration_filter[arm] = VelocityDifferentiator(n, self.gains.cutoff_hz)
+                self._velocity_filter[arm] = VelocityDifferentiator(n, self.gains.cutoff_hz)
+            if qd is None:
+                velocity = self._velocity_filter[arm].update([q[k] for k in idx], t_ns)
+            else:
+                velocity = [qd[k] for k in idx]
+            self._qd_estimate[arm] = list(velocity)
+            self._qdd_estimate[arm] = list(self._acceleration_filter[arm].update(velocity, t_ns))
 
     @property
     def measured(self) -> tuple[list[float], list[float] | None] | None:
@@ -306,10 +409,19 @@ class FeedforwardController:
                 notes.append(f"{name}: no fresh joint_states ({age}): zero torque")
                 continue
             self._zeroed[name] = False
+            if self.mode == "compensation":
+                qd_arm = self._qd_estimate[name]
+                chain = self._chains[name]
+                tau = compensation_torque(gen, chain.params.viscous, chain.params.coulomb, q_arm, qd_arm,
+                                          self._qdd_estimate[name], self.gains)
+                effort += self._with_wrench(name, q_arm, tau, now_ns, notes)
+                q_used += q_arm
+                qd_used += qd_arm
+                continue
             qd_arm = qd_measured[part] if self._qd_known[name] else None
             setpoint = self.setpoints.sample_arm(name, now_ns, cache)
             if setpoint is None:
-                effort += gen.gravity_list(q_arm)
+                effort += self._with_wrench(name, q_arm, gen.gravity_list(q_arm), now_ns, notes)
                 q_used += q_arm
                 qd_used += [0.0] * len(q_arm)  # the velocity the model used: U(q, 0)
                 level = max(level, Level.WARN)
@@ -320,10 +432,28 @@ class FeedforwardController:
                 level = max(level, Level.WARN)
                 notes.append(f"{name}: velocity not measured, using the setpoint velocity")
             q_in, qd_in, qdd_in = model_inputs(source, q_arm, qd_arm, setpoint)
-            effort += gen.inverse_dynamics_list(q_in, qd_in, qdd_in)
+            effort += self._with_wrench(name, q_arm, gen.inverse_dynamics_list(q_in, qd_in, qdd_in), now_ns, notes)
             q_used += q_in
             qd_used += qd_in
+        if notes and level == Level.OK:
+            level = Level.WARN  # a stale wrench
         return self._finish(now_ns, q_used, qd_used, effort, level, notes)
+
+    def _with_wrench(self, arm: str, q_arm: list[float], tau: list[float], now_ns: int, notes: list[str]) -> list[float]:
+        """τ plus the arm's force feedback s · J(q)ᵀ w when its wrench is fresh; a stale one is dropped."""
+        held = self._wrench.get(arm)
+        if held is None:
+            return tau
+        wrench, frame, received = held
+        if now_ns - received > self._wrench_timeout_ns:
+            del self._wrench[arm]
+            self.counters.stale_wrenches += 1
+            notes.append(f"{arm}: wrench {(now_ns - received) * 1e-9:.3f} s old, older than wrench_timeout: "
+                         "force feedback dropped")
+            return tau
+        self.counters.wrench_cycles += 1
+        feedback = self._chains[arm].jacobian(np.asarray(q_arm), frame).T @ wrench
+        return [t + self.force_feedback_scale * float(f) for t, f in zip(tau, feedback)]
 
     def _finish(self, now_ns: int, q_used, qd_used, effort, level: Level, notes: list[str]) -> CycleOutput:
         result = self.policy.command(effort)

@@ -55,6 +55,9 @@ from lagrange_dynamics.feedforward.rates import InputRate, rate_problems
 from lagrange_dynamics.ros import realtime
 from lagrange_dynamics.ros.model_source import ModelSourceError, declare_model_parameters, load_model, \
     locked_joints_line
+from lagrange_dynamics.feedforward.compensation import CompensationGains
+from lagrange_dynamics.ros.hand_controller import FEEDBACK_PARAMETERS, GAIN_PARAMETERS, HandControllerIO, \
+    declare_hand_parameters, gains_from
 from lagrange_dynamics.ros.process import init_ros, make_executor, parse_error, spin_until_stopped, stop_on_signals
 from lagrange_dynamics.ros.ros_io import TorqueMessages, ns_to_time, qos_profiles_yaml
 from lagrange_dynamics.ros.trajectory_cdr import decode_trajectory
@@ -137,6 +140,9 @@ class FeedforwardNode(Node):
                 torque_scale=self._param("torque_scale"),
                 limit_margin=self._param("limit_margin"),
                 check_stamps=self._param("check_state_stamps"),
+                mode=self._param("mode"),
+                gains=gains_from(self),
+                **{name: self._param(name) for name in FEEDBACK_PARAMETERS},
             )
         except ValueError as exc:
             raise ConfigurationError(str(exc)) from None
@@ -152,7 +158,7 @@ class FeedforwardNode(Node):
         self._identity_command = self._command_pick == list(range(len(joints)))
         self._state_index = JointIndex(joints, {name: chain.joint_names for name, chain in self.device.arms.items()})
         self._messages = TorqueMessages(joints)
-        self.rejected = {"joint_states": 0, "joint_trajectory": 0}
+        self.rejected = {"joint_states": 0, "joint_trajectory": 0, "wrench": 0}
         self.internal_errors = 0
         self.lock = threading.Lock()  # the controller: cycle and watchdog (executor) vs trajectory worker
         self.state_rate = InputRate()
@@ -173,6 +179,7 @@ class FeedforwardNode(Node):
                 Float64MultiArray, f"~/{name}/effort_commands", COMMAND_QOS)) for name in self.device.arms]
         self.torque_pub = self.create_publisher(JointState, "~/torques", COMMAND_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self.hand = HandControllerIO(self, COMMAND_QOS)
         self.recorder = self._start_recorder()
         self.state_sub = self.trajectory_sub = None
         self._worker = threading.Thread(target=self._trajectory_worker, name="trajectory_intake", daemon=True)
@@ -189,7 +196,8 @@ class FeedforwardNode(Node):
         self.get_logger().info(
             f"{self.device!r} from {self.model_source}; trigger {self.settings.trigger}"
             f"{f' at {self.settings.rate_hz:g} Hz' if self.settings.trigger == 'timer' else ''}, "
-            f"state_source {self.controller.state_source}; commands in order {self.command_joints}")
+            f"mode {self.controller.mode}, state_source {self.controller.state_source}; "
+            f"commands in order {self.command_joints}")
 
     def start(self) -> None:
         """Subscribe and start the timers: the last step of start-up, after recorder, warm-up and
@@ -209,6 +217,7 @@ class FeedforwardNode(Node):
                                                        COMMAND_QOS, qos_overriding_options=overridable, raw=True)
         self.state_sub = self.create_subscription(JointState, "joint_states", on_state, STATE_QOS,
                                                   qos_overriding_options=overridable)
+        self.hand.start()
 
     def _warm_up(self) -> None:
         """Run every first-use path of a cycle once on a scratch controller (nothing is published)."""
@@ -242,6 +251,7 @@ class FeedforwardNode(Node):
     def _declare_parameters(self) -> None:
         d = ParameterDescriptor
         declare_model_parameters(self)
+        declare_hand_parameters(self)
         self.declare_parameter("trigger", "joint_states", d(
             description="what starts a cycle: each joint_states message (lowest latency) or a timer at rate_hz",
             additional_constraints="one of: " + ", ".join(TRIGGERS), read_only=True))
@@ -395,11 +405,20 @@ class FeedforwardNode(Node):
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         changes = {p.name: p.value for p in params if p.name in
                    ("state_source", "setpoint_timeout", "state_timeout", "torque_scale", "limit_margin")}
+        given = {p.name: p.value for p in params}
         try:
             with self.lock:
                 self.controller.configure(**changes)
-                if "check_state_stamps" in {p.name for p in params}:
-                    self.controller.check_stamps = bool(next(p.value for p in params if p.name == "check_state_stamps"))
+                if "check_state_stamps" in given:
+                    self.controller.check_stamps = bool(given["check_state_stamps"])
+                if "mode" in given or set(given) & set(GAIN_PARAMETERS):
+                    current = {name: self._param(name) for name in GAIN_PARAMETERS}
+                    current.update({k: v for k, v in given.items() if k in GAIN_PARAMETERS})
+                    gains = CompensationGains(*(float(current[name]) for name in GAIN_PARAMETERS))
+                    self.controller.set_mode(given.get("mode", self.controller.mode), gains)
+                feedback = {name: given[name] for name in FEEDBACK_PARAMETERS if name in given}
+                if feedback:
+                    self.controller.configure_force_feedback(**feedback)
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
@@ -607,6 +626,8 @@ class FeedforwardNode(Node):
             "saturations": c.saturations, "gravity_only_arm_cycles": c.gravity_only, "zero_commands": c.zero_commands,
             "non_finite_outputs": c.non_finite, "rejected_joint_states": self.rejected["joint_states"],
             "rejected_trajectories": self.rejected["joint_trajectory"], "last_rejection": self._last_rejection,
+            "mode": self.controller.mode, "wrench_cycles": c.wrench_cycles, "stale_wrenches": c.stale_wrenches,
+            "rejected_wrenches": self.rejected["wrench"],
             "internal_errors": self.internal_errors,
         }
         for arm, age in self.controller.arm_state_ages(now).items():

@@ -1,0 +1,123 @@
+"""Transparency compensation of a hand controller, from the measured state only, and force feedback.
+
+A haptic master exists so that the operator does not feel it: its weight, friction, Coriolis
+forces and inertia are cancelled, and only the rendered force of the remote side remains. Per
+arm, every cycle:
+
+    τ = k_g G(q) + k_f F̃(q̇) + k_c C(q, q̇) q̇ + k_m M(q) q̈̂ + s · J(q)ᵀ w
+
+* G(q) = U(q, 0), the gravity torque; C(q, q̇) q̇ = U(q, q̇) − U(q, 0) − F(q̇), the Coriolis and
+  centrifugal torque; M(q) q̈̂ = P(q, 0, q̈̂) − G(q) (all from the generated recursion, exact).
+* F̃(q̇) = viscous q̇ + coulomb · sat(q̇ / v_band): the model's friction with the sign function
+  of its Coulomb term replaced by a ramp of width ``friction_band`` around zero velocity — a
+  sign would chatter between ±coulomb on encoder noise at rest.
+* q̈̂: the measured velocity differentiated by a causal first-order filter (a backward difference
+  through a one-pole low pass of cut-off f_c): q̈̂_k = a q̈̂_{k−1} + (1 − a)(q̇_k − q̇_{k−1}) / Δt_k,
+  a = exp(−2π f_c Δt_k), Δt_k from the states' stamps (their receipt time where unstamped).
+  Without a measured velocity, q̇ itself comes from the same filter on q. It lags by about
+  1/(2π f_c): 8 ms at the default 20 Hz.
+* w = (f, m): a wrench from the remote side, [N, N m], at the tool point, in the arm's base or
+  tool axes; J the matching geometric Jacobian (:meth:`~lagrange_dynamics.dynamics.chain.Chain.jacobian`);
+  s = ``force_feedback_scale``.
+
+Default gains: gravity 1, friction 0, Coriolis 0, inertia 0. Gravity compensation is exact and
+costs nothing in stability. Friction and inertia compensation feed measured signals back as
+torque: over-compensated friction, or an acceleration estimate that is noisy or late (q̈̂ is a
+differentiated, filtered encoder signal), inject energy and make the device buzz or drift, so they
+are for the user to raise carefully, with the device's real friction identified. Coriolis forces
+are small at hand speeds. No ROS here: the controller calls these functions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+__all__ = ["CompensationGains", "VelocityDifferentiator", "compensation_torque", "smooth_friction"]
+
+
+@dataclass(frozen=True)
+class CompensationGains:
+    """Per-term gains in [0, 1]; ``friction_band`` [rad/s | m/s] > 0; ``cutoff_hz`` > 0."""
+
+    gravity: float = 1.0
+    friction: float = 0.0
+    coriolis: float = 0.0
+    inertia: float = 0.0
+    friction_band: float = 0.01
+    cutoff_hz: float = 20.0
+
+    def __post_init__(self) -> None:
+        for name in ("gravity", "friction", "coriolis", "inertia"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"compensation_{name}: must be in [0, 1], got {value}")
+        if not self.friction_band > 0.0:
+            raise ValueError(f"friction_band: must be > 0, got {self.friction_band}")
+        if not self.cutoff_hz > 0.0:
+            raise ValueError(f"acceleration_cutoff_hz: must be > 0, got {self.cutoff_hz}")
+
+
+class VelocityDifferentiator:
+    """The causal filtered derivative of one arm's signal (module docstring), reset by large gaps.
+
+    Args:
+        n: joints. cutoff_hz: f_c [Hz]. max_gap_s: a longer gap between samples restarts the filter.
+    """
+
+    def __init__(self, n: int, cutoff_hz: float, max_gap_s: float = 0.2) -> None:
+        self.n = n
+        self.cutoff_hz = float(cutoff_hz)
+        self._max_gap_ns = int(max_gap_s * 1e9)
+        self._last: list[float] | None = None
+        self._last_ns = 0
+        self.derivative = [0.0] * n
+
+    def update(self, values: Sequence[float], t_ns: int) -> list[float]:
+        """Take a sample at ``t_ns`` [ns]; returns the filtered derivative (per second)."""
+        values = list(values)
+        if self._last is None or not 0 < t_ns - self._last_ns <= self._max_gap_ns:
+            self.derivative = [0.0] * self.n
+        else:
+            dt = (t_ns - self._last_ns) * 1e-9
+            a = math.exp(-2.0 * math.pi * self.cutoff_hz * dt)
+            b = (1.0 - a) / dt
+            self.derivative = [a * d + b * (v - p) for d, v, p in zip(self.derivative, values, self._last)]
+        self._last, self._last_ns = values, t_ns
+        return self.derivative
+
+
+def smooth_friction(qd: Sequence[float], viscous: Sequence[float], coulomb: Sequence[float],
+                    band: float) -> list[float]:
+    """F̃(q̇) = viscous q̇ + coulomb · sat(q̇ / band) [N m | N] (module docstring)."""
+    return [v * x + c * max(-1.0, min(1.0, x / band)) for x, v, c in zip(qd, viscous, coulomb)]
+
+
+def model_friction(qd: Sequence[float], viscous: Sequence[float], coulomb: Sequence[float]) -> list[float]:
+    """The model's own friction, viscous q̇ + coulomb sign(q̇), as the recursion has it."""
+    return [v * x + c * ((x > 0.0) - (x < 0.0)) for x, v, c in zip(qd, viscous, coulomb)]
+
+
+def compensation_torque(generated, viscous: Sequence[float], coulomb: Sequence[float], q: list[float],
+                        qd: list[float], qdd_hat: list[float], gains: CompensationGains) -> list[float]:
+    """τ (n,) [N m | N] without force feedback: k_g G + k_f F̃ + k_c C q̇ + k_m M q̈̂.
+
+    Args:
+        generated: the arm's GeneratedDynamics (``gravity_list``, ``inverse_dynamics_list``).
+        viscous, coulomb: the arm's friction coefficients (n,).
+    """
+    n = len(q)
+    zeros = [0.0] * n
+    gravity = generated.gravity_list(q)
+    tau = [gains.gravity * g for g in gravity]
+    if gains.friction:
+        tau = [t + gains.friction * f for t, f in zip(tau, smooth_friction(qd, viscous, coulomb, gains.friction_band))]
+    if gains.coriolis:
+        with_velocity = generated.inverse_dynamics_list(q, qd, zeros)
+        friction = model_friction(qd, viscous, coulomb)
+        tau = [t + gains.coriolis * (u - g - f) for t, u, g, f in zip(tau, with_velocity, gravity, friction)]
+    if gains.inertia:
+        inertial = generated.inverse_dynamics_list(q, zeros, qdd_hat)
+        tau = [t + gains.inertia * (p - g) for t, p, g in zip(tau, inertial, gravity)]
+    return tau

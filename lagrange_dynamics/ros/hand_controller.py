@@ -1,0 +1,153 @@
+"""The hand controller's ROS side of ``lagrange_feedforward_node``: compensation mode parameters,
+force feedback wrenches in, tool poses out.
+
+* parameters ``mode`` (``feedforward`` | ``compensation``), ``compensation_gravity``,
+  ``compensation_friction``, ``compensation_coriolis``, ``compensation_inertia`` (gains in [0, 1]),
+  ``friction_band``, ``acceleration_cutoff_hz``, ``wrench_timeout``, ``force_feedback_scale``,
+  ``max_wrench_force``, ``max_wrench_torque``, ``tool_pose_rate_hz`` — all but the rate can change
+  at run time (:mod:`lagrange_dynamics.feedforward.compensation` says what each does);
+* in  ``~/<arm>/wrench`` (geometry_msgs/WrenchStamped): the remote side's force at the arm's tool
+  point, in the frame its ``header.frame_id`` names — the arm's base frame or its tool frame (for
+  the default device ``left_base`` / ``left_tool``; for a URDF the base and tip links);
+* out ``~/<arm>/tool_pose`` (geometry_msgs/PoseStamped) at ``tool_pose_rate_hz``: the tool frame
+  in the arm's base frame, from the newest measured state (what a teleoperation pipeline maps to
+  the remote robot's target).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+
+from lagrange_dynamics.errors import StateError
+from lagrange_dynamics.feedforward.compensation import CompensationGains
+from lagrange_dynamics.feedforward.controller import MODES
+from lagrange_dynamics.ros.ros_io import ns_to_time
+
+__all__ = ["GAIN_PARAMETERS", "HandControllerIO", "declare_hand_parameters", "matrix_to_quaternion"]
+
+GAIN_PARAMETERS = ("compensation_gravity", "compensation_friction", "compensation_coriolis", "compensation_inertia",
+                   "friction_band", "acceleration_cutoff_hz")
+FEEDBACK_PARAMETERS = ("wrench_timeout", "force_feedback_scale", "max_wrench_force", "max_wrench_torque")
+
+
+def _range(low: float, high: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+
+
+def declare_hand_parameters(node) -> None:
+    """Declare the hand controller's parameters on ``node``."""
+    d = ParameterDescriptor
+    node.declare_parameter("mode", "feedforward", d(
+        description="feedforward: the model torque of the setpoints (a robot following a planner); compensation: "
+                    "a hand controller, every arm's weight (and, with their gains, friction, Coriolis forces and "
+                    "inertia) compensated from the measured state alone, no setpoints needed",
+        additional_constraints="one of: " + ", ".join(MODES)))
+    for term, default, what in (("gravity", 1.0, "G(q)"), ("friction", 0.0, "friction (Coulomb smoothed)"),
+                                ("coriolis", 0.0, "C(q, q̇) q̇"), ("inertia", 0.0, "M(q) q̈̂ (q̈̂ filtered)")):
+        node.declare_parameter(f"compensation_{term}", default, d(
+            description=f"compensation mode: gain on {what}", floating_point_range=_range(0.0, 1.0)))
+    node.declare_parameter("friction_band", 0.01, d(
+        description="compensation: the Coulomb term ramps from −1 to 1 over ±this velocity [rad/s | m/s] "
+                    "instead of switching sign (no chatter at rest)", floating_point_range=_range(1e-6, 10.0)))
+    node.declare_parameter("acceleration_cutoff_hz", 20.0, d(
+        description="compensation: cut-off of the causal filtered derivative giving q̈̂ from q̇ [Hz]",
+        floating_point_range=_range(0.1, 1000.0)))
+    node.declare_parameter("wrench_timeout", 0.1, d(
+        description="a wrench older than this is dropped, WARN [s]", floating_point_range=_range(1e-3, 60.0)))
+    node.declare_parameter("force_feedback_scale", 1.0, d(
+        description="factor on J(q)ᵀ w, the force feedback torque", floating_point_range=_range(0.0, 2.0)))
+    node.declare_parameter("max_wrench_force", 50.0, d(
+        description="wrenches with |force| above this are refused [N]", floating_point_range=_range(1e-3, 1e4)))
+    node.declare_parameter("max_wrench_torque", 5.0, d(
+        description="wrenches with |torque| above this are refused [N m]", floating_point_range=_range(1e-3, 1e4)))
+    node.declare_parameter("tool_pose_rate_hz", 0.0, d(
+        description="publish ~/<arm>/tool_pose at this rate [Hz]; 0 = off", read_only=True,
+        floating_point_range=_range(0.0, 1000.0)))
+
+
+def gains_from(node) -> CompensationGains:
+    """CompensationGains from the node's parameters (ValueError naming a bad one)."""
+    p = lambda name: float(node.get_parameter(name).value)  # noqa: E731
+    return CompensationGains(p("compensation_gravity"), p("compensation_friction"), p("compensation_coriolis"),
+                             p("compensation_inertia"), p("friction_band"), p("acceleration_cutoff_hz"))
+
+
+def matrix_to_quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix (3, 3), w ≥ 0 (Shepperd's method)."""
+    m = rotation
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0.0:
+        s = 2.0 * math.sqrt(1.0 + trace)
+        q = ((m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = (0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s)
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = ((m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = ((m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s)
+    x, y, z, w = (float(v) for v in q)
+    return (-x, -y, -z, -w) if w < 0.0 else (x, y, z, w)
+
+
+class HandControllerIO:
+    """Wrench subscriptions and tool pose publishers of a FeedforwardNode (module docstring)."""
+
+    def __init__(self, node, qos) -> None:
+        self.node = node
+        self._qos = qos
+        device = node.device
+        self._frames = {arm: {chain.spec.base_frame_name: "base", chain.spec.tool_frame_name: "tool"}
+                        for arm, chain in device.arms.items()}
+        self.pose_pubs = {}
+        self.rate_hz = float(node.get_parameter("tool_pose_rate_hz").value)
+        if self.rate_hz > 0.0:
+            self.pose_pubs = {arm: node.create_publisher(PoseStamped, f"~/{arm}/tool_pose", qos)
+                              for arm in device.arms}
+        self._pose = PoseStamped()
+
+    def start(self) -> None:
+        """Subscribe the wrenches and start the pose timer (the node's last start-up step)."""
+        for arm in self.node.device.arms:
+            self.node.create_subscription(WrenchStamped, f"~/{arm}/wrench",
+                                          lambda msg, arm=arm: self._on_wrench(arm, msg), self._qos)
+        if self.pose_pubs:
+            self.node.create_timer(1.0 / self.rate_hz, self._publish_poses)
+
+    def _on_wrench(self, arm: str, msg: WrenchStamped) -> None:
+        node = self.node
+        now = node.get_clock().now().nanoseconds
+        frame = self._frames[arm].get(msg.header.frame_id)
+        try:
+            if frame is None:
+                raise StateError(f"header.frame_id: {msg.header.frame_id!r} is neither the arm's base frame nor its "
+                                 f"tool frame ({', '.join(repr(f) for f in self._frames[arm])})")
+            f, m = msg.wrench.force, msg.wrench.torque
+            with node.lock:
+                node.controller.set_wrench(arm, (f.x, f.y, f.z), (m.x, m.y, m.z), frame, now)
+        except StateError as exc:
+            node._reject("wrench", f"{arm}: {exc}")
+
+    def _publish_poses(self) -> None:
+        node = self.node
+        with node.lock:
+            measured = node.controller.measured
+        if measured is None:
+            return
+        q = measured[0]
+        stamp = ns_to_time(node.get_clock().now().nanoseconds)
+        for arm, pub in self.pose_pubs.items():
+            chain = node.device.arms[arm]
+            pose = chain.tool_pose(np.asarray(q[node.device.slices[arm]]), "base")
+            msg = self._pose
+            msg.header.stamp, msg.header.frame_id = stamp, chain.spec.base_frame_name
+            p, o = msg.pose.position, msg.pose.orientation
+            p.x, p.y, p.z = (float(v) for v in pose[:3, 3])
+            o.x, o.y, o.z, o.w = matrix_to_quaternion(pose[:3, :3])
+            pub.publish(msg)
