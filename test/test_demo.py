@@ -147,3 +147,21 @@ def test_demo_runs_end_to_end_and_feedforward_cuts_tracking_error(tmp_path):
     with AnyReader([out / "recording.mcap"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         topics = {c.topic for c in reader.connections}
     assert {"/joint_states", "/feedforward/torques", "/feedforward/effort_commands"} <= topics
+
+
+def test_hand_scenario_over_dds_compensation_relieves_the_hand_and_renders_the_wall(tmp_path):
+    """A short hand run (lock step with the node as its own process): compensation must cut the
+    hand's force clearly and the wall must be felt close to what was commanded. The 5x and 5 %
+    targets are benchmark figures of the full-length run (doc/demo.md), not asserted here."""
+    from lagrange_dynamics.demo.hand_run import HandOptions, hand_report, run_hand_demo
+
+    summary = run_hand_demo(HandOptions(str(default_model_path()), tmp_path, duration=6.0))
+    print(hand_report(summary))
+    runs = summary["runs"]
+    for arm in ("left", "right"):
+        assert runs["none"]["forces"][arm]["rms_n"] > 10.0  # holding the device up takes real force
+        assert runs["gravity"]["factor"][arm] > 2.5, runs["gravity"]["factor"]
+    for name in ("gravity", "dynamic"):
+        contact = runs[name]["contact"]
+        assert contact["commanded_n"] > 5.0 and contact["error_percent"] < 20.0, contact
+    assert (tmp_path / "hand.png").stat().st_size > 10_000 and (tmp_path / "hand_summary.json").exists()

@@ -46,10 +46,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=10.0, help="seconds of motion per run (default 10)")
     parser.add_argument("--out", type=Path, help="output folder (default: ./lagrange_demo_<date-time>)")
     parser.add_argument("--no-feedforward", action="store_true", help="only the PD-only run")
-    parser.add_argument("--mass-error", type=float, default=0.1, help="plant masses = model × (1 + this)")
-    parser.add_argument("--payload", type=float, default=0.05, help="point mass on each end link [kg]")
+    parser.add_argument("--mass-error", type=float, help="plant masses = model × (1 + this) "
+                        "(default 0.1; hand scenario 0.05)")
+    parser.add_argument("--payload", type=float, help="unmodelled point mass on each end link [kg] "
+                        "(default 0.05; hand scenario 0.02)")
     parser.add_argument("--state-source", choices=("setpoint", "measured"), default="setpoint")
     parser.add_argument("--print-torques", action="store_true", help="print the model's torques for a sample state")
+    parser.add_argument("--scenario", choices=("closed-loop", "hand"), default="closed-loop",
+                        help="closed-loop: setpoints, PD and feedforward (default); hand: an operator's hand drives "
+                             "the device with and without compensation, and feels a rendered wall (doc/demo.md)")
     args = parser.parse_args(argv)
     try:
         device = load_device(args.model)
@@ -62,16 +67,27 @@ def main(argv: list[str] | None = None) -> int:
     if args.duration <= 1.0:
         print("lagrange-demo: --duration must be more than 1 s", file=sys.stderr)
         return 2
-    from lagrange_dynamics.demo.run import DemoOptions, report, run_demo
-    out = args.out or Path(f"lagrange_demo_{time.strftime('%Y%m%d-%H%M%S')}")
-    options = DemoOptions(str(Path(args.model).resolve()), out.resolve(), args.duration, not args.no_feedforward,
-                          args.mass_error, args.payload, args.state_source)
+    out = (args.out or Path(f"lagrange_demo_{time.strftime('%Y%m%d-%H%M%S')}")).resolve()
+    model = str(Path(args.model).resolve())
+    hand = args.scenario == "hand"
+    mass_error = args.mass_error if args.mass_error is not None else (0.05 if hand else 0.1)
+    payload = args.payload if args.payload is not None else (0.02 if hand else 0.05)
+    if hand:
+        from lagrange_dynamics.demo.hand_run import HandOptions, hand_report, run_hand_demo
+        run = lambda: run_hand_demo(HandOptions(model, out, args.duration, mass_error, payload))  # noqa: E731
+        describe = hand_report
+    else:
+        from lagrange_dynamics.demo.run import DemoOptions, report, run_demo
+        options = DemoOptions(model, out, args.duration, not args.no_feedforward, mass_error, payload,
+                              args.state_source)
+        run = lambda: run_demo(options, device)  # noqa: E731
+        describe = report
     try:
-        summary = run_demo(options, device)
+        summary = run()
     except RuntimeError as exc:
         print(f"lagrange-demo: {exc}", file=sys.stderr)
         return 1
-    print(report(summary))
+    print(describe(summary))
     for what, path in summary["files"].items():
         print(f"{what}: {path}")
     return 1 if summary.get("degraded") else 0

@@ -1,0 +1,242 @@
+"""``lagrange-demo --scenario hand``: an operator's hand drives the device, with and without the
+node's compensation, and feels a virtual wall rendered from the remote side.
+
+Each run steps the hand scenario (:mod:`.hand`) in lock step with ``lagrange_feedforward_node``
+running as its own process over DDS (mode ``compensation``): per 2 ms step the demo publishes the
+plant's joint state (stamped on simulated time) and the wall's wrench, waits for the node's effort
+command, and integrates the step with it. Lock step keeps the physics independent of this
+machine's load (no real-time claim is made here; doc/safety.md has those). Runs:
+
+* ``none``: no node, no torque — the hand carries the device;
+* ``gravity``: the node with its default gains (gravity only);
+* ``dynamic``: gravity, Coriolis and half the inertia (``compensation_inertia: 0.5``; 1.0 on a
+  model this close to the plant drove the simulated device unstable: the filtered acceleration
+  feedback then cancels nearly all of its inertia).
+
+Reported per arm, over the free motion after the first second: the RMS and peak force the hand
+exerts; and for the left arm, in the last second of contact, the wall force commanded against the
+force felt at the hand along the wall's normal.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lagrange_dynamics.demo.hand import HandScenario
+from lagrange_dynamics.demo.plant import perturbed_spec
+from lagrange_dynamics.demo.sim_node import HOME
+from lagrange_dynamics.dynamics.device import Device
+from lagrange_dynamics.model import read_device_file
+
+__all__ = ["HandOptions", "RUNS", "hand_report", "run_hand_demo"]
+
+RUNS = {
+    "none": None,
+    "gravity": {},
+    "dynamic": {"compensation_coriolis": 1.0, "compensation_inertia": 0.5},
+}
+STEP_S = 0.002
+ANSWER_TIMEOUT_S = 5.0
+
+
+@dataclass(frozen=True)
+class HandOptions:
+    """model_file, out folder, duration [s], the plant's mass error and unmodelled handle mass [kg]."""
+
+    model_file: str
+    out: Path
+    duration: float = 8.0
+    mass_error: float = 0.05
+    payload_kg: float = 0.02
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return env
+
+
+def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gains: dict | None) -> dict:
+    import rclpy
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from lagrange_dynamics.demo.run import _executable
+    from lagrange_dynamics.ros.ros_io import ns_to_time
+
+    scenario = HandScenario(plant, HOME(model), options.duration)
+    steps = int(round(options.duration / STEP_S))
+    hand = {arm: np.zeros((steps, 3)) for arm in scenario.arms}
+    wall = np.zeros((steps, 3))
+    process = None
+    env = _env()
+    if gains is not None:
+        params = {"model_file": options.model_file, "mode": "compensation", "check_state_stamps": "false",
+                  "state_timeout": "2.0", "wrench_timeout": "1.0", "max_wrench_force": "200.0", **gains}
+        args = [_executable("lagrange_feedforward_node"), "--ros-args"]
+        for key, value in params.items():
+            args += ["-p", f"{key}:={value}"]
+        log = (options.out / f"hand_{name}_node.log").open("w")
+        process = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env)
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("hand_demo", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    commands: list[np.ndarray] = []
+    node.create_subscription(Float64MultiArray, "/feedforward/effort_commands",
+                             lambda m: commands.append(np.asarray(m.data)), qos)
+    state_pub = node.create_publisher(JointState, "/joint_states", qos)
+    wrench_pub = node.create_publisher(WrenchStamped, "/feedforward/left/wrench", qos)
+    state = JointState(name=list(model.joint_names))
+    wrench = WrenchStamped()
+    wrench.header.frame_id = model.arms["left"].spec.base_frame_name
+    base_axes = model.arms["left"].spec.base_frame_matrix
+    t0 = node.get_clock().now().nanoseconds
+    started = time.monotonic()
+    try:
+        if process is not None:
+            deadline = time.monotonic() + 20.0
+            while not (state_pub.get_subscription_count() and wrench_pub.get_subscription_count()
+                       and node.count_publishers("/feedforward/effort_commands")):
+                if time.monotonic() > deadline or process.poll() is not None:
+                    raise RuntimeError("the feedforward node did not come up (see its log in the output folder)")
+                executor.spin_once(timeout_sec=0.05)
+            executor.spin_once(timeout_sec=0.3)
+        for k in range(steps):
+            command = np.zeros(model.n)
+            if process is not None:
+                force = base_axes.T @ scenario.wall_force()
+                wrench.wrench.force.x, wrench.wrench.force.y, wrench.wrench.force.z = (float(v) for v in force)
+                stamp = ns_to_time(t0 + int(round(scenario.t * 1e9)))
+                wrench.header.stamp = state.header.stamp = stamp
+                wrench_pub.publish(wrench)
+                state.position, state.velocity = scenario.q.tolist(), scenario.qd.tolist()
+                before = len(commands)
+                state_pub.publish(state)
+                deadline = time.monotonic() + ANSWER_TIMEOUT_S
+                while len(commands) == before:
+                    if time.monotonic() > deadline:
+                        raise RuntimeError(f"the feedforward node did not answer the state of step {k}")
+                    executor.spin_once(timeout_sec=0.01)
+                command = commands[-1]
+            scenario.step(command, STEP_S)
+            for arm, f in scenario.hand_forces().items():
+                hand[arm][k] = f
+            wall[k] = scenario.wall_force()
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        if process is not None:
+            process.send_signal(signal.SIGINT)
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+    t = (np.arange(steps) + 1) * STEP_S
+    free_left = (t >= 1.0) & (t < scenario.contact_from - 1.0)
+    free = t >= 1.0
+    result = {"t": t, "hand": hand, "wall": wall, "wall_from": scenario.contact_from, "seconds": time.monotonic() - started}
+    result["forces"] = {}
+    for arm in scenario.arms:
+        magnitude = np.linalg.norm(hand[arm], axis=1)[free_left if arm == "left" else free]
+        result["forces"][arm] = {"rms_n": float(np.sqrt((magnitude ** 2).mean())), "peak_n": float(magnitude.max())}
+    last = t >= options.duration - 1.0
+    commanded, felt = float(-wall[last, 1].mean()), float(hand["left"][last, 1].mean())
+    result["contact"] = {"commanded_n": commanded, "felt_n": felt,
+                         "error_percent": 100.0 * abs(felt - commanded) / commanded if commanded > 0 else float("nan")}
+    return result
+
+
+def run_hand_demo(options: HandOptions) -> dict:
+    """All runs; returns the summary (also written as hand_summary.json) and writes hand.png."""
+    spec = read_device_file(options.model_file)
+    model = Device(spec)
+    if "left" not in model.arms:
+        raise RuntimeError("the hand scenario needs an arm named 'left' (the default device)")
+    plant = Device(perturbed_spec(spec, options.mass_error, options.payload_kg, (0.0, 0.0, 0.03)))
+    options.out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    for name, gains in RUNS.items():
+        print(f"hand run {name}: {options.duration:g} s, compensation {gains if gains is not None else 'off'} ...",
+              flush=True)
+        results[name] = _one_run(options, model, plant, name, gains)
+    summary = {
+        "duration_s": options.duration, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
+        "runs": {name: {"forces": r["forces"], "contact": r["contact"], "wall_seconds": round(r["seconds"], 1)}
+                 for name, r in results.items()},
+    }
+    for name in ("gravity", "dynamic"):
+        summary["runs"][name]["factor"] = {
+            arm: results["none"]["forces"][arm]["rms_n"] / results[name]["forces"][arm]["rms_n"]
+            for arm in results[name]["forces"]}
+    (options.out / "hand_summary.json").write_text(json.dumps(summary, indent=2))
+    summary["files"] = {"summary": str(options.out / "hand_summary.json"), "plot": str(_plot(options, results))}
+    return summary
+
+
+def hand_report(summary: dict) -> str:
+    """The printed table: hand force per arm and run, the factor, and the rendered contact."""
+    runs = summary["runs"]
+    lines = [f"force the hand exerts, free motion after the first second (plant: masses "
+             f"{summary['mass_error'] * 100:+.0f} %, {summary['payload_kg'] * 1000:.0f} g unmodelled handle) [N]",
+             f"{'arm':8} {'run':10} {'RMS':>8} {'peak':>8} {'factor (RMS)':>13}", "-" * 51]
+    for arm in runs["none"]["forces"]:
+        for name, run in runs.items():
+            factor = run.get("factor", {}).get(arm)
+            lines.append(f"{arm:8} {name:10} {run['forces'][arm]['rms_n']:8.2f} {run['forces'][arm]['peak_n']:8.2f} "
+                         f"{'' if factor is None else f'{factor:12.1f}x'}")
+    lines.append("rendered wall (left arm, last second of contact): force commanded by the remote side vs felt "
+                 "at the hand along the wall normal")
+    for name in ("gravity", "dynamic"):
+        c = runs[name]["contact"]
+        lines.append(f"  {name:10} commanded {c['commanded_n']:6.2f} N, felt {c['felt_n']:6.2f} N, "
+                     f"error {c['error_percent']:.1f} %")
+    lines.append("targets: compensation cuts the hand's RMS force >= 5x; steady contact within 5 % of the commanded force")
+    return "\n".join(lines)
+
+
+def _plot(options: HandOptions, results: dict) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    arms = list(results["none"]["hand"])
+    fig, axes = plt.subplots(len(arms) + 1, 1, figsize=(10, 2.6 * (len(arms) + 1)), sharex=True, layout="constrained")
+    colours = {"none": "tab:orange", "gravity": "tab:blue", "dynamic": "tab:green"}
+    for k, arm in enumerate(arms):
+        for name, r in results.items():
+            axes[k].plot(r["t"], np.linalg.norm(r["hand"][arm], axis=1), lw=0.8, color=colours[name],
+                         label=f"{name}: {'no compensation' if name == 'none' else 'compensated (' + name + ')'}")
+        axes[k].set_ylabel(f"{arm}: |hand force| [N]", fontsize=8)
+        axes[k].grid(alpha=0.3)
+    for name in ("gravity", "dynamic"):
+        r = results[name]
+        axes[-1].plot(r["t"], -r["wall"][:, 1], lw=0.8, ls="--", color=colours[name], label=f"wall force commanded ({name})")
+        axes[-1].plot(r["t"], r["hand"]["left"][:, 1], lw=0.8, color=colours[name], label=f"force felt at the hand ({name})")
+    axes[-1].set_ylabel("left, along the wall normal [N]", fontsize=8)
+    axes[-1].set_xlabel("time [s]", fontsize=8)
+    axes[-1].grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="upper right")
+    axes[-1].legend(fontsize=7, loc="upper left")
+    fig.suptitle("hand scenario: the force the operator exerts, and a rendered wall", fontsize=10)
+    path = options.out / "hand.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
