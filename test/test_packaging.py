@@ -39,9 +39,10 @@ def test_colcon_build_installs_data_files_and_scripts(tmp_path):
     assert out.returncode == 0, out.stderr
     assert str(share / "config" / "master_arm.yaml") in out.stdout
     assert "right_joint_6" in out.stdout
-    # `ros2 run lagrange_dynamics lagrange-demo`: the demo starts its nodes from lib/lagrange_dynamics/.
-    demo = subprocess.run([sys.executable, str(script), "--duration", "2", "--no-feedforward", "--out",
-                           str(tmp_path / "demo")], cwd=tmp_path, env=run_env, capture_output=True, text=True,
+    # As a user runs it: source the workspace, then what `ros2 run lagrange_dynamics lagrange-demo` runs;
+    # the demo starts its nodes from lib/lagrange_dynamics/.
+    sourced = f"source {tmp_path / 'install' / 'setup.bash'} && {script} --duration 2 --no-feedforward --out demo"
+    demo = subprocess.run(["bash", "-c", sourced], cwd=tmp_path, env=dict(os.environ), capture_output=True, text=True,
                           timeout=120)
     assert demo.returncode in (0, 1), demo.stdout + demo.stderr  # 1: a degraded run on a loaded machine
     logs = sorted((tmp_path / "demo").glob("*_device_sim.log"))
