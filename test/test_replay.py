@@ -84,6 +84,50 @@ def test_replaying_the_nodes_recording_gives_the_torques_it_published(tmp_path, 
         assert schema(a) == schema(b)  # the same schema as the node's
 
 
+def test_replay_of_one_joint_state_per_arm_matches_the_node(tmp_path):
+    """A cell with a broadcaster per arm: the node keeps each arm's newest state and zeroes an arm
+    whose states stopped; replay of its recording gives the same torques, sample by sample."""
+    recording = tmp_path / "per_arm.mcap"
+    ros = InProcess(record_path=str(recording), state_source="measured", setpoint_timeout=30.0)
+    rng = np.random.default_rng(3)
+    peer = ros.peer
+    q, qd, qdd = rng.uniform(-0.4, 0.4, (3, 12))
+    peer.trajectory_pub.publish(make_trajectory(NAMES, [0.0], [q], [qd], [qdd]))
+    peer.spin_for(0.1)
+
+    def send(arm_names, count):
+        for _ in range(count):
+            values = rng.uniform(-0.4, 0.4, (2, 6))
+            before = len(peer.torques)
+            peer.state_pub.publish(joint_state(arm_names, *values))
+            assert peer.spin_until(lambda: len(peer.torques) > before, timeout=5)
+
+    for _ in range(4):  # both arms, alternating messages
+        send(NAMES[:6], 1)
+        send(NAMES[6:], 1)
+    peer.spin_for(0.02)
+    for _ in range(8):  # the left broadcaster falls silent: after state_timeout its arm gets zero
+        send(NAMES[6:], 1)
+        peer.spin_for(0.02)
+    send(NAMES[:6], 2)
+    torques = [m for m in peer.torques]
+    ros.close()
+    assert any(not np.any(np.asarray(m.effort)[:6]) and np.any(np.asarray(m.effort)[6:]) for m in torques)
+    out = tmp_path / "replayed.mcap"
+    assert replay_main([str(recording), "--state-source", "measured", "--setpoint-timeout", "30",
+                        "--mcap", str(out), "--no-progress"]) == 0
+    # every cycle a state started (the watchdog's own outputs, between states, are not reconstructed)
+    state_times = {t for t, _ in read(recording, "/joint_states")}
+    recorded = {(m.header.stamp.sec, m.header.stamp.nanosec): m for t, m in read(recording, "/feedforward/torques")
+                if t in state_times}
+    replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(out, "/feedforward/torques")}
+    assert len(recorded) >= 18 and set(recorded) == set(replayed)
+    assert any(not np.any(np.asarray(m.effort)[:6]) for m in recorded.values())  # the silent left arm, replayed too
+    for key, node_msg in recorded.items():
+        np.testing.assert_allclose(replayed[key].effort, node_msg.effort, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(replayed[key].position, node_msg.position, rtol=0, atol=1e-12)
+
+
 def _foreign_bag(tmp_path, storage, rng):
     """A bag as another tool writes it: rosbags' Writer, JointStates and a streaming setpoint."""
     path = tmp_path / f"foreign_{storage.name.lower()}"

@@ -8,7 +8,9 @@ per mode, finite output, scale and clamp) and the setpoint store (arms, start st
 holds) with the same trajectory validation; then every arm's torques are computed for the whole
 chunk in one call of the same dynamics (setpoint: P = M(q_d) q̈_d + U(q_d, q̇_d); measured:
 P = M(q) q̈_d + U(q, q̇); no fresh setpoint: U(q, 0)), and the commands the robot received from
-them. Memory holds one chunk.
+them. A JointState may carry some arms only (a broadcaster per arm): as in the node, each arm keeps
+its newest accepted state, and an arm whose newest state is older than ``state_timeout`` at a
+sample gets zero torque there. Memory holds one chunk.
 """
 
 from __future__ import annotations
@@ -88,13 +90,25 @@ class ReplayCounts:
 
 @dataclass
 class _States:
-    """A chunk's valid joint states, device order: valid (N,) mask over the chunk's states; q, qd (N, n);
-    has_qd (N,): the message carried velocities."""
+    """A chunk's joint states, device order: valid (N,) the message was accepted; q, qd (N, n) its
+    values for the arms it updates (the rest: placeholders); updated (N, A) which arms it updates
+    (a broadcaster per arm sends some arms only); has_qd (N,): the message carried velocities."""
 
     valid: np.ndarray
     q: np.ndarray
     qd: np.ndarray
     has_qd: np.ndarray
+    updated: np.ndarray
+
+
+@dataclass
+class _ArmCarry:
+    """Each arm's newest accepted state across chunks: q, qd (n,), has_qd (A,), t_ns (A,) (−1: never)."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    has_qd: np.ndarray
+    t_ns: np.ndarray
 
 
 def _decode_states(device: Device, raws: list[bytes], log_ns: np.ndarray, controller: FeedforwardController,
@@ -102,18 +116,25 @@ def _decode_states(device: Device, raws: list[bytes], log_ns: np.ndarray, contro
     """Decode and check a chunk of JointStates like the node (by name; lengths; finite values; the
     policy's limits and stamp age at log time ``log_ns`` (N,)), per layout group."""
     count, n = len(raws), device.n
-    out = _States(np.zeros(count, dtype=bool), np.zeros((count, n)), np.zeros((count, n)), np.zeros(count, dtype=bool))
+    arms = list(device.arms)
+    out = _States(np.zeros(count, dtype=bool), np.zeros((count, n)), np.zeros((count, n)), np.zeros(count, dtype=bool),
+                  np.zeros((count, len(arms)), dtype=bool))
     decoded = decode_joint_states(raws)
     for reason in decoded.errors.values():
         counts.reject(topic, reason)
     joints = list(device.joint_names)
+    placeholder = np.clip(np.zeros(n), controller.policy.lower, controller.policy.upper)  # inside every limit
     for group in decoded.groups:
         names, rows = group.names, group.rows
         position = {name: i for i, name in enumerate(names)}
-        missing = [j for j in joints if j not in position]
+        covered = [a for a, arm in enumerate(arms) if all(j in position for j in device.arms[arm].joint_names)]
+        columns = [k for a in covered for k in range(n)[device.slices[arms[a]]]]
         width = len(names)
         reason = None
-        if missing:
+        if not covered:
+            partial = [j for arm in arms if any(j in position for j in device.arms[arm].joint_names)
+                       for j in device.arms[arm].joint_names if j not in position]
+            missing = partial or joints
             reason = f"name: missing required joints {missing} (the message names {list(names)})"
         elif len(position) != width:
             reason = "name: duplicate joint names"
@@ -127,10 +148,12 @@ def _decode_states(device: Device, raws: list[bytes], log_ns: np.ndarray, contro
             for _ in rows:
                 counts.reject(topic, reason)
             continue
-        index = [position[j] for j in joints]
-        q = group.position[:, index]
+        q = np.tile(placeholder, (len(rows), 1))
+        qd = np.zeros_like(q)
+        q[:, columns] = group.position[:, [position[joints[k]] for k in columns]]
         has_qd = group.velocity.shape[1] > 0
-        qd = group.velocity[:, index] if has_qd else np.zeros_like(q)
+        if has_qd:
+            qd[:, columns] = group.velocity[:, [position[joints[k]] for k in columns]]
         finite = np.isfinite(q).all(axis=1) & np.isfinite(qd).all(axis=1)
         for _ in range(int((~finite).sum())):
             counts.reject(topic, "non-finite position or velocity")
@@ -147,7 +170,32 @@ def _decode_states(device: Device, raws: list[bytes], log_ns: np.ndarray, contro
         good = rows[ok]
         out.valid[good] = True
         out.q[good], out.qd[good], out.has_qd[good] = q[ok], qd[ok], has_qd
+        out.updated[np.ix_(good, covered)] = True
     return out
+
+
+def _merge_arms(device: Device, states: _States, times: np.ndarray, carry: _ArmCarry):
+    """Each valid sample's full state: every arm's newest accepted state up to it (the node keeps
+    one per arm). Returns q, qd (V, n), has_qd (V, A), t_last (V, A) [ns, −1 = never]; updates carry."""
+    valid = np.nonzero(states.valid)[0]
+    arms = list(device.arms)
+    q, qd = np.empty((valid.size, device.n)), np.empty((valid.size, device.n))
+    has_qd, t_last = np.empty((valid.size, len(arms)), dtype=bool), np.empty((valid.size, len(arms)), dtype=np.int64)
+    positions = np.arange(valid.size)
+    for a, arm in enumerate(arms):
+        part = device.slices[arm]
+        updated = states.updated[valid, a]
+        last = np.maximum.accumulate(np.where(updated, positions, -1))  # the newest update at or before each
+        known = last >= 0
+        source = valid[np.maximum(last, 0)]
+        q[:, part] = np.where(known[:, None], states.q[source, part], carry.q[part])
+        qd[:, part] = np.where(known[:, None], states.qd[source, part], carry.qd[part])
+        has_qd[:, a] = np.where(known, states.has_qd[source], carry.has_qd[a])
+        t_last[:, a] = np.where(known, times[source], carry.t_ns[a])
+        if valid.size:
+            carry.q[part], carry.qd[part] = q[-1, part], qd[-1, part]
+            carry.has_qd[a], carry.t_ns[a] = has_qd[-1, a], t_last[-1, a]
+    return q, qd, has_qd, t_last
 
 
 def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
@@ -170,15 +218,18 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
                                        check_stamps=settings.check_state_stamps)
     events: list[tuple[str, int, bytes]] = []
     pending_states = 0
+    arm_count = len(device.arms)
+    carry = _ArmCarry(np.clip(np.zeros(device.n), controller.policy.lower, controller.policy.upper),
+                      np.zeros(device.n), np.zeros(arm_count, dtype=bool), np.full(arm_count, -1, dtype=np.int64))
     for event in source.messages(topics):
         events.append(event)
         if event[0] == settings.joint_states_topic:
             pending_states += 1
             if pending_states >= settings.chunk:
-                yield from _compute(events, device, controller, settings, counts)
+                yield from _compute(events, device, controller, settings, counts, carry)
                 events, pending_states = [], 0
     if events:
-        yield from _compute(events, device, controller, settings, counts)
+        yield from _compute(events, device, controller, settings, counts, carry)
     if counts.states == 0:
         why = "; ".join(counts.reasons) or "the topic has no messages"
         hint = ""
@@ -189,11 +240,20 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
 
 
 def _compute(events, device: Device, controller: FeedforwardController, settings: ReplaySettings,
-             counts: ReplayCounts) -> Iterator[ReplayChunk]:
+             counts: ReplayCounts, carry: _ArmCarry) -> Iterator[ReplayChunk]:
     is_state = [topic == settings.joint_states_topic for topic, _, _ in events]
     times_all = np.asarray([t for (_, t, _), s in zip(events, is_state) if s], dtype=np.int64)
     states = _decode_states(device, [raw for (_, _, raw), s in zip(events, is_state) if s], times_all,
                             controller, settings.joint_states_topic, counts)
+    valid = np.nonzero(states.valid)[0]
+    q_all, qd_all, has_qd, t_last = _merge_arms(device, states, times_all, carry)
+    arms = list(device.arms)
+
+    def measure(k: int) -> None:  # the node's measured state at valid sample k (a trajectory's start state)
+        known = tuple(arm for a, arm in enumerate(arms) if t_last[k, a] >= 0)
+        velocity = qd_all[k].tolist() if has_qd[k].all() else None
+        controller.set_measured(q_all[k].tolist(), velocity, int(times_all[valid[k]]), arms=known)
+
     # Between two trajectory messages every arm keeps one setpoint source: walk only the trajectories.
     segments: list[tuple[int, dict]] = [(0, controller.active_trajectories())]  # (first state, sources)
     seen = 0
@@ -201,11 +261,9 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
         if state:
             seen += 1
             continue
-        valid_before = np.nonzero(states.valid[:seen])[0]
-        if valid_before.size:  # the node's measured state when the trajectory arrived (its start state)
-            last = valid_before[-1]
-            controller.set_measured(states.q[last].tolist(),
-                                    states.qd[last].tolist() if states.has_qd[last] else None, int(times_all[last]))
+        before = int(np.searchsorted(valid, seen)) - 1
+        if before >= 0:
+            measure(before)
         try:
             take_trajectory(_deserialize_trajectory(raw), controller, t, settings.max_trajectory_points)
             counts.trajectories += 1
@@ -213,24 +271,23 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
             counts.reject(topic, str(exc))
             continue
         segments.append((seen, controller.active_trajectories()))
-    valid = np.nonzero(states.valid)[0]
-    last = valid[-1] if valid.size else None
-    if last is not None:
-        controller.set_measured(states.q[last].tolist(), states.qd[last].tolist() if states.has_qd[last] else None,
-                                int(times_all[last]))
     if not valid.size:
         return
+    measure(valid.size - 1)
     counts.states += int(valid.size)
-    stamp, q_all, qd_all, measured_velocity = times_all[valid], states.q[valid], states.qd[valid], states.has_qd[valid]
+    stamp = times_all[valid]
     segment_of = np.searchsorted([first for first, _ in segments], valid, side="right") - 1
-    q_used, qd_used, effort = q_all.copy(), np.where(measured_velocity[:, None], qd_all, 0.0), np.empty_like(q_all)
-    for name, chain in device.arms.items():
+    q_used, effort = q_all.copy(), np.zeros_like(q_all)
+    qd_used = np.where(np.repeat(has_qd, [chain.n for chain in device.arms.values()], axis=1), qd_all, 0.0)
+    timeout_ns = int(settings.state_timeout * 1e9)
+    for a, (name, chain) in enumerate(device.arms.items()):
         part = device.slices[name]
+        fresh_arm = (t_last[:, a] >= 0) & (stamp - t_last[:, a] <= timeout_ns)  # else: zero for this arm
         source = np.full(valid.size, -1)  # per state: index into `actives`, −1 = gravity compensation
         actives = []
-        for s, (_, sources) in enumerate(segments):
+        for seg, (_, sources) in enumerate(segments):
             active = sources.get(name)
-            members = np.nonzero(segment_of == s)[0]
+            members = np.nonzero(segment_of == seg)[0]
             if active is None or not members.size:
                 continue
             fresh = members[controller.setpoints.fresh_mask(active, stamp[members])]
@@ -238,16 +295,19 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
                 continue
             source[fresh] = len(actives)
             actives.append(active)
+        source[~fresh_arm] = -2
         gravity = np.nonzero(source == -1)[0]
         if gravity.size:
             effort[gravity, part] = chain.gravity_forces(q_all[gravity, part])
             qd_used[gravity, part] = 0.0  # the velocity the model used: U(q, 0)
         for k, active in enumerate(actives):
             idx = np.nonzero(source == k)[0]
+            if not idx.size:
+                continue
             sq, sqd, sqdd = active.trajectory.sample_many(stamp[idx])
             pick = active.picks[name]
             q_in, qd_in, qdd_in = model_inputs_many(settings.state_source, q_all[idx, part], qd_all[idx, part],
-                                                    measured_velocity[idx], (sq[:, pick], sqd[:, pick], sqdd[:, pick]))
+                                                    has_qd[idx, a], (sq[:, pick], sqd[:, pick], sqdd[:, pick]))
             effort[idx, part] = chain.inverse_dynamics(q_in, qd_in, qdd_in)
             q_used[idx, part], qd_used[idx, part] = q_in, qd_in
     command, _, _ = controller.policy.commands(effort)
