@@ -151,13 +151,13 @@ def test_a_stale_wrench_is_dropped_with_a_warning_and_bad_ones_are_refused():
 
 
 # --- the node over DDS -------------------------------------------------------------------------------
-def test_node_in_compensation_mode_takes_wrenches_and_publishes_tool_poses():
+def test_node_in_compensation_mode_takes_wrenches_and_publishes_tool_poses(tmp_path):
     import rclpy
     from geometry_msgs.msg import PoseStamped, WrenchStamped
     from ros_harness import RELIABLE, InProcess
 
     ros = InProcess(mode="compensation", tool_pose_rate_hz=50.0, diagnostics_period=0.2, wrench_timeout=5.0,
-                    state_timeout=30.0)
+                    state_timeout=30.0, record_path=str(tmp_path / "hand.mcap"))
     try:
         poses = []
         ros.peer.node.create_subscription(PoseStamped, "/feedforward/left/tool_pose", poses.append, RELIABLE)
@@ -202,3 +202,9 @@ def test_node_in_compensation_mode_takes_wrenches_and_publishes_tool_poses():
         assert ros.ff.controller.mode == "feedforward"
     finally:
         ros.close()
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    with AnyReader([tmp_path / "hand.mcap"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        frames = [reader.deserialize(raw, c.msgtype).header.frame_id for c, _, raw in reader.messages()
+                  if c.topic == "/feedforward/left/wrench"]
+    assert frames == ["left_tool", "map"]  # both wrenches recorded, the refused one too

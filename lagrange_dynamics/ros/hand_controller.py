@@ -111,12 +111,13 @@ class HandControllerIO:
             self.pose_pubs = {arm: node.create_publisher(PoseStamped, f"~/{arm}/tool_pose", qos)
                               for arm in device.arms}
         self._pose = PoseStamped()
+        self.subscriptions: dict = {}
 
     def start(self) -> None:
         """Subscribe the wrenches and start the pose timer (the node's last start-up step)."""
-        for arm in self.node.device.arms:
-            self.node.create_subscription(WrenchStamped, f"~/{arm}/wrench",
-                                          lambda msg, arm=arm: self._on_wrench(arm, msg), self._qos)
+        self.subscriptions = {arm: self.node.create_subscription(
+            WrenchStamped, f"~/{arm}/wrench", lambda msg, arm=arm: self._on_wrench(arm, msg), self._qos)
+            for arm in self.node.device.arms}
         if self.pose_pubs:
             self.node.create_timer(1.0 / self.rate_hz, self._publish_poses)
 
@@ -133,6 +134,8 @@ class HandControllerIO:
                 node.controller.set_wrench(arm, (f.x, f.y, f.z), (m.x, m.y, m.z), frame, now)
         except StateError as exc:
             node._reject("wrench", f"{arm}: {exc}")
+        if node.recorder is not None:  # every input is recorded, refused ones included
+            node._record_input(self.subscriptions[arm], "geometry_msgs/msg/WrenchStamped", msg, {}, now)
 
     def _publish_poses(self) -> None:
         node = self.node

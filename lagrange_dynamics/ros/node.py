@@ -231,7 +231,8 @@ class FeedforwardNode(Node):
         decode_trajectory(serialize_message(JointTrajectory()))
         if self.recorder is not None:  # the input schemas, read from the installed .msg files once
             from lagrange_dynamics.recording.schemas import ros2msg_schema
-            for type_name in ("sensor_msgs/msg/JointState", "trajectory_msgs/msg/JointTrajectory"):
+            for type_name in ("sensor_msgs/msg/JointState", "trajectory_msgs/msg/JointTrajectory",
+                              "geometry_msgs/msg/WrenchStamped"):
                 ros2msg_schema(type_name)
 
     def _undeclared_parameters(self) -> list[tuple[str, str | None]]:
