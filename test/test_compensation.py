@@ -208,3 +208,21 @@ def test_node_in_compensation_mode_takes_wrenches_and_publishes_tool_poses(tmp_p
         frames = [reader.deserialize(raw, c.msgtype).header.frame_id for c, _, raw in reader.messages()
                   if c.topic == "/feedforward/left/wrench"]
     assert frames == ["left_tool", "map"]  # both wrenches recorded, the refused one too
+
+
+def test_batched_compensation_equals_the_cycle_form():
+    from lagrange_dynamics.feedforward.compensation import compensation_torque, compensation_torques
+    arm = random_arm(np.random.default_rng(9), 5, friction=False)
+    for link in arm["links"]:
+        link["friction"] = {"viscous": 0.1, "coulomb": 0.3}
+    device = Device(device_from_dict({"name": "b", "arms": [arm]}))
+    chain = device.arms[arm["name"]]
+    gains = CompensationGains(0.9, 0.7, 0.5, 0.3, friction_band=0.05)
+    rng = np.random.default_rng(10)
+    q, qd, qdd = rng.uniform(-1, 1, (3, 40, 5))
+    qd[::4] *= 0.01  # inside the friction band too
+    batched = compensation_torques(chain, q, qd, qdd, gains)
+    for k in range(40):
+        single = compensation_torque(chain.generated, chain.params.viscous, chain.params.coulomb, q[k].tolist(),
+                                     qd[k].tolist(), qdd[k].tolist(), gains)
+        np.testing.assert_allclose(batched[k], single, rtol=0, atol=1e-12)

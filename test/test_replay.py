@@ -128,6 +128,52 @@ def test_replay_of_one_joint_state_per_arm_matches_the_node(tmp_path):
         np.testing.assert_allclose(replayed[key].position, node_msg.position, rtol=0, atol=1e-12)
 
 
+def test_replay_of_a_hand_controller_recording_matches_the_node(tmp_path):
+    """Compensation mode (gravity, Coriolis, half the filtered inertia), states with and without
+    velocities, one message per arm, wrenches in both frames: replay gives the node's torques."""
+    from geometry_msgs.msg import WrenchStamped
+    from ros_harness import RELIABLE
+
+    recording = tmp_path / "hand.mcap"
+    ros = InProcess(record_path=str(recording), mode="compensation", compensation_coriolis=1.0,
+                    compensation_inertia=0.5, acceleration_cutoff_hz=15.0, wrench_timeout=0.05, state_timeout=1.0)
+    peer = ros.peer
+    wrench_pubs = {arm: peer.node.create_publisher(WrenchStamped, f"/feedforward/{arm}/wrench", RELIABLE)
+                   for arm in ("left", "right")}
+    assert peer.spin_until(lambda: all(p.get_subscription_count() for p in wrench_pubs.values()))
+    rng = np.random.default_rng(12)
+    q = rng.uniform(-0.3, 0.3, 12)
+    for k in range(40):
+        if k % 10 == 0:
+            msg = WrenchStamped()
+            arm = "left" if k % 20 == 0 else "right"
+            msg.header.frame_id = f"{arm}_{'base' if k % 20 == 0 else 'tool'}"
+            msg.wrench.force.x, msg.wrench.force.y, msg.wrench.torque.z = rng.uniform(-3, 3, 3)
+            wrench_pubs[arm].publish(msg)
+            peer.spin_for(0.01)
+        q = q + rng.uniform(-0.01, 0.01, 12)
+        qd = rng.uniform(-0.3, 0.3, 12)
+        names, values = (NAMES, (q, qd)) if k % 3 else ((NAMES[:6], (q[:6], None)) if k % 2 else (NAMES[6:], (q[6:], qd[6:])))
+        before = len(peer.torques)
+        peer.state_pub.publish(joint_state(names, *values))
+        assert peer.spin_until(lambda: len(peer.torques) > before, timeout=5)
+        peer.spin_for(0.005)
+    assert ros.ff.controller.counters.wrench_cycles > 5
+    ros.close()
+    out = tmp_path / "replayed.mcap"
+    assert replay_main([str(recording), "--mode", "compensation", "--gains", "1", "0", "1", "0.5",
+                        "--acceleration-cutoff-hz", "15", "--wrench-timeout", "0.05", "--state-timeout", "1.0",
+                        "--mcap", str(out), "--no-progress"]) == 0
+    state_times = {t for t, _ in read(recording, "/joint_states")}
+    recorded = {(m.header.stamp.sec, m.header.stamp.nanosec): m for t, m in read(recording, "/feedforward/torques")
+                if t in state_times}
+    replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(out, "/feedforward/torques")}
+    assert len(recorded) >= 40 and set(recorded) == set(replayed)  # and the harness's warm-up state
+    for key, node_msg in recorded.items():
+        np.testing.assert_allclose(replayed[key].effort, node_msg.effort, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(replayed[key].velocity, node_msg.velocity, rtol=0, atol=1e-12)
+
+
 def _foreign_bag(tmp_path, storage, rng):
     """A bag as another tool writes it: rosbags' Writer, JointStates and a streaming setpoint."""
     path = tmp_path / f"foreign_{storage.name.lower()}"

@@ -34,7 +34,10 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
-__all__ = ["CompensationGains", "VelocityDifferentiator", "compensation_torque", "smooth_friction"]
+import numpy as np
+
+__all__ = ["CompensationGains", "VelocityDifferentiator", "compensation_torque", "compensation_torques",
+           "smooth_friction"]
 
 
 @dataclass(frozen=True)
@@ -120,4 +123,25 @@ def compensation_torque(generated, viscous: Sequence[float], coulomb: Sequence[f
     if gains.inertia:
         inertial = generated.inverse_dynamics_list(q, zeros, qdd_hat)
         tau = [t + gains.inertia * (p - g) for t, p, g in zip(tau, inertial, gravity)]
+    return tau
+
+
+def compensation_torques(chain, q: np.ndarray, qd: np.ndarray, qdd_hat: np.ndarray,
+                         gains: CompensationGains) -> np.ndarray:
+    """:func:`compensation_torque` for N samples of one arm at once (replay): q, qd, qdd_hat (N, n) → (N, n).
+
+    Args:
+        chain: the arm's :class:`~lagrange_dynamics.dynamics.chain.Chain`.
+    """
+    viscous, coulomb = chain.params.viscous, chain.params.coulomb
+    zeros = np.zeros_like(q)
+    gravity = chain.gravity_forces(q)
+    tau = gains.gravity * gravity
+    if gains.friction:
+        tau = tau + gains.friction * (viscous * qd + coulomb * np.clip(qd / gains.friction_band, -1.0, 1.0))
+    if gains.coriolis:
+        friction = viscous * qd + coulomb * np.sign(qd)
+        tau = tau + gains.coriolis * (chain.inverse_dynamics(q, qd, zeros) - gravity - friction)
+    if gains.inertia:
+        tau = tau + gains.inertia * (chain.inverse_dynamics(q, zeros, qdd_hat) - gravity)
     return tau

@@ -19,6 +19,7 @@ import numpy as np
 
 from lagrange_dynamics.errors import LagrangeError, RecordingError, ReplayError
 from lagrange_dynamics.feedforward import STATE_SOURCES, FeedforwardController
+from lagrange_dynamics.feedforward.compensation import CompensationGains
 from lagrange_dynamics.recording import Ros2McapFile, recover_mcap
 from lagrange_dynamics.replay.bag import BagSource
 from lagrange_dynamics.replay.engine import ReplayCounts, ReplaySettings, replay_chunks
@@ -69,6 +70,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--state-timeout", type=float, default=0.05, help="as the node's parameter [s]")
     p.add_argument("--torque-scale", type=float, default=1.0, help="as the node's parameter (for the commands)")
     p.add_argument("--limit-margin", type=float, default=0.05, help="as the node's parameter")
+    p.add_argument("--mode", choices=("feedforward", "compensation"), default="feedforward",
+                   help="as the node's parameter: compensation replays a hand controller's recording")
+    p.add_argument("--gains", type=float, nargs=4, default=[1.0, 0.0, 0.0, 0.0], metavar=("G", "F", "C", "I"),
+                   help="compensation gains: gravity, friction, Coriolis, inertia (the compensation_* parameters)")
+    p.add_argument("--friction-band", type=float, default=0.01, help="as the node's parameter [rad/s | m/s]")
+    p.add_argument("--acceleration-cutoff-hz", type=float, default=20.0, help="as the node's parameter [Hz]")
+    p.add_argument("--wrench-timeout", type=float, default=0.1, help="as the node's parameter [s]")
+    p.add_argument("--force-feedback-scale", type=float, default=1.0, help="as the node's parameter")
     p.add_argument("--stamp-check", choices=("auto", "on", "off"), default="auto",
                    help="refuse joint states whose stamp is older than --state-timeout at their log time, as the "
                         "node's check_state_stamps; auto: on for the node's own recordings (the bag has its "
@@ -179,13 +188,21 @@ def main(argv: list[str] | None = None) -> int:
     if locked_joints_line(device):
         print(locked_joints_line(device))
     names = list(device.joint_names)
+    try:
+        gains = CompensationGains(*args.gains, friction_band=args.friction_band, cutoff_hz=args.acceleration_cutoff_hz)
+    except ValueError as exc:
+        print(f"lagrange-replay: --gains/--friction-band/--acceleration-cutoff-hz: {exc}", file=sys.stderr)
+        return 2
     settings = ReplaySettings(args.state_source, args.setpoint_timeout, args.joint_states_topic,
                               args.trajectory_topic, args.chunk, torque_scale=args.torque_scale,
                               limit_margin=args.limit_margin, state_timeout=args.state_timeout,
-                              check_state_stamps=_stamp_check(args, source))
+                              check_state_stamps=_stamp_check(args, source), mode=args.mode, gains=gains,
+                              wrench_topic_prefix=args.trajectory_topic.rsplit("/", 1)[0] or "/",
+                              wrench_timeout=args.wrench_timeout, force_feedback_scale=args.force_feedback_scale)
     try:
         FeedforwardController.check_settings(setpoint_timeout=args.setpoint_timeout, state_timeout=args.state_timeout,
                                              torque_scale=args.torque_scale, limit_margin=args.limit_margin)
+        FeedforwardController(device, wrench_timeout=args.wrench_timeout, force_feedback_scale=args.force_feedback_scale)
     except ValueError as exc:
         print(f"lagrange-replay: --{str(exc).split(':')[0].replace('_', '-')}: {exc}", file=sys.stderr)
         return 2

@@ -10,7 +10,9 @@ chunk in one call of the same dynamics (setpoint: P = M(q_d) q̈_d + U(q_d, q̇_
 P = M(q) q̈_d + U(q, q̇); no fresh setpoint: U(q, 0)), and the commands the robot received from
 them. A JointState may carry some arms only (a broadcaster per arm): as in the node, each arm keeps
 its newest accepted state, and an arm whose newest state is older than ``state_timeout`` at a
-sample gets zero torque there. Memory holds one chunk.
+sample gets zero torque there. In ``mode: compensation`` (a hand controller's recording) every arm's
+torque is the node's compensation from its measured state alone, through the same causal filters,
+and the recorded wrenches add their force feedback as in the node. Memory holds one chunk.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from rosbags.typesys import Stores, get_typestore
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import ReplayError, StateError
 from lagrange_dynamics.feedforward import FeedforwardController
+from lagrange_dynamics.feedforward.compensation import CompensationGains, VelocityDifferentiator, compensation_torques
 from lagrange_dynamics.feedforward.messages import take_trajectory
 from lagrange_dynamics.feedforward.policy import model_inputs_many
 from lagrange_dynamics.replay.bag import BagSource
@@ -34,6 +37,7 @@ __all__ = ["ReplayChunk", "ReplayCounts", "ReplaySettings", "replay_chunks"]
 _STORE = get_typestore(Stores.ROS2_JAZZY)
 JOINT_STATE = "sensor_msgs/msg/JointState"
 TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
+WRENCH = "geometry_msgs/msg/WrenchStamped"
 
 
 @dataclass(frozen=True)
@@ -44,7 +48,8 @@ class ReplaySettings:
         state_source: ``setpoint`` or ``measured``. setpoint_timeout: [s].
         joint_states_topic, trajectory_topic: topics in the bag (the trajectory topic may be absent).
         chunk: joint states per batch. torque_scale, limit_margin, state_timeout [s],
-        check_state_stamps, max_trajectory_points: as the node's parameters.
+        check_state_stamps, max_trajectory_points, mode, gains (the compensation_* parameters),
+        wrench_timeout, force_feedback_scale, max_wrench_force, max_wrench_torque: as the node's parameters.
     """
 
     state_source: str = "setpoint"
@@ -57,6 +62,13 @@ class ReplaySettings:
     state_timeout: float = 0.05
     check_state_stamps: bool = True
     max_trajectory_points: int = 50_000
+    mode: str = "feedforward"
+    gains: CompensationGains = field(default_factory=CompensationGains)
+    wrench_topic_prefix: str = "/feedforward"  # ~/<arm>/wrench of the node: <prefix>/<arm>/wrench
+    wrench_timeout: float = 0.1
+    force_feedback_scale: float = 1.0
+    max_wrench_force: float = 50.0
+    max_wrench_torque: float = 5.0
 
 
 @dataclass
@@ -99,16 +111,22 @@ class _States:
     qd: np.ndarray
     has_qd: np.ndarray
     updated: np.ndarray
+    stamp_ns: np.ndarray
 
 
 @dataclass
 class _ArmCarry:
-    """Each arm's newest accepted state across chunks: q, qd (n,), has_qd (A,), t_ns (A,) (−1: never)."""
+    """What carries over from chunk to chunk: each arm's newest accepted state (q, qd (n,), has_qd (A,),
+    t_ns (A,), −1: never), its compensation filters and estimates, and its newest wrench."""
 
     q: np.ndarray
     qd: np.ndarray
     has_qd: np.ndarray
     t_ns: np.ndarray
+    filters: dict = field(default_factory=dict)  # arm → (velocity, acceleration) VelocityDifferentiator
+    qd_estimate: dict = field(default_factory=dict)  # arm → (n_arm,) the last q̇ used / q̈̂
+    qdd_estimate: dict = field(default_factory=dict)
+    wrench: dict = field(default_factory=dict)  # arm → (log time, (6,) wrench, frame)
 
 
 def _decode_states(device: Device, raws: list[bytes], log_ns: np.ndarray, controller: FeedforwardController,
@@ -118,7 +136,7 @@ def _decode_states(device: Device, raws: list[bytes], log_ns: np.ndarray, contro
     count, n = len(raws), device.n
     arms = list(device.arms)
     out = _States(np.zeros(count, dtype=bool), np.zeros((count, n)), np.zeros((count, n)), np.zeros(count, dtype=bool),
-                  np.zeros((count, len(arms)), dtype=bool))
+                  np.zeros((count, len(arms)), dtype=bool), np.zeros(count, dtype=np.int64))
     decoded = decode_joint_states(raws)
     for reason in decoded.errors.values():
         counts.reject(topic, reason)
@@ -171,6 +189,7 @@ def _decode_states(device: Device, raws: list[bytes], log_ns: np.ndarray, contro
         out.valid[good] = True
         out.q[good], out.qd[good], out.has_qd[good] = q[ok], qd[ok], has_qd
         out.updated[np.ix_(good, covered)] = True
+        out.stamp_ns[good] = group.stamp_ns[ok]
     return out
 
 
@@ -212,10 +231,19 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
     if settings.trajectory_topic in source.topics:
         source.require(settings.trajectory_topic, TRAJECTORY)
         topics.append(settings.trajectory_topic)
+    for arm in device.arms:
+        topic = f"{settings.wrench_topic_prefix}/{arm}/wrench"
+        if topic in source.topics:
+            source.require(topic, WRENCH)
+            topics.append(topic)
     controller = FeedforwardController(device, state_source=settings.state_source,
                                        setpoint_timeout=settings.setpoint_timeout, state_timeout=settings.state_timeout,
                                        torque_scale=settings.torque_scale, limit_margin=settings.limit_margin,
-                                       check_stamps=settings.check_state_stamps)
+                                       check_stamps=settings.check_state_stamps, mode=settings.mode,
+                                       gains=settings.gains, wrench_timeout=settings.wrench_timeout,
+                                       force_feedback_scale=settings.force_feedback_scale,
+                                       max_wrench_force=settings.max_wrench_force,
+                                       max_wrench_torque=settings.max_wrench_torque)
     events: list[tuple[str, int, bytes]] = []
     pending_states = 0
     arm_count = len(device.arms)
@@ -241,6 +269,8 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
 
 def _compute(events, device: Device, controller: FeedforwardController, settings: ReplaySettings,
              counts: ReplayCounts, carry: _ArmCarry) -> Iterator[ReplayChunk]:
+    wrenches = _take_wrenches(events, device, controller, settings, counts, carry)
+    events = [e for e in events if not e[0].endswith("/wrench") or e[0] == settings.joint_states_topic]
     is_state = [topic == settings.joint_states_topic for topic, _, _ in events]
     times_all = np.asarray([t for (_, t, _), s in zip(events, is_state) if s], dtype=np.int64)
     states = _decode_states(device, [raw for (_, _, raw), s in zip(events, is_state) if s], times_all,
@@ -280,9 +310,20 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
     q_used, effort = q_all.copy(), np.zeros_like(q_all)
     qd_used = np.where(np.repeat(has_qd, [chain.n for chain in device.arms.values()], axis=1), qd_all, 0.0)
     timeout_ns = int(settings.state_timeout * 1e9)
+    compensating = settings.mode == "compensation"
+    if compensating:
+        qd_estimate, qdd_estimate = _estimate_derivatives(device, states, valid, times_all, settings, carry)
     for a, (name, chain) in enumerate(device.arms.items()):
         part = device.slices[name]
         fresh_arm = (t_last[:, a] >= 0) & (stamp - t_last[:, a] <= timeout_ns)  # else: zero for this arm
+        if compensating:  # from the measured state alone; no setpoints
+            idx = np.nonzero(fresh_arm)[0]
+            if idx.size:
+                effort[idx, part] = compensation_torques(chain, q_all[idx, part], qd_estimate[idx, part],
+                                                         qdd_estimate[idx, part], settings.gains)
+                qd_used[idx, part] = qd_estimate[idx, part]
+            _add_force_feedback(effort, q_all, stamp, idx, name, chain, part, wrenches.get(name, []), settings)
+            continue
         source = np.full(valid.size, -1)  # per state: index into `actives`, −1 = gravity compensation
         actives = []
         for seg, (_, sources) in enumerate(segments):
@@ -310,8 +351,83 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
                                                     has_qd[idx, a], (sq[:, pick], sqd[:, pick], sqdd[:, pick]))
             effort[idx, part] = chain.inverse_dynamics(q_in, qd_in, qdd_in)
             q_used[idx, part], qd_used[idx, part] = q_in, qd_in
+        _add_force_feedback(effort, q_all, stamp, np.nonzero(source >= -1)[0], name, chain, part,
+                            wrenches.get(name, []), settings)
     command, _, _ = controller.policy.commands(effort)
     yield ReplayChunk(stamp, q_used, qd_used, effort, command)
+
+
+def _take_wrenches(events, device: Device, controller: FeedforwardController, settings: ReplaySettings,
+                   counts: ReplayCounts, carry: _ArmCarry) -> dict[str, list]:
+    """Per arm, the accepted wrenches [(log time, (6,) wrench, frame)] in order, the carried one first;
+    refused ones are counted as the node counts them (frame, bounds, non-finite)."""
+    out: dict[str, list] = {arm: [carry.wrench[arm]] for arm in carry.wrench}
+    prefix = settings.wrench_topic_prefix
+    frames = {arm: {chain.spec.base_frame_name: "base", chain.spec.tool_frame_name: "tool"}
+              for arm, chain in device.arms.items()}
+    for topic, t, raw in events:
+        if not (topic.startswith(prefix + "/") and topic.endswith("/wrench")):
+            continue
+        arm = topic[len(prefix) + 1:-len("/wrench")]
+        if arm not in frames:
+            continue
+        try:
+            msg = _STORE.deserialize_cdr(raw, WRENCH)
+            frame = frames[arm].get(msg.header.frame_id)
+            if frame is None:
+                raise StateError(f"header.frame_id: {msg.header.frame_id!r} is neither the arm's base frame nor "
+                                 "its tool frame")
+            f, m = msg.wrench.force, msg.wrench.torque
+            controller.set_wrench(arm, (f.x, f.y, f.z), (m.x, m.y, m.z), frame, t)  # the node's checks
+        except StateError as exc:
+            counts.reject(topic, f"{arm}: {exc}")
+            continue
+        entry = (t, np.array([f.x, f.y, f.z, m.x, m.y, m.z], float), frame)
+        out.setdefault(arm, []).append(entry)
+        carry.wrench[arm] = entry
+    return out
+
+
+def _add_force_feedback(effort: np.ndarray, q_all: np.ndarray, stamp: np.ndarray, rows: np.ndarray, arm: str,
+                        chain, part: slice, wrenches: list, settings: ReplaySettings) -> None:
+    """effort[rows, part] += s · J(q)ᵀ w for the samples whose newest wrench is fresh (as the node)."""
+    if not wrenches or not rows.size:
+        return
+    times = np.asarray([w[0] for w in wrenches], dtype=np.int64)
+    newest = np.searchsorted(times, stamp[rows], side="right") - 1
+    timeout_ns = int(settings.wrench_timeout * 1e9)
+    for k in np.unique(newest[newest >= 0]):
+        t, wrench, frame = wrenches[k]
+        idx = rows[(newest == k) & (stamp[rows] - t <= timeout_ns)]
+        if idx.size:
+            jac = chain.jacobian(q_all[idx, part], frame)  # (N, 6, n)
+            effort[idx, part] += settings.force_feedback_scale * np.einsum("krn,r->kn", jac, wrench)
+
+
+def _estimate_derivatives(device: Device, states: _States, valid: np.ndarray, times_all: np.ndarray,
+                          settings: ReplaySettings, carry: _ArmCarry) -> tuple[np.ndarray, np.ndarray]:
+    """q̇ (measured, else filtered from q) and q̈̂ at every valid sample, per arm: the node's filters run
+    over each arm's accepted states in order (stamp, else log time), held between its updates."""
+    qd_out, qdd_out = np.zeros((valid.size, device.n)), np.zeros((valid.size, device.n))
+    for a, (arm, chain) in enumerate(device.arms.items()):
+        part = device.slices[arm]
+        if arm not in carry.filters:
+            cutoff = settings.gains.cutoff_hz
+            carry.filters[arm] = (VelocityDifferentiator(chain.n, cutoff), VelocityDifferentiator(chain.n, cutoff))
+            carry.qd_estimate[arm], carry.qdd_estimate[arm] = np.zeros(chain.n), np.zeros(chain.n)
+        velocity_filter, acceleration_filter = carry.filters[arm]
+        qd_now, qdd_now = carry.qd_estimate[arm], carry.qdd_estimate[arm]
+        for j, row in enumerate(valid):
+            if states.updated[row, a]:
+                t = int(states.stamp_ns[row]) or int(times_all[row])
+                if states.has_qd[row]:
+                    qd_now = states.qd[row, part].copy()
+                else:
+                    qd_now = np.asarray(velocity_filter.update(states.q[row, part].tolist(), t))
+                qdd_now = np.asarray(acceleration_filter.update(qd_now.tolist(), t))
+            qd_out[j, part], qdd_out[j, part] = qd_now, qdd_now
+        carry.qd_estimate[arm], carry.qdd_estimate[arm] = qd_now, qdd_now
+    return qd_out, qdd_out
 
 
 def _deserialize_trajectory(raw: bytes):
