@@ -112,6 +112,15 @@ class Peer:
             "no reply to a joint state"
         return self.commands[-1], self.torques[-1]
 
+    def first_answer(self, names, q, qd=None, timeout: float = 10.0) -> JointState:
+        """Publish this state until the node answers one (discovery done both ways); that answer's ~/torques."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.state_pub.publish(joint_state(names, q, qd))
+            if self.spin_until(lambda: self.torques, timeout=0.1):
+                return self.torques[-1]
+        raise AssertionError("the node never answered a joint state")
+
     def now_ns(self) -> int:
         return self.node.get_clock().now().nanoseconds
 

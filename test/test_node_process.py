@@ -115,11 +115,8 @@ def test_node_runs_without_mcap_and_rosbags_until_recording_is_asked_for(tmp_pat
         device = load_device(default_model_path())
         names = list(device.joint_names)
         q = np.full(12, 0.1)
-        for _ in range(100):
-            peer.state_pub.publish(joint_state(names, q, np.zeros(12)))
-            if peer.spin_until(lambda: peer.torques, timeout=0.1):
-                break
-        np.testing.assert_allclose(peer.torques[-1].effort, device.inverse_dynamics(q, np.zeros(12), np.zeros(12)),
+        answer = peer.first_answer(names, q, np.zeros(12))
+        np.testing.assert_allclose(answer.effort, device.inverse_dynamics(q, np.zeros(12), np.zeros(12)),
                                    rtol=0, atol=1e-9)
     finally:
         code, err = _stop(process, signal.SIGINT)
@@ -150,11 +147,8 @@ def test_model_from_the_robot_description_topic_as_robot_state_publisher_latches
         device = load_device(default_model_path())
         names = list(device.joint_names)
         q = np.full(12, 0.2)
-        for _ in range(100):
-            peer.state_pub.publish(joint_state(names, q, np.zeros(12)))
-            if peer.spin_until(lambda: peer.torques, timeout=0.1):
-                break
-        np.testing.assert_allclose(peer.torques[-1].effort, device.gravity_forces(q), rtol=0, atol=1e-9)
+        answer = peer.first_answer(names, q, np.zeros(12))
+        np.testing.assert_allclose(answer.effort, device.gravity_forces(q), rtol=0, atol=1e-9)
     finally:
         code, err = _stop(process, signal.SIGINT)
     assert code == 0, err

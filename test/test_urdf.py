@@ -299,7 +299,6 @@ def test_feedforward_node_locks_joints_off_the_chain_and_says_so(tmp_path, peer)
     import sys
 
     import yaml
-    from ros_harness import joint_state
 
     text = gripper_ur5e()
     params = {"robot_description": text, "arm_names": ["arm"], "arm_base_links": ["base_link"],
@@ -315,11 +314,8 @@ def test_feedforward_node_locks_joints_off_the_chain_and_says_so(tmp_path, peer)
     q = np.r_[np.full(6, 0.3), 0.02]
     try:
         peer.wait_connected(timeout=20)
-        for _ in range(100):
-            peer.state_pub.publish(joint_state(names, q, np.zeros(7)))
-            if peer.spin_until(lambda: peer.torques, timeout=0.1):
-                break
-        np.testing.assert_allclose(peer.torques[-1].effort, expected.gravity_forces(q), rtol=0, atol=1e-9)
+        answer = peer.first_answer(names, q, np.zeros(7))
+        np.testing.assert_allclose(answer.effort, expected.gravity_forces(q), rtol=0, atol=1e-9)
     finally:
         process.send_signal(signal.SIGINT)
         _, err = process.communicate(timeout=15)
