@@ -198,6 +198,10 @@ def test_node_in_compensation_mode_takes_wrenches_and_publishes_tool_poses(tmp_p
         assert ros.peer.spin_until(lambda: status_values(ros.peer.latest_status())["rejected_wrenches"] == "1")
         assert status_values(ros.peer.latest_status())["mode"] == "compensation"
         # mode can change at run time
+        ros.ff.set_parameters([rclpy.parameter.Parameter("compensation_gravity", value=0.5)])
+        assert ros.ff.controller.gains.gravity == 0.5 and ros.ff.controller.gains.cutoff_hz == 20.0
+        bad = ros.ff.set_parameters([rclpy.parameter.Parameter("force_feedback_scale", value=3.0)])[0]
+        assert not bad.successful and "force_feedback_scale" in bad.reason
         ros.ff.set_parameters([rclpy.parameter.Parameter("mode", value="feedforward")])
         assert ros.ff.controller.mode == "feedforward"
     finally:

@@ -124,6 +124,7 @@ class FeedforwardController:
         self.counters = Counters()
         self._arm_parts = [(name, device.slices[name], chain.generated) for name, chain in device.arms.items()]
         self._arm_indices = {name: list(range(device.n))[part] for name, part, _ in self._arm_parts}
+        self._all_arms = tuple(device.arms)
         self._q: list[float] | None = None  # device order; arms never measured hold 0.0 (never used)
         self._qd: list[float] = [0.0] * device.n
         self._qd_known = {name: False for name in device.arms}  # whether the arm's last state had velocities
@@ -140,7 +141,6 @@ class FeedforwardController:
         self._qd_estimate = {name: [0.0] * chain.n for name, chain in device.arms.items()}
         self._qdd_estimate = {name: [0.0] * chain.n for name, chain in device.arms.items()}
         self._wrench: dict[str, tuple[np.ndarray, str, int]] = {}  # arm → ((6,) f, m; frame; receipt ns)
-        self._wrench_warned: set[str] = set()
         self.configure_force_feedback(wrench_timeout=wrench_timeout, force_feedback_scale=force_feedback_scale,
                                       max_wrench_force=max_wrench_force, max_wrench_torque=max_wrench_torque)
         self.set_mode(mode, self.gains)
@@ -187,22 +187,21 @@ class FeedforwardController:
     def configure_force_feedback(self, *, wrench_timeout: float | None = None, force_feedback_scale: float | None = None,
                                  max_wrench_force: float | None = None, max_wrench_torque: float | None = None) -> None:
         """Change the force feedback settings (None: unchanged); raises ValueError naming a bad one."""
-        scale, max_force, max_torque = force_feedback_scale, max_wrench_force, max_wrench_torque
         checks = (("wrench_timeout", wrench_timeout, lambda v: v > 0.0, "> 0 s"),
-                  ("force_feedback_scale", scale, lambda v: 0.0 <= v <= 2.0, "in [0, 2]"),
-                  ("max_wrench_force", max_force, lambda v: v > 0.0, "> 0 N"),
-                  ("max_wrench_torque", max_torque, lambda v: v > 0.0, "> 0 N m"))
+                  ("force_feedback_scale", force_feedback_scale, lambda v: 0.0 <= v <= 2.0, "in [0, 2]"),
+                  ("max_wrench_force", max_wrench_force, lambda v: v > 0.0, "> 0 N"),
+                  ("max_wrench_torque", max_wrench_torque, lambda v: v > 0.0, "> 0 N m"))
         for name, value, ok, rule in checks:
             if value is not None and not ok(value):
                 raise ValueError(f"{name}: must be {rule}, got {value}")
         if wrench_timeout is not None:
             self._wrench_timeout_ns = int(wrench_timeout * 1e9)
-        if scale is not None:
-            self.force_feedback_scale = float(scale)
-        if max_force is not None:
-            self.max_wrench_force = float(max_force)
-        if max_torque is not None:
-            self.max_wrench_torque = float(max_torque)
+        if force_feedback_scale is not None:
+            self.force_feedback_scale = float(force_feedback_scale)
+        if max_wrench_force is not None:
+            self.max_wrench_force = float(max_wrench_force)
+        if max_wrench_torque is not None:
+            self.max_wrench_torque = float(max_wrench_torque)
 
     def set_wrench(self, arm: str, force: Sequence[float], torque: Sequence[float], frame: str, now_ns: int) -> None:
         """Take a wrench for ``arm``: force [N] and torque [N m] at its tool point, in its ``base`` or
@@ -225,7 +224,6 @@ class FeedforwardController:
             raise StateError(f"wrench.torque: |M| = {m:.4g} N m is above max_wrench_torque "
                              f"{self.max_wrench_torque:g} N m")
         self._wrench[arm] = (wrench, frame, now_ns)
-        self._wrench_warned.discard(arm)
 
     @property
     def torque_scale(self) -> float:
@@ -244,8 +242,8 @@ class FeedforwardController:
         Raises:
             StateError: outside the model's limits, or stale by its stamp (the state is not taken).
         """
-        arms = tuple(self.device.arms) if arms is None else arms
-        indices = None if len(arms) == len(self._zeroed) else [k for arm in arms for k in self._arm_indices[arm]]
+        arms = self._all_arms if arms is None else arms
+        indices = None if len(arms) == len(self._all_arms) else [k for arm in arms for k in self._arm_indices[arm]]
         self.policy.check_state(q, qd, indices)
         if self.check_stamps and stamp_ns > 0:
             age = self.policy.stamp_age_ns(stamp_ns, now_ns)
@@ -390,6 +388,7 @@ class FeedforwardController:
                 return None
             return self._zero_output(now_ns)
         self.counters.cycles_run += 1
+        stale_wrenches = self.counters.stale_wrenches
         q, qd_measured = self._q, self._qd
         cache: dict = {}
         q_used, qd_used, effort = [], [], []
@@ -435,8 +434,8 @@ class FeedforwardController:
             effort += self._with_wrench(name, q_arm, gen.inverse_dynamics_list(q_in, qd_in, qdd_in), now_ns, notes)
             q_used += q_in
             qd_used += qd_in
-        if notes and level == Level.OK:
-            level = Level.WARN  # a stale wrench
+        if self.counters.stale_wrenches > stale_wrenches:
+            level = max(level, Level.WARN)  # a wrench went stale this cycle (said once)
         return self._finish(now_ns, q_used, qd_used, effort, level, notes)
 
     def _with_wrench(self, arm: str, q_arm: list[float], tau: list[float], now_ns: int, notes: list[str]) -> list[float]:

@@ -185,8 +185,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     device = choice.device
     print(f"model: {device!r} from {choice.source}")
-    if locked_joints_line(device):
-        print(locked_joints_line(device))
+    locked = locked_joints_line(device)
+    if locked:
+        print(locked)
     names = list(device.joint_names)
     try:
         gains = CompensationGains(*args.gains, friction_band=args.friction_band, cutoff_hz=args.acceleration_cutoff_hz)

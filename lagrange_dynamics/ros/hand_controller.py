@@ -69,11 +69,12 @@ def declare_hand_parameters(node) -> None:
         floating_point_range=_range(0.0, 1000.0)))
 
 
-def gains_from(node) -> CompensationGains:
-    """CompensationGains from the node's parameters (ValueError naming a bad one)."""
-    p = lambda name: float(node.get_parameter(name).value)  # noqa: E731
-    return CompensationGains(p("compensation_gravity"), p("compensation_friction"), p("compensation_coriolis"),
-                             p("compensation_inertia"), p("friction_band"), p("acceleration_cutoff_hz"))
+def gains_from(node, changes: dict | None = None) -> CompensationGains:
+    """CompensationGains from the node's parameters, with ``changes`` (name → value, being set now)
+    taking precedence (ValueError naming a bad one). GAIN_PARAMETERS are in CompensationGains' order."""
+    changes = changes or {}
+    return CompensationGains(*(float(changes[name] if name in changes else node.get_parameter(name).value)
+                               for name in GAIN_PARAMETERS))
 
 
 def matrix_to_quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:

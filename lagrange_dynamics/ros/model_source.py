@@ -26,14 +26,12 @@ from lagrange_dynamics.errors import LagrangeError, ModelError
 from lagrange_dynamics.resources import default_model_path
 from lagrange_dynamics.urdf import locked_joints_line, parse_locked_joints
 
-__all__ = ["MODEL_PARAMETERS", "ModelSourceError", "LoadedModel", "declare_model_parameters", "load_model",
-           "locked_joints_line", "parse_locked_joints"]
+__all__ = ["LoadedModel", "ModelSourceError", "array_parameter", "declare_model_parameters", "load_model"]
 
 # robot_state_publisher's latched URDF: what a late joiner still receives.
 ROBOT_DESCRIPTION_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
-MODEL_PARAMETERS = ("model_file", "robot_description", "robot_description_topic", "robot_description_timeout",
-                    "arm_names", "arm_base_links", "arm_tip_links", "gravity", "locked_joints")
+
 
 
 class ModelSourceError(LagrangeError):
@@ -76,7 +74,8 @@ def declare_model_parameters(node: Node) -> None:
                     "others are locked at 0", read_only=True))
 
 
-def _string_list(node: Node, name: str) -> list[str]:
+def array_parameter(node: Node, name: str) -> list:
+    """An array parameter's values; [] when it is declared without a default and not set."""
     try:
         return list(node.get_parameter(name).value)
     except rclpy.exceptions.ParameterUninitializedException:
@@ -109,7 +108,8 @@ def wait_for_description(node: Node, topic: str, timeout_s: float) -> str:
 
 
 def load_model(node: Node) -> LoadedModel:
-    """The device named by ``node``'s model parameters (see the module docstring for the order).
+    """The device named by ``node``'s model parameters (see the module docstring for the order);
+    logs one INFO line naming the joints locked off the chains, if any.
 
     Raises:
         ModelSourceError: naming the parameter (model_file, robot_description, …) and the problem.
@@ -122,12 +122,12 @@ def load_model(node: Node) -> LoadedModel:
         source = f"the URDF on {node.resolve_topic_name(topic)}"
         if not description:
             raise ModelSourceError(f"robot_description_topic: {topic} carried an empty URDF")
-    names, bases, tips = (_string_list(node, k) for k in ("arm_names", "arm_base_links", "arm_tip_links"))
+    names, bases, tips = (array_parameter(node, k) for k in ("arm_names", "arm_base_links", "arm_tip_links"))
     if not (len(names) == len(bases) == len(tips)):
         raise ModelSourceError(f"arm_names, arm_base_links, arm_tip_links: {len(names)}, {len(bases)} and "
                                f"{len(tips)} entries; give one of each per arm")
     try:
-        locked = parse_locked_joints(_string_list(node, "locked_joints"))
+        locked = parse_locked_joints(array_parameter(node, "locked_joints"))
     except ModelError as exc:
         raise ModelSourceError(str(exc)) from None
     path = param("model_file")
@@ -146,4 +146,7 @@ def load_model(node: Node) -> LoadedModel:
         key = "model_file" if urdf_file else \
             "robot_description" if source.startswith("the robot_description") else "robot_description_topic"
         raise ModelSourceError(f"{key}: {exc}") from None
+    line = locked_joints_line(device)
+    if line:
+        node.get_logger().info(line)
     return LoadedModel(device, path if urdf_file else source)

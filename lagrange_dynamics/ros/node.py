@@ -53,9 +53,8 @@ from lagrange_dynamics.feedforward.messages import JointIndex, apply_intake, joi
     trajectory_fields, trajectory_intake
 from lagrange_dynamics.feedforward.rates import InputRate, rate_problems
 from lagrange_dynamics.ros import realtime
-from lagrange_dynamics.ros.model_source import ModelSourceError, declare_model_parameters, load_model, \
-    locked_joints_line
-from lagrange_dynamics.feedforward.compensation import CompensationGains
+from lagrange_dynamics.ros.model_source import ModelSourceError, array_parameter, declare_model_parameters, \
+    load_model
 from lagrange_dynamics.ros.hand_controller import FEEDBACK_PARAMETERS, GAIN_PARAMETERS, HandControllerIO, \
     declare_hand_parameters, gains_from
 from lagrange_dynamics.ros.process import init_ros, make_executor, parse_error, spin_until_stopped, stop_on_signals
@@ -311,32 +310,20 @@ class FeedforwardNode(Node):
     def _param(self, name: str):
         return self.get_parameter(name).value
 
-    def _string_list(self, name: str) -> list[str]:
-        try:
-            return list(self._param(name))
-        except rclpy.exceptions.ParameterUninitializedException:
-            return []
-
     def _load_model(self) -> Device:
         try:
             loaded = load_model(self)
         except ModelSourceError as exc:
             raise ConfigurationError(str(exc)) from None
         self.model_source = loaded.source
-        line = locked_joints_line(loaded.device)
-        if line:
-            self.get_logger().info(line)
         return loaded.device
 
     def _read_settings(self) -> NodeSettings:
         trigger = self._param("trigger")
         if trigger not in TRIGGERS:
             raise ConfigurationError(f"trigger: {trigger!r} is not one of {', '.join(TRIGGERS)}")
-        try:
-            command_joints = list(self._param("command_joints"))
-        except rclpy.exceptions.ParameterUninitializedException:
-            command_joints = []
-        cores = [int(c) for c in self._string_list("cpu_affinity")]
+        command_joints = array_parameter(self, "command_joints")
+        cores = [int(c) for c in array_parameter(self, "cpu_affinity")]
         return NodeSettings(self._param("model_file"), trigger, float(self._param("rate_hz")), command_joints,
                             bool(self._param("per_arm_commands")), float(self._param("diagnostics_period")),
                             str(self._param("record_path")), float(self._param("record_split_mb")),
@@ -413,10 +400,7 @@ class FeedforwardNode(Node):
                 if "check_state_stamps" in given:
                     self.controller.check_stamps = bool(given["check_state_stamps"])
                 if "mode" in given or set(given) & set(GAIN_PARAMETERS):
-                    current = {name: self._param(name) for name in GAIN_PARAMETERS}
-                    current.update({k: v for k, v in given.items() if k in GAIN_PARAMETERS})
-                    gains = CompensationGains(*(float(current[name]) for name in GAIN_PARAMETERS))
-                    self.controller.set_mode(given.get("mode", self.controller.mode), gains)
+                    self.controller.set_mode(given.get("mode", self.controller.mode), gains_from(self, given))
                 feedback = {name: given[name] for name in FEEDBACK_PARAMETERS if name in given}
                 if feedback:
                     self.controller.configure_force_feedback(**feedback)

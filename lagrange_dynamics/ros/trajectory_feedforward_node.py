@@ -35,8 +35,7 @@ from lagrange_dynamics.feedforward.effort_trajectory import point_efforts
 from lagrange_dynamics.feedforward.messages import trajectory_fields
 from lagrange_dynamics.feedforward.policy import CyclePolicy
 from lagrange_dynamics.feedforward.setpoints import SetpointStore
-from lagrange_dynamics.ros.model_source import ModelSourceError, declare_model_parameters, load_model, \
-    locked_joints_line
+from lagrange_dynamics.ros.model_source import ModelSourceError, declare_model_parameters, load_model
 from lagrange_dynamics.ros.process import run_node
 from lagrange_dynamics.ros.ros_io import ns_to_time
 
@@ -85,9 +84,6 @@ class TrajectoryFeedforwardNode(Node):
         except ModelSourceError as exc:
             raise LagrangeError(str(exc)) from None
         self.device, self.model_source = loaded.device, loaded.source
-        line = locked_joints_line(self.device)
-        if line:
-            self.get_logger().info(line)
         self.policy = CyclePolicy(self.device, torque_scale=self.get_parameter("torque_scale").value,
                                   limit_margin=self.get_parameter("limit_margin").value)
         self.store = SetpointStore(self.device)
