@@ -117,7 +117,7 @@ def test_force_feedback_adds_the_wrench_through_the_jacobian_in_both_modes(mode)
     q = np.linspace(-0.3, 0.3, 12)
     force = np.array([3.0, -2.0, 5.0])
     c.set_measured(q.tolist(), [0.0] * 12, T0)
-    c.set_wrench("left", force, [0.0, 0.0, 0.0], "base", T0)
+    c.set_wrench("left", force, [0.0, 0.0, 0.0], "left_base", T0)
     out = c.cycle(T0)
     left = DEVICE.arms["left"]
     base = left.spec.base_frame_matrix
@@ -125,7 +125,7 @@ def test_force_feedback_adds_the_wrench_through_the_jacobian_in_both_modes(mode)
     np.testing.assert_allclose(out.effort[LEFT], expected, rtol=0, atol=1e-6)
     np.testing.assert_allclose(out.effort[RIGHT], DEVICE.gravity_forces(q)[RIGHT], rtol=0, atol=1e-12)
     # in the tool frame, a pure torque about the tool axes
-    c.set_wrench("right", [0.0, 0.0, 0.0], [0.0, 0.0, 0.3], "tool", T0 + MS)
+    c.set_wrench("right", [0.0, 0.0, 0.0], [0.0, 0.0, 0.3], "right_tool", T0 + MS)
     c.set_measured(q.tolist(), [0.0] * 12, T0 + MS)
     jac = DEVICE.arms["right"].jacobian(q[RIGHT], "tool")
     np.testing.assert_allclose(c.cycle(T0 + MS).effort[RIGHT] - DEVICE.gravity_forces(q)[RIGHT],
@@ -135,17 +135,17 @@ def test_force_feedback_adds_the_wrench_through_the_jacobian_in_both_modes(mode)
 def test_a_stale_wrench_is_dropped_with_a_warning_and_bad_ones_are_refused():
     c = FeedforwardController(DEVICE, mode="compensation", wrench_timeout=0.05, state_timeout=1.0)
     q = [0.1] * 12
-    c.set_wrench("left", [1.0, 0.0, 0.0], [0.0] * 3, "base", T0)
+    c.set_wrench("left", [1.0, 0.0, 0.0], [0.0] * 3, "left_base", T0)
     c.set_measured(q, [0.0] * 12, T0 + 60 * MS)
     out = c.cycle(T0 + 60 * MS)
     np.testing.assert_allclose(out.effort, DEVICE.gravity_forces(np.asarray(q)), rtol=0, atol=1e-12)
     assert out.level == Level.WARN and "left: wrench 0.060 s old" in out.message and c.counters.stale_wrenches == 1
     assert c.cycle(T0 + 61 * MS).level == Level.OK  # said once
-    for args, message in ((("left", [60.0, 0, 0], [0] * 3, "base"), "above max_wrench_force 50 N"),
-                          (("left", [0] * 3, [0, 6.0, 0], "tool"), "above max_wrench_torque 5 N m"),
-                          (("left", [math.nan, 0, 0], [0] * 3, "base"), "non-finite"),
+    for args, message in ((("left", [60.0, 0, 0], [0] * 3, "left_base"), "above max_wrench_force 50 N"),
+                          (("left", [0] * 3, [0, 6.0, 0], "left_tool"), "above max_wrench_torque 5 N m"),
+                          (("left", [math.nan, 0, 0], [0] * 3, "left_base"), "non-finite"),
                           (("left", [0] * 3, [0] * 3, "elbow"), "frame 'elbow'"),
-                          (("middle", [0] * 3, [0] * 3, "base"), "arm: 'middle'")):
+                          (("middle", [0] * 3, [0] * 3, "left_base"), "arm: 'middle'")):
         with pytest.raises(StateError, match=message):
             c.set_wrench(*args, T0)
 

@@ -32,6 +32,7 @@ import numpy as np
 
 from lagrange_dynamics.demo.hand import HandScenario
 from lagrange_dynamics.demo.plant import perturbed_spec
+from lagrange_dynamics.demo.processes import demo_env, spawn_node
 from lagrange_dynamics.demo.sim_node import HOME
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.model import read_device_file
@@ -58,13 +59,6 @@ class HandOptions:
     payload_kg: float = 0.02
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    return env
-
-
 def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gains: dict | None) -> dict:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -74,7 +68,6 @@ def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gain
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
-    from lagrange_dynamics.demo.run import _executable
     from lagrange_dynamics.ros.ros_io import ns_to_time
 
     scenario = HandScenario(plant, HOME(model), options.duration)
@@ -82,15 +75,11 @@ def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gain
     hand = {arm: np.zeros((steps, 3)) for arm in scenario.arms}
     wall = np.zeros((steps, 3))
     process = None
-    env = _env()
+    env = demo_env()
     if gains is not None:
         params = {"model_file": options.model_file, "mode": "compensation", "check_state_stamps": "false",
                   "state_timeout": "2.0", "wrench_timeout": "1.0", "max_wrench_force": "200.0", **gains}
-        args = [_executable("lagrange_feedforward_node"), "--ros-args"]
-        for key, value in params.items():
-            args += ["-p", f"{key}:={value}"]
-        log = (options.out / f"hand_{name}_node.log").open("w")
-        process = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env)
+        process = spawn_node("lagrange_feedforward_node", params, {}, env, options.out / f"hand_{name}_node.log")
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
     context = Context()
     rclpy.init(context=context)

@@ -16,20 +16,18 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from lagrange_dynamics.demo.processes import demo_env, spawn_node
 from lagrange_dynamics.demo.setpoints import SumOfSines
 from lagrange_dynamics.demo.sim_node import HOME
 from lagrange_dynamics.dynamics.device import Device
-from lagrange_dynamics.resources import PACKAGE
 
 __all__ = ["DemoOptions", "RunRecord", "run_demo"]
 
@@ -68,42 +66,6 @@ class RunRecord:
     commands: list[tuple[int, list[float]]] = field(default_factory=list)
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))  # apart from other runs on this machine
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    return env
-
-
-def _executable(name: str) -> str:
-    """Where this package's executable ``name`` is: beside the running script (a colcon install puts
-    them all in ``lib/lagrange_dynamics/``, where ``ros2 run`` looks), beside the interpreter (a pip
-    venv's ``bin/``), under each AMENT_PREFIX_PATH prefix, else on PATH."""
-    places = [Path(sys.argv[0]).resolve().parent, Path(sys.executable).parent]
-    places += [Path(prefix) / "lib" / PACKAGE for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)
-               if prefix]
-    for place in places:
-        if (place / name).is_file():
-            return str(place / name)
-    found = shutil.which(name)
-    if found is None:
-        raise FileNotFoundError(f"{name}: not found in {', '.join(map(str, places))} nor on PATH; "
-                                "is lagrange_dynamics installed (pip install, or a sourced colcon workspace)?")
-    return found
-
-
-def _spawn(name: str, params: dict, remaps: dict, env: dict, log: Path) -> subprocess.Popen:
-    args = [_executable(name), "--ros-args"]
-    for key, value in params.items():
-        args += ["-p", f"{key}:={value}"]
-    for src, dst in remaps.items():
-        args += ["-r", f"{src}:={dst}"]
-    stream = log.open("w")
-    stream.write(f"# {' '.join(args)}\n")  # which install ran, first line of each node's log
-    stream.flush()
-    return subprocess.Popen(args, stdout=stream, stderr=subprocess.STDOUT, env=env)
-
-
 def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict) -> tuple[RunRecord, int, Path | None]:
     import rclpy
     from rclpy.context import Context
@@ -124,17 +86,17 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
     common = {"model_file": options.model_file}
     trajectory_topic = "/feedforward/joint_trajectory"
     processes = [
-        _spawn("lagrange_device_sim", {**common, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
+        spawn_node("lagrange_device_sim", {**common, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
                               "rate_hz": DEVICE_RATE_HZ},
                {"effort_commands": "/feedforward/effort_commands", "joint_trajectory": trajectory_topic}, env,
                options.out / f"{name}_device_sim.log"),
-        _spawn("lagrange_setpoint_source", {**common, "start_ns": start_ns}, {"joint_trajectory": trajectory_topic}, env,
+        spawn_node("lagrange_setpoint_source", {**common, "start_ns": start_ns}, {"joint_trajectory": trajectory_topic}, env,
                options.out / f"{name}_setpoint_source.log"),
     ]
     recording = None
     if with_feedforward:
         recording = options.out / "recording.mcap"
-        processes.append(_spawn("lagrange_feedforward_node", {**common, "record_path": str(recording),
+        processes.append(spawn_node("lagrange_feedforward_node", {**common, "record_path": str(recording),
                                                      "state_source": options.state_source},
                                 {}, env, options.out / f"{name}_feedforward.log"))
     executor = EventsExecutor(context=context)
@@ -246,7 +208,7 @@ def run_demo(options: DemoOptions, device: Device) -> dict:
     options.out.mkdir(parents=True, exist_ok=True)
     if (options.out / "recording.mcap").exists():
         raise RuntimeError(f"{options.out} holds an earlier demo's recording.mcap: choose another --out")
-    env = _env()
+    env = demo_env()
     motion = SumOfSines(device, HOME(device))
     runs = [("feedforward", True), ("pd_only", False)] if options.feedforward else [("pd_only", False)]
     results = {}

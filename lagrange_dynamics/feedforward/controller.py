@@ -203,17 +203,23 @@ class FeedforwardController:
         if max_wrench_torque is not None:
             self.max_wrench_torque = float(max_wrench_torque)
 
-    def set_wrench(self, arm: str, force: Sequence[float], torque: Sequence[float], frame: str, now_ns: int) -> None:
-        """Take a wrench for ``arm``: force [N] and torque [N m] at its tool point, in its ``base`` or
-        ``tool`` axes (``frame``), received at ``now_ns``.
+    def set_wrench(self, arm: str, force: Sequence[float], torque: Sequence[float], frame_id: str,
+                   now_ns: int) -> str:
+        """Take a wrench for ``arm``: force [N] and torque [N m] at its tool point, expressed in the
+        frame ``frame_id`` names — the arm's base frame or its tool frame — received at ``now_ns``.
+        Returns which axes that is: ``base`` or ``tool`` (WRENCH_FRAMES).
 
         Raises:
             StateError: unknown arm or frame, non-finite values, or beyond max_wrench_force/torque.
         """
         if arm not in self._chains:
             raise StateError(f"arm: {arm!r} is not one of {list(self._chains)}")
-        if frame not in WRENCH_FRAMES:
-            raise StateError(f"header.frame_id: frame {frame!r} is not one of {WRENCH_FRAMES}")
+        spec = self._chains[arm].spec
+        frames = {spec.base_frame_name: "base", spec.tool_frame_name: "tool"}
+        frame = frames.get(frame_id)
+        if frame is None:
+            raise StateError(f"header.frame_id: frame {frame_id!r} is neither the arm's base frame nor its tool "
+                             f"frame ({', '.join(repr(f) for f in frames)})")
         wrench = np.asarray(list(force) + list(torque), float)
         if wrench.shape != (6,) or not np.isfinite(wrench).all():
             raise StateError("wrench: non-finite value")
@@ -224,6 +230,7 @@ class FeedforwardController:
             raise StateError(f"wrench.torque: |M| = {m:.4g} N m is above max_wrench_torque "
                              f"{self.max_wrench_torque:g} N m")
         self._wrench[arm] = (wrench, frame, now_ns)
+        return frame
 
     @property
     def torque_scale(self) -> float:

@@ -231,8 +231,7 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
     if settings.trajectory_topic in source.topics:
         source.require(settings.trajectory_topic, TRAJECTORY)
         topics.append(settings.trajectory_topic)
-    for arm in device.arms:
-        topic = f"{settings.wrench_topic_prefix}/{arm}/wrench"
+    for topic in _wrench_topics(device, settings):
         if topic in source.topics:
             source.require(topic, WRENCH)
             topics.append(topic)
@@ -269,8 +268,9 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
 
 def _compute(events, device: Device, controller: FeedforwardController, settings: ReplaySettings,
              counts: ReplayCounts, carry: _ArmCarry) -> Iterator[ReplayChunk]:
-    wrenches = _take_wrenches(events, device, controller, settings, counts, carry)
-    events = [e for e in events if not e[0].endswith("/wrench") or e[0] == settings.joint_states_topic]
+    wrench_topics = _wrench_topics(device, settings)
+    wrenches = _take_wrenches([e for e in events if e[0] in wrench_topics], wrench_topics, controller, counts, carry)
+    events = [e for e in events if e[0] not in wrench_topics]
     is_state = [topic == settings.joint_states_topic for topic, _, _ in events]
     times_all = np.asarray([t for (_, t, _), s in zip(events, is_state) if s], dtype=np.int64)
     states = _decode_states(device, [raw for (_, _, raw), s in zip(events, is_state) if s], times_all,
@@ -357,28 +357,22 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
     yield ReplayChunk(stamp, q_used, qd_used, effort, command)
 
 
-def _take_wrenches(events, device: Device, controller: FeedforwardController, settings: ReplaySettings,
+def _wrench_topics(device: Device, settings: ReplaySettings) -> dict[str, str]:
+    """The node's ``~/<arm>/wrench`` topics → arm."""
+    return {f"{settings.wrench_topic_prefix.rstrip('/')}/{arm}/wrench": arm for arm in device.arms}
+
+
+def _take_wrenches(events, wrench_topics: dict[str, str], controller: FeedforwardController,
                    counts: ReplayCounts, carry: _ArmCarry) -> dict[str, list]:
     """Per arm, the accepted wrenches [(log time, (6,) wrench, frame)] in order, the carried one first;
     refused ones are counted as the node counts them (frame, bounds, non-finite)."""
     out: dict[str, list] = {arm: [carry.wrench[arm]] for arm in carry.wrench}
-    prefix = settings.wrench_topic_prefix
-    frames = {arm: {chain.spec.base_frame_name: "base", chain.spec.tool_frame_name: "tool"}
-              for arm, chain in device.arms.items()}
     for topic, t, raw in events:
-        if not (topic.startswith(prefix + "/") and topic.endswith("/wrench")):
-            continue
-        arm = topic[len(prefix) + 1:-len("/wrench")]
-        if arm not in frames:
-            continue
+        arm = wrench_topics[topic]
         try:
             msg = _STORE.deserialize_cdr(raw, WRENCH)
-            frame = frames[arm].get(msg.header.frame_id)
-            if frame is None:
-                raise StateError(f"header.frame_id: {msg.header.frame_id!r} is neither the arm's base frame nor "
-                                 "its tool frame")
             f, m = msg.wrench.force, msg.wrench.torque
-            controller.set_wrench(arm, (f.x, f.y, f.z), (m.x, m.y, m.z), frame, t)  # the node's checks
+            frame = controller.set_wrench(arm, (f.x, f.y, f.z), (m.x, m.y, m.z), msg.header.frame_id, t)  # its checks
         except StateError as exc:
             counts.reject(topic, f"{arm}: {exc}")
             continue

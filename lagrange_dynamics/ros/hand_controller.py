@@ -104,8 +104,6 @@ class HandControllerIO:
         self.node = node
         self._qos = qos
         device = node.device
-        self._frames = {arm: {chain.spec.base_frame_name: "base", chain.spec.tool_frame_name: "tool"}
-                        for arm, chain in device.arms.items()}
         self.pose_pubs = {}
         self.rate_hz = float(node.get_parameter("tool_pose_rate_hz").value)
         if self.rate_hz > 0.0:
@@ -125,14 +123,10 @@ class HandControllerIO:
     def _on_wrench(self, arm: str, msg: WrenchStamped) -> None:
         node = self.node
         now = node.get_clock().now().nanoseconds
-        frame = self._frames[arm].get(msg.header.frame_id)
         try:
-            if frame is None:
-                raise StateError(f"header.frame_id: {msg.header.frame_id!r} is neither the arm's base frame nor its "
-                                 f"tool frame ({', '.join(repr(f) for f in self._frames[arm])})")
             f, m = msg.wrench.force, msg.wrench.torque
             with node.lock:
-                node.controller.set_wrench(arm, (f.x, f.y, f.z), (m.x, m.y, m.z), frame, now)
+                node.controller.set_wrench(arm, (f.x, f.y, f.z), (m.x, m.y, m.z), msg.header.frame_id, now)
         except StateError as exc:
             node._reject("wrench", f"{arm}: {exc}")
         if node.recorder is not None:  # every input is recorded, refused ones included

@@ -1,0 +1,53 @@
+"""Starting the demo's nodes as processes: where this package's executables are, and the
+environment that keeps the demo's DDS traffic on this machine and on a domain of its own."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from lagrange_dynamics.resources import PACKAGE
+
+__all__ = ["demo_env", "find_executable", "spawn_node"]
+
+
+def demo_env() -> dict[str, str]:
+    """The environment for the demo's processes: its own domain id, discovery on this machine only."""
+    env = dict(os.environ)
+    env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))  # apart from other runs on this machine
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return env
+
+
+def find_executable(name: str) -> str:
+    """Where this package's executable ``name`` is: beside the running script (a colcon install puts
+    them all in ``lib/lagrange_dynamics/``, where ``ros2 run`` looks), beside the interpreter (a pip
+    venv's ``bin/``), under each AMENT_PREFIX_PATH prefix, else on PATH."""
+    places = [Path(sys.argv[0]).resolve().parent, Path(sys.executable).parent]
+    places += [Path(prefix) / "lib" / PACKAGE for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)
+               if prefix]
+    for place in places:
+        if (place / name).is_file():
+            return str(place / name)
+    found = shutil.which(name)
+    if found is None:
+        raise FileNotFoundError(f"{name}: not found in {', '.join(map(str, places))} nor on PATH; "
+                                "is lagrange_dynamics installed (pip install, or a sourced colcon workspace)?")
+    return found
+
+
+def spawn_node(name: str, params: dict, remaps: dict, env: dict, log: Path) -> subprocess.Popen:
+    """Start this package's node ``name`` with ``-p`` params and ``-r`` remaps, its output into ``log``
+    (whose first line is the command: which install ran)."""
+    args = [find_executable(name), "--ros-args"]
+    for key, value in params.items():
+        args += ["-p", f"{key}:={value}"]
+    for src, dst in remaps.items():
+        args += ["-r", f"{src}:={dst}"]
+    stream = log.open("w")
+    stream.write(f"# {' '.join(args)}\n")  # which install ran, first line of each node's log
+    stream.flush()
+    return subprocess.Popen(args, stdout=stream, stderr=subprocess.STDOUT, env=env)
