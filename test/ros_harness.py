@@ -43,6 +43,16 @@ def make_trajectory(joints, times, positions, velocities=None, accelerations=Non
     return msg
 
 
+def matched_publisher(node_name: str, msg_type, topic: str):
+    """For a helper process: rclpy up, a node and a RELIABLE publisher that a subscriber has matched."""
+    rclpy.init()
+    node = rclpy.create_node(node_name)
+    pub = node.create_publisher(msg_type, topic, RELIABLE)
+    while pub.get_subscription_count() == 0:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    return node, pub
+
+
 def joint_state(names, q, qd=None) -> JointState:
     msg = JointState()
     msg.name = list(names)

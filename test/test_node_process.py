@@ -158,3 +158,47 @@ def test_model_from_the_robot_description_topic_as_robot_state_publisher_latches
     _, err = missing.communicate(timeout=30)
     assert missing.returncode == 2, err
     assert "robot_description_topic: no URDF on /nobody/robot_description within 0.5 s" in err, err
+
+
+def test_renamed_node_and_remapped_trajectory_topic_keep_their_qos_override(tmp_path):
+    """The trajectory subscription lives on a second participant (ros/side_participant.py); a node
+    rename, a remap of ~/joint_trajectory and a QoS override of that topic still reach it."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.qos import ReliabilityPolicy
+    from ros_harness import RELIABLE, Peer
+    from trajectory_msgs.msg import JointTrajectory
+    process = subprocess.Popen([str(EXECUTABLE), "--ros-args", "-r", "__node:=arm_ff",
+                                "-r", "~/joint_trajectory:=/planner/trajectory",
+                                "-p", "qos_overrides./planner/trajectory.subscription.reliability:=best_effort",
+                                "-p", "state_timeout:=30.0", "-p", "setpoint_timeout:=30.0"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    context = Context()
+    rclpy.init(context=context)
+    peer = Peer(context, node_name="arm_ff")
+    try:
+        planner = peer.node.create_publisher(JointTrajectory, "/planner/trajectory", RELIABLE)
+        assert peer.spin_until(lambda: planner.get_subscription_count() > 0
+                               and peer.node.count_publishers("/arm_ff/torques") > 0, timeout=20)
+        subscribers = lambda: peer.node.get_subscriptions_info_by_topic("/planner/trajectory")  # noqa: E731
+        assert peer.spin_until(lambda: [(i.node_name, i.node_namespace) for i in subscribers()]
+                               == [("arm_ff_trajectory_intake", "/")], timeout=10), subscribers()
+        (info,) = subscribers()
+        assert info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+        device = load_device(default_model_path())
+        names = list(device.joint_names)
+        q = np.where(np.arange(12) % 6 == 2, 0.1, 0.3)
+        peer.first_answer(names, q)
+        setpoint = make_trajectory(names, [0.0], [q + 0.1], [np.full(12, 0.2)], [np.full(12, 1.0)])
+        expected = device.inverse_dynamics(q + 0.1, np.full(12, 0.2), np.full(12, 1.0))
+        for _ in range(50):
+            planner.publish(setpoint)
+            peer.state_pub.publish(joint_state(names, q, np.zeros(12)))
+            if peer.spin_until(lambda: np.allclose(peer.torques[-1].effort, expected, 0, 1e-9), timeout=0.1):
+                break
+        np.testing.assert_allclose(peer.torques[-1].effort, expected, rtol=0, atol=1e-9)
+    finally:
+        code, err = _stop(process, signal.SIGTERM)
+        peer.destroy()
+        rclpy.try_shutdown(context=context)
+    assert code == 0, err

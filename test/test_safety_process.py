@@ -7,6 +7,7 @@ misspelt parameter, broken configuration files. Figures the tests measure are pr
 """
 
 import contextlib
+import json
 import os
 import subprocess
 import sys
@@ -149,58 +150,93 @@ def test_implausible_state_is_rejected_not_clamped(tmp_path, peer):
     assert "outside the model's position_limits" in err[0]
 
 
+STATE_STREAM = """
+import json, sys, time
+import rclpy
+sys.path.insert(0, sys.argv[1])
+from ros_harness import joint_state, matched_publisher
+from sensor_msgs.msg import JointState
+names, q, seconds = sys.argv[2].split(","), [float(v) for v in sys.argv[3].split(",")], float(sys.argv[4])
+node, pub = matched_publisher("state_stream", JointState, "/joint_states")
+print("streaming", flush=True)
+sent, due = [], time.monotonic()
+end = due + seconds
+while due < end:  # 1 kHz, each state stamped with its send time; a late one does not make a burst
+    due = max(due + 0.001, time.monotonic())
+    time.sleep(max(0.0, due - time.monotonic()))
+    msg = joint_state(names, q, [0.0] * len(q))
+    msg.header.stamp = node.get_clock().now().to_msg()
+    pub.publish(msg)
+    sent.append(time.time_ns())
+print(json.dumps(sent), flush=True)
+node.destroy_node()
+rclpy.shutdown()
+"""
+
 BIG_TRAJECTORY = """
 import sys, time
 import numpy as np
 import rclpy
+from rclpy.serialization import serialize_message
 sys.path.insert(0, sys.argv[1])
-from ros_harness import RELIABLE, make_trajectory
+from ros_harness import make_trajectory, matched_publisher
 from trajectory_msgs.msg import JointTrajectory
 names, count = sys.argv[2].split(","), int(sys.argv[3])
-msg = make_trajectory(names, np.arange(1, count + 1) * 0.001, np.tile([float(v) for v in sys.argv[4].split(",")], (count, 1)),
+q = [float(v) for v in sys.argv[4].split(",")]
+msg = make_trajectory(names, np.arange(1, count + 1) * 0.001, np.tile(q, (count, 1)),
                       np.zeros((count, len(names))), np.zeros((count, len(names))))
-rclpy.init()
-node = rclpy.create_node("big_trajectory")
-pub = node.create_publisher(JointTrajectory, "/feedforward/joint_trajectory", RELIABLE)
-while pub.get_subscription_count() == 0:
-    rclpy.spin_once(node, timeout_sec=0.05)
-time.sleep(0.5)
-pub.publish(msg)
+data = serialize_message(msg)  # built and serialised before: only the sending overlaps the stream
+node, pub = matched_publisher("big_trajectory", JointTrajectory, "/feedforward/joint_trajectory")
+print("ready", flush=True)
+sys.stdin.readline()
+print(time.time_ns(), flush=True)
+pub.publish(data)
 time.sleep(1.0)
 node.destroy_node()
 rclpy.shutdown()
 """
 
 
-@pytest.mark.xfail(strict=False, reason="issue 9 point 4 is open: usually +2 to +17 ms, but 1 run in ~6 showed one "
-                   "341 ms gap in the commands (cause not found); the +2 ms target is not met either")
+def spawn(script: str, *args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", script, str(Path(__file__).parent), *args], env=dict(os.environ),
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+
+
 def test_a_20000_point_trajectory_does_not_stall_the_commands(tmp_path, peer):
-    """States stream at 1 kHz from the peer; another process sends 20,000 points; the commands keep pace."""
-    with running_node(tmp_path, peer, "state_timeout: 0.5"):
-        received, sent = [], []
-        peer.node.create_subscription(Float64MultiArray, "/feedforward/effort_commands",
-                                      lambda m: received.append(time.monotonic()), 100)
-        sender = subprocess.Popen([sys.executable, "-c", BIG_TRAJECTORY, str(Path(__file__).parent), ",".join(NAMES),
-                                   "20000", ",".join(map(str, Q))], env=dict(os.environ))
-        peer.spin_for(0.2)
-        received.clear()
-        t_end = time.monotonic() + 20.0
-        sender_done = None  # keep streaming 0.5 s past the sender's exit: the intake happens meanwhile
-        while time.monotonic() < t_end and (sender_done is None or time.monotonic() < sender_done + 0.5):
-            peer.state_pub.publish(joint_state(NAMES, Q, np.zeros(12)))
-            sent.append(time.monotonic())
-            peer.spin_for(0.001)
-            if sender_done is None and sender.poll() is not None:
-                sender_done = time.monotonic()
-        assert sender.wait(timeout=10) == 0
+    """States stream at 1 kHz from one process; another sends 20,000 points (6.5 MB) meanwhile; the
+    node's own recording shows when each state arrived and each command left."""
+    from mcap.reader import make_reader
+    record = tmp_path / "cycle.mcap"
+    with running_node(tmp_path, peer, f"state_timeout: 0.5\nrecord_path: {record}"):
+        sender = spawn(BIG_TRAJECTORY, ",".join(NAMES), "20000", ",".join(map(str, Q)))
+        assert sender.stdout.readline().strip() == "ready"
+        states = spawn(STATE_STREAM, ",".join(NAMES), ",".join(map(str, Q)), "2.0")
+        assert states.stdout.readline().strip() == "streaming"
+        peer.spin_for(0.8)
+        sender.stdin.write("go\n")
+        sender.stdin.flush()
+        sent_at = int(sender.stdout.readline())
+        peer.spin_for(1.4)
+        assert sender.wait(timeout=20) == 0
+        state_sent = np.array(json.loads(states.stdout.readline()), dtype=np.int64)
+        assert states.wait(timeout=10) == 0
         assert peer.spin_until(lambda: status_values(latest(peer)).get("setpoint_age_s", "never") != "never", timeout=5)
-        state_gap, command_gap = np.diff(sent).max(), np.diff(received).max()
-        print(f"largest gap: states {state_gap * 1e3:.1f} ms, commands {command_gap * 1e3:.1f} ms")
-        # Target (issue 9): ≤ state gap + 2 ms. Measured here: +5 to +17 ms, and the same +10 ms when the node
-        # refuses the message unread (max_trajectory_points 100): the rest is DDS carrying 6.5 MB, not the node.
-        # Before the intake moved off the cycle path it was +390 ms. This bound catches that regression.
-        assert command_gap <= state_gap + 0.05
-        assert len(received) > 0.9 * len(sent)
+    log = {"/joint_states": [], "/feedforward/effort_commands": []}
+    with record.open("rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=list(log)):
+            log[channel.topic].append(message.log_time)
+    window = (sent_at - 300_000_000, state_sent[-1])  # from just before the trajectory to the last state
+    inside = lambda t: np.asarray(t)[(np.asarray(t) >= window[0]) & (np.asarray(t) <= window[1])]  # noqa: E731
+    sent, arrived, commands = inside(state_sent), inside(log["/joint_states"]), inside(log["/feedforward/effort_commands"])
+    state_gap, arrival_gap, command_gap = (np.diff(t).max() * 1e-6 for t in (sent, arrived, commands))
+    print(f"largest gap: states sent {state_gap:.1f} ms, arrived {arrival_gap:.1f} ms, commands {command_gap:.1f} ms "
+          f"({len(sent)} states sent, {len(commands)} commands)")
+    # Target (issue 9): ≤ state gap + 2 ms. Measured alone: −1 to +3.5 ms; inside a full suite run
+    # +12 to +15 ms (doc/safety.md). rclpy copies the 6.5 MB twice holding the GIL (3 ms). Before
+    # intake left the cycle path it was +390 ms: the bound catches that, not the target (a figure,
+    # not a timed assertion).
+    assert command_gap <= state_gap + 50.0
+    assert len(commands) >= 0.99 * len(sent)
 
 
 def test_trajectory_limit_empty_and_expired_trajectories(tmp_path, peer):
@@ -344,9 +380,11 @@ def full_disk(tmp_path):
 def test_disk_full_stops_the_recording_with_one_error_line_and_control_goes_on(tmp_path, peer, full_disk):
     with running_node(tmp_path, peer, f"record_path: {full_disk / 'run.mcap'}\nstate_timeout: 1.0\n"
                                       "diagnostics_period: 0.2") as err:
-        rng = np.random.default_rng(0)  # states that do not compress away
-        stream(peer, 2.0, period=0.001, make=lambda: joint_state(NAMES, Q + rng.uniform(-0.1, 0.1, 12), np.zeros(12)))
-        assert peer.spin_until(lambda: "recording failed" in latest(peer).message, timeout=3)
+        rng = np.random.default_rng(0)  # states that do not compress away, until the disk is full
+        deadline = time.monotonic() + 20.0
+        while "recording failed" not in latest(peer).message and time.monotonic() < deadline:
+            stream(peer, 0.2, period=0.001, make=lambda: joint_state(NAMES, Q + rng.uniform(-0.1, 0.1, 12), np.zeros(12)))
+        assert "recording failed" in latest(peer).message, latest(peer).message
         assert latest(peer).level == b"\x02"
         before = len(peer.commands)
         stream(peer, 0.3)

@@ -14,9 +14,10 @@ The cycle logic lives in :class:`~lagrange_dynamics.feedforward.FeedforwardContr
 converts messages, owns parameters, timers and diagnostics, and never lets a bad message or a
 model error crash a callback. The state watchdog is a thread of its own, in every trigger mode: it
 sleeps until the newest state would go stale and then sends the zero command.
-Trajectories arrive as serialised bytes and are read with numpy on a worker thread
-(:mod:`.trajectory_cdr`), so a long one never stalls the cycle; the worker hands them to the
-controller under the same lock the cycle takes. Real-time options (``thread_priority``,
+Trajectories arrive as serialised bytes on a DDS participant of their own (:mod:`.side_participant`:
+a 6.5 MB sample would otherwise hold up the joint states behind it) and are read with numpy on a
+worker thread (:mod:`.trajectory_cdr`), so a long one never stalls the cycle; the worker hands them
+to the controller under the same lock the cycle takes. Real-time options (``thread_priority``,
 ``cpu_affinity``, ``lock_memory``) apply to every thread of the process: :mod:`.realtime`.
 """
 
@@ -59,7 +60,8 @@ from lagrange_dynamics.ros.hand_controller import FEEDBACK_PARAMETERS, GAIN_PARA
     declare_hand_parameters, gains_from
 from lagrange_dynamics.ros.process import init_ros, make_executor, parse_error, spin_until_stopped, stop_on_signals
 from lagrange_dynamics.ros.ros_io import TorqueMessages, ns_to_time, qos_profiles_yaml
-from lagrange_dynamics.ros.trajectory_cdr import decode_trajectory
+from lagrange_dynamics.ros.side_participant import SideParticipant
+from lagrange_dynamics.ros.trajectory_cdr import decode_trajectory, trajectory_bytes
 
 __all__ = ["ConfigurationError", "FeedforwardNode", "main"]
 
@@ -181,6 +183,9 @@ class FeedforwardNode(Node):
         self.hand = HandControllerIO(self, COMMAND_QOS)
         self.recorder = self._start_recorder()
         self.state_sub = self.trajectory_sub = None
+        # a long trajectory never holds up the states; rclpy's two copies of it come from resident heap
+        self._side = SideParticipant(self, "trajectory_intake", reserve_bytes=2 * trajectory_bytes(
+            self.settings.max_trajectory_points, self.device.n))
         self._worker = threading.Thread(target=self._trajectory_worker, name="trajectory_intake", daemon=True)
         self._worker.start()
         self._state_event = threading.Event()  # set after each command: the watchdog re-reads its deadline
@@ -212,8 +217,8 @@ class FeedforwardNode(Node):
             self.create_timer(1.0 / self.settings.rate_hz, self._on_timer)
         self._watchdog.start()
         self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics)
-        self.trajectory_sub = self.create_subscription(JointTrajectory, "~/joint_trajectory", on_trajectory,
-                                                       COMMAND_QOS, qos_overriding_options=overridable, raw=True)
+        self.trajectory_sub = self._side.subscribe(JointTrajectory, "~/joint_trajectory", on_trajectory,
+                                                   COMMAND_QOS, raw=True)
         self.state_sub = self.create_subscription(JointState, "joint_states", on_state, STATE_QOS,
                                                   qos_overriding_options=overridable)
         self.hand.start()
@@ -387,6 +392,7 @@ class FeedforwardNode(Node):
             self._worker.join(timeout=5.0)
             if self._watchdog.is_alive():
                 self._watchdog.join(timeout=5.0)
+            self._side.close()
         if self.recorder is not None:
             self.recorder.close()
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import ctypes
 import os
 
-__all__ = ["apply_realtime"]
+__all__ = ["apply_realtime", "reserve_heap"]
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 _HOW = ("grant it in /etc/security/limits.d (e.g. '@realtime - rtprio 99' and '@realtime - memlock unlimited', "
@@ -51,3 +51,34 @@ def apply_realtime(priority: int, cores: list[int], lock_memory: bool) -> tuple[
         else:
             refused.append(f"lock_memory (mlockall): {os.strerror(ctypes.get_errno())}; {_HOW}")
     return applied, refused
+
+
+# glibc mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_MMAP_THRESHOLD_MAX = 32 << 20  # glibc's ceiling on 64-bit; larger blocks are always mmap'ed
+
+
+def reserve_heap(nbytes: int) -> str | None:
+    """Keep ``nbytes`` of heap resident for the calling thread's large allocations.
+
+    A fresh 6.5 MB buffer comes from mmap and faults in page by page on first touch; rclpy copies
+    a serialised message into two such buffers while holding the GIL, which held up the cycle
+    10 ms per 20,000-point trajectory (3 ms with this reserve; measured, doc/safety.md). So: blocks
+    up to 32 MB come from the heap (M_MMAP_THRESHOLD), freed heap is not handed back below
+    ``nbytes`` (M_TRIM_THRESHOLD), and ``nbytes`` are touched once, now, in this thread's arena —
+    the usual real-time Linux habit (prefault the heap, do not trim it). Process-wide settings;
+    call it from the thread that will make the allocations.
+
+    Returns None, or why it could not be done (not glibc).
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        if not (libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_MAX)
+                and libc.mallopt(_M_TRIM_THRESHOLD, max(int(nbytes), _MMAP_THRESHOLD_MAX) * 2)):
+            return "mallopt refused"
+    except (OSError, AttributeError) as exc:
+        return f"no glibc mallopt: {exc}"
+    block = bytearray(min(int(nbytes), _MMAP_THRESHOLD_MAX - (1 << 20)))
+    block[::4096] = b"\x01" * len(block[::4096])  # touch every page
+    del block
+    return None

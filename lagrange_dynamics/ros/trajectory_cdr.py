@@ -21,9 +21,15 @@ import numpy as np
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.messages import TrajectoryFields
 
-__all__ = ["decode_trajectory"]
+__all__ = ["decode_trajectory", "trajectory_bytes"]
 
 _FIELDS = ("positions", "velocities", "accelerations", "effort")
+
+
+def trajectory_bytes(points: int, joints: int) -> int:
+    """Serialised size [bytes] of a trajectory of ``points`` points with positions, velocities,
+    accelerations and efforts for ``joints`` joints (an upper estimate: names and padding included)."""
+    return 4096 + 64 * joints + points * (4 * (8 * joints + 8) + 8)
 
 
 def _align(pos: int, size: int) -> int:

@@ -1,0 +1,86 @@
+"""Subscriptions on a DDS participant of their own, spun on a thread of their own.
+
+Why: Fast DDS hands all of a participant's incoming user data to the same receive path. A
+20,000-point JointTrajectory is a 6.5 MB sample; while the node's participant took it in, the
+1 kHz joint states queued behind it and the cycle fell 6–9 ms behind the state stream (measured
+on the 2-core development machine, doc/safety.md). Large, rare inputs therefore come in on a
+second participant (an rclpy ``Context`` of its own), beside the states rather than in front
+of them. Its spinning thread keeps heap resident for the copies rclpy makes of each message
+while it holds the GIL (10 ms → 3 ms for 6.5 MB; :func:`.realtime.reserve_heap`).
+
+The side node is named ``<owner>_<suffix>`` in the owner's namespace. It takes no ROS
+arguments (so a ``__node:=`` remap cannot give it the owner's name): topics are resolved on the
+owner, with the owner's remaps, and QoS overrides (``qos_overrides.<topic>.subscription.*``)
+are declared as parameters of the owner, as if the owner had subscribed itself.
+
+Create it in the owner's constructor, before real-time options are applied (ros/realtime.py
+applies them to the threads that exist then): its DDS threads and its spinning thread start
+here; :meth:`subscribe` only adds the subscription later.
+"""
+
+from __future__ import annotations
+
+import copy
+import threading
+from typing import Callable
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+# rclpy's own helper behind create_subscription(qos_overriding_options=...): it declares the
+# override parameters on a node and applies them to the profile.
+from rclpy.qos_overriding_options import QoSOverridingOptions, _declare_qos_parameters
+from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
+
+from lagrange_dynamics.ros.realtime import reserve_heap
+
+__all__ = ["SideParticipant"]
+
+
+class SideParticipant:
+    """A second participant for ``owner``'s large inputs (see the module docstring)."""
+
+    def __init__(self, owner: Node, suffix: str, reserve_bytes: int = 0) -> None:
+        """Args: reserve_bytes: heap to keep resident for the spinning thread, which copies each
+        message while holding the GIL (:func:`.realtime.reserve_heap`); 0 for none."""
+        self._owner = owner
+        self._reserve_bytes = reserve_bytes
+        self.reserve_refused: str | None = None
+        self.context = Context()
+        rclpy.init(args=[], context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(f"{owner.get_name()}_{suffix}", namespace=owner.get_namespace(),
+                                      context=self.context, use_global_arguments=False,
+                                      start_parameter_services=False, enable_rosout=False)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, name=f"{suffix}_spin", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        if self._reserve_bytes:
+            self.reserve_refused = reserve_heap(self._reserve_bytes)
+        try:
+            while self.context.ok():
+                self._executor.spin_once(timeout_sec=0.1)
+        except (ExternalShutdownException, rclpy.executors.ShutdownException):
+            pass
+
+    def subscribe(self, msg_type, topic: str, callback: Callable, qos: QoSProfile, *, raw: bool = False) -> Subscription:
+        """Subscribe to ``topic`` as the owner names it (``~/x`` is the owner's private topic).
+
+        The QoS may be overridden by the owner's ``qos_overrides.<topic>.subscription.*`` parameters."""
+        resolved = self._owner.resolve_topic_name(topic)
+        qos = copy.copy(qos)
+        _declare_qos_parameters(Subscription, self._owner, resolved, qos, QoSOverridingOptions.with_default_policies())
+        return self.node.create_subscription(msg_type, resolved, callback, qos, raw=raw)
+
+    def close(self) -> None:
+        """Stop spinning and leave the DDS graph. Idempotent."""
+        if self._thread.is_alive():
+            rclpy.try_shutdown(context=self.context)  # ends the spin thread's spin_once
+            self._thread.join(timeout=2.0)
+            self._executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
