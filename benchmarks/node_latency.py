@@ -11,6 +11,8 @@ ratios. Nothing is asserted.
 ``--load`` keeps every core busy (one busy-loop process per core, normal priority) while measuring;
 ``--priority N`` runs the harness (as a driver would be), the echo node and the feedforward node
 (``thread_priority``) under SCHED_FIFO at N. ``--record`` adds a run with recording on.
+``--rounds K`` repeats the whole set K times, interleaved (echo, node, node + recording, echo, …),
+so that the ratios compare runs of the same minute; it prints each round's ratios and their median.
 """
 
 from __future__ import annotations
@@ -136,6 +138,7 @@ def measure(target: str, samples: int, rate: float, device, names, record: Path 
                                      "/feedforward/joint_trajectory", RELIABLE)
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline and (state_pub.get_subscription_count() == 0
+                                           or (target != "echo" and traj_pub.get_subscription_count() == 0)
                                            or node.count_publishers("/feedforward/effort_commands") == 0):
         executor.spin_once(timeout_sec=0.05)
     traj_pub.publish(make_trajectory(names, [0.0], [np.zeros(12)], [np.zeros(12)], [qdd]))
@@ -169,8 +172,10 @@ def measure(target: str, samples: int, rate: float, device, names, record: Path 
     node.destroy_node()
     rclpy.try_shutdown(context=context)
     process.send_signal(signal.SIGTERM)
-    process.communicate(timeout=10)
+    _, err = process.communicate(timeout=10)
     ok = received > 0
+    if not ok.any():
+        raise SystemExit(f"{target}: no reply to any of {samples} states ({unmatched[0]} unmatched); its stderr:\n{err[-2000:]}")
     latency = (received[ok] - sent[ok]) / 1e3
     missed_at = np.nonzero(~ok)[0]
     return {"target": target, "samples": samples, "replies": int(ok.sum()), "missed": int((~ok).sum()),
@@ -188,6 +193,7 @@ def main() -> int:
     parser.add_argument("--record", action="store_true", help="also run the node recording an MCAP (record_path)")
     parser.add_argument("--load", action="store_true", help="keep every core busy while measuring")
     parser.add_argument("--priority", type=int, default=0, help="SCHED_FIFO priority of harness, echo and node")
+    parser.add_argument("--rounds", type=int, default=1, help="repeat the set, interleaved; medians of the ratios")
     args = parser.parse_args()
     if args.echo:
         return echo_main(args.priority)
@@ -195,34 +201,50 @@ def main() -> int:
     device = load_device(default_model_path())
     names = list(device.joint_names)
     options = {"priority": args.priority, "load": args.load}
-    results = [measure(t, args.samples, args.rate, device, names, **options) for t in ("echo", "feedforward")]
+    folder = None
     if args.record:
         import tempfile
         folder = Path(tempfile.mkdtemp(prefix="lagrange_latency_"))
-        recorded = measure("feedforward", args.samples, args.rate, device, names, record=folder / "run.mcap",
-                           **options)
-        recorded["target"] = "feedforward + recording"
-        results.append(recorded)
+    rounds = []
+    for k in range(args.rounds):
+        results = [measure(t, args.samples, args.rate, device, names, **options) for t in ("echo", "feedforward")]
+        if args.record:
+            recorded = measure("feedforward", args.samples, args.rate, device, names, record=folder / f"run_{k}.mcap",
+                               **options)
+            recorded["target"] = "feedforward + recording"
+            results.append(recorded)
+        rounds.append(results)
     print(f"# node latency — Python {platform.python_version()}, rclpy over Fast DDS (localhost), "
           f"{os.cpu_count()} cores, {args.samples} JointState at {args.rate:g} Hz, EventsExecutor on both ends"
-          f"{', all cores busy' if args.load else ''}{f', SCHED_FIFO {args.priority}' if args.priority else ''}")
-    print("| target | replies | missed | p50 µs | p99 µs | max µs | target CPU % of one core | achieved Hz |")
-    print("|---|---|---|---|---|---|---|---|")
-    for r in results:
-        print(f"| {r['target']} | {r['replies']} | {r['missed']} | {r['p50']:.0f} | {r['p99']:.0f} | {r['max']:.0f} "
-              f"| {r['cpu']:.0f} | {r['rate']:.0f} |")
-    for r in results:
-        if r["missed"]:
-            print(f"{r['target']}: missed samples (first 10) {r['missed_at']}")
-        print(f"{r['target']}: slowest reply at sample {r['slowest_at']}")
-    echo, ff = results[:2]
-    if len(results) > 2:
-        rec = results[2]
-        print(f"with recording: p50 {rec['p50'] / echo['p50']:.2f}×, p99 {rec['p99'] / echo['p99']:.2f}× the floor, "
-              f"missed {rec['missed']}, CPU {rec['cpu']:.0f} %; recording on/off: p50 {rec['p50'] / ff['p50']:.2f}×, "
-              f"p99 {rec['p99'] / ff['p99']:.2f}× (target ≤ 1.1)")
-    print(f"\nratio feedforward/echo: p50 {ff['p50'] / echo['p50']:.2f} (target ≤ 1.25), "
-          f"p99 {ff['p99'] / echo['p99']:.2f} (target ≤ 1.5); missed {ff['missed']} (target 0); "
+          f"{', all cores busy' if args.load else ''}{f', SCHED_FIFO {args.priority}' if args.priority else ''}"
+          f"{f', {args.rounds} rounds' if args.rounds > 1 else ''}")
+    print("| round | target | replies | missed | p50 µs | p99 µs | max µs | target CPU % of one core | achieved Hz |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for k, results in enumerate(rounds, 1):
+        for r in results:
+            print(f"| {k} | {r['target']} | {r['replies']} | {r['missed']} | {r['p50']:.0f} | {r['p99']:.0f} "
+                  f"| {r['max']:.0f} | {r['cpu']:.0f} | {r['rate']:.0f} |")
+    for k, results in enumerate(rounds, 1):
+        for r in results:
+            if r["missed"]:
+                print(f"round {k}, {r['target']}: missed samples (first 10) {r['missed_at']}")
+    ratios = []
+    for results in rounds:
+        echo, ff = results[:2]
+        row = {"ff_p50": ff["p50"] / echo["p50"], "ff_p99": ff["p99"] / echo["p99"]}
+        if len(results) > 2:
+            rec = results[2]
+            row |= {"rec_p50": rec["p50"] / ff["p50"], "rec_p99": rec["p99"] / ff["p99"],
+                    "rec_floor_p99": rec["p99"] / echo["p99"]}
+        ratios.append(row)
+    median = {name: float(np.median([row[name] for row in ratios])) for name in ratios[0]}
+    each = lambda name: ", ".join(f"{row[name]:.2f}" for row in ratios)  # noqa: E731
+    if args.record:
+        print(f"recording on/off: p50 {median['rec_p50']:.2f}×, p99 {median['rec_p99']:.2f}× (target ≤ 1.1; "
+              f"rounds: p99 {each('rec_p99')}); with recording p99 {median['rec_floor_p99']:.2f}× the floor")
+    ff = rounds[-1][1]
+    print(f"\nratio feedforward/echo: p50 {median['ff_p50']:.2f} (target ≤ 1.25), "
+          f"p99 {median['ff_p99']:.2f} (target ≤ 1.5; rounds: {each('ff_p99')}); missed {ff['missed']} (target 0); "
           f"node CPU {ff['cpu']:.0f} % (target < 60 %)")
     return 0
 
