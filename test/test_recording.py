@@ -1,5 +1,6 @@
 """MCAP logs from the running node, read back by independent readers (rosbags, mcap_ros2)."""
 
+import os
 import signal
 import subprocess
 import sys
@@ -160,10 +161,13 @@ def test_full_queue_drops_and_counts_without_blocking(tmp_path):
     recorder.close()  # idempotent
 
 
-def test_sigkill_mid_recording_leaves_everything_up_to_the_last_flush(tmp_path):
+@pytest.mark.parametrize("killed", ["node", "node and writer"])
+def test_sigkill_mid_recording_loses_nothing_handed_over(tmp_path, killed):
+    """SIGKILL of the node alone: its writer process finishes the file with all it was given. SIGKILL of
+    both (the process group): the file is cut short, and recovery keeps everything up to the last flush."""
     path = tmp_path / "killed.mcap"
     process = subprocess.Popen([str(Path(sys.executable).parent / "lagrange_feedforward_node"), "--ros-args",
-                                "-p", f"record_path:={path}"], stderr=subprocess.PIPE, text=True)
+                                "-p", f"record_path:={path}"], stderr=subprocess.PIPE, text=True, start_new_session=True)
     context = Context()
     rclpy.init(context=context)
     peer = Peer(context)
@@ -177,20 +181,41 @@ def test_sigkill_mid_recording_leaves_everything_up_to_the_last_flush(tmp_path):
             peer.spin_for(0.005)
             k += 1
         killed_at = time.monotonic()
-        process.send_signal(signal.SIGKILL)
+        if killed == "node":
+            process.send_signal(signal.SIGKILL)
+        else:
+            os.killpg(process.pid, signal.SIGKILL)
         process.wait(timeout=10)
         # states the node answered (its ~/torques carry the measured q: no setpoint, gravity mode)
         answered = [(round(m.position[0] * 1e3), t) for m, t in zip(peer.torques, peer.torque_times)]
     finally:
         peer.destroy()
         rclpy.try_shutdown(context=context)
+    if killed == "node":  # the writer finishes the file at the end of its pipe
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not _is_finished(path):
+            time.sleep(0.1)
     recovered = tmp_path / "recovered.mcap"
     report = recover_mcap(path, recovered)
-    assert report.stopped_by is not None  # the file really was cut short
     got = {round(m.position[0] * 1e3) for _, m in read_with_rosbags(recovered)["/joint_states"]}
-    old_enough = {k for k, t in answered if killed_at - t > 1.5}  # flushed: more than a period before the kill
-    assert len(old_enough) > 50 and old_enough <= got
+    if killed == "node":
+        assert report.stopped_by is None  # a finished file
+        handed_over = {k for k, t in answered if killed_at - t > 0.1}  # the sender hands over every 10 ms
+    else:
+        assert report.stopped_by is not None  # the file really was cut short
+        handed_over = {k for k, t in answered if killed_at - t > 1.5}  # flushed: more than a period before the kill
+    assert len(handed_over) > 50 and handed_over <= got
     assert report.per_topic["/feedforward/torques"] > 0
+
+
+def _is_finished(path: Path) -> bool:
+    """Whether an MCAP file ends with its footer and magic (a finished file)."""
+    try:
+        with open(path, "rb") as stream:
+            stream.seek(-8, os.SEEK_END)
+            return stream.read(8) == b"\x89MCAP0\r\n"
+    except OSError:
+        return False
 
 
 def test_recovering_a_complete_file_keeps_every_message(recorded, tmp_path):

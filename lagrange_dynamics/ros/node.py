@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import difflib
 import gc
+import importlib
 import queue
 import sys
 import threading
@@ -337,11 +338,13 @@ class FeedforwardNode(Node):
 
     # --- recording ------------------------------------------------------------------------------------
     def _start_recorder(self):
-        """The TorqueRecorder, or None with recording off (then mcap and rosbags are never imported)."""
+        """The recorder (a writer process: recording/writer_process.py), or None with recording off (then
+        mcap and rosbags are never imported)."""
         if not self.settings.record_path:
             return None
         try:
-            from lagrange_dynamics.recording import TorqueRecorder
+            importlib.import_module("mcap")  # the writer process needs it: say so now, at start-up
+            from lagrange_dynamics.recording.writer_process import RecorderProcess
             from lagrange_dynamics.ros import canonical_cdr
         except ImportError as exc:
             raise ConfigurationError(
@@ -349,8 +352,8 @@ class FeedforwardNode(Node):
                 "pip install mcap rosbags") from None
         self._canonical = canonical_cdr
         try:
-            recorder = TorqueRecorder(self.settings.record_path, split_bytes=int(self.settings.record_split_mb * 1e6),
-                                      split_seconds=self.settings.record_split_s)
+            recorder = RecorderProcess(self.settings.record_path, split_bytes=int(self.settings.record_split_mb * 1e6),
+                                       split_seconds=self.settings.record_split_s)
             outputs = [(self.command_pub, "std_msgs/msg/Float64MultiArray"), (self.torque_pub, "sensor_msgs/msg/JointState"),
                        (self.diagnostics_pub, "diagnostic_msgs/msg/DiagnosticArray")]
             outputs += [(pub, "std_msgs/msg/Float64MultiArray") for _, _, pub in self.arm_pubs]

@@ -1,7 +1,8 @@
 """Real-time options for the whole process, as ros2_control's controller_manager offers them.
 
 ``thread_priority`` 1–99 puts every thread of the process (rclpy's, the middleware's, the
-recorder's and the trajectory worker's) under SCHED_FIFO at that priority; ``cpu_affinity`` pins
+recorder's sender and the trajectory worker's; not the MCAP writer process, which stays at normal
+scheduling) under SCHED_FIFO at that priority; ``cpu_affinity`` pins
 them to the given cores; ``lock_memory`` calls mlockall(MCL_CURRENT | MCL_FUTURE) so the cycle
 never waits for a page fault. Threads started later inherit both from the thread that starts
 them. Linux only; where the OS refuses (no CAP_SYS_NICE / rtprio limit, no memlock limit) the
