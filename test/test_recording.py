@@ -161,6 +161,53 @@ def test_full_queue_drops_and_counts_without_blocking(tmp_path):
     recorder.close()  # idempotent
 
 
+# --- the node's writer process ----------------------------------------------------------------------
+def test_writer_process_writes_every_message_in_order_a_long_trajectory_included(tmp_path):
+    from rclpy.serialization import serialize_message
+    from lagrange_dynamics.recording.writer_process import RecorderProcess
+    recorder = RecorderProcess(tmp_path / "child.mcap", split_seconds=1.0)
+    names = [f"j{k}" for k in range(12)]
+    zeros = np.zeros((20_000, 12))
+    long = serialize_message(make_trajectory(names, np.arange(1, 20_001) * 0.001, zeros, zeros, zeros))  # 6.6 MB
+    recorder.add_topic("/trajectory", "trajectory_msgs/msg/JointTrajectory", "")
+    state = lambda k: canonical_cdr(joint_state(["a"], [float(k)]), "sensor_msgs/msg/JointState")  # noqa: E731
+    _fill(recorder, 1000)  # 1 s of log time, then the trajectory, then another 1500 states
+    assert recorder.write("/trajectory", long, 1_999_000_000)
+    for k in range(1000, 2500):
+        recorder.write("/joint_states", state(k), 1_000_000_000 + k * 1_000_000)
+    assert not recorder.write("/unknown", b"x", 0)  # an undeclared topic is dropped and counted
+    recorder.close()
+    recorder.close()  # idempotent
+    assert recorder.error is None and recorder.stats.written == 2501 and recorder.stats.dropped == 1
+    assert [p.name for p in recorder.paths] == ["child.mcap", "child_1.mcap", "child_2.mcap"]  # split in the child
+    got = []
+    for path in recorder.paths:  # byte for byte (rosbags refuses rclpy's trailing bytes: doc/ecosystem_notes.md)
+        with path.open("rb") as stream:
+            got += [(channel.topic, message.log_time, message.data) for _, channel, message in
+                    make_reader(stream).iter_messages(log_time_order=False)]
+    assert [d for t, _, d in got if t == "/joint_states"] == [state(k) for k in range(2500)]
+    assert [(t, d == long) for t, _, d in got if t == "/trajectory"] == [("/trajectory", True)]
+
+
+def test_writer_process_refusal_and_death_are_reported(tmp_path):
+    from lagrange_dynamics.errors import RecordingError
+    from lagrange_dynamics.recording.writer_process import RecorderProcess
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(RecordingError, match="cannot create"):
+        RecorderProcess(blocker / "sub" / "run.mcap")  # a directory under a file: the child's reason comes back
+    recorder = RecorderProcess(tmp_path / "dies.mcap")
+    _fill(recorder, 10)
+    recorder._child.kill()  # the writer dies: the next batch finds the pipe broken
+    deadline = time.monotonic() + 5
+    while recorder.error is None and time.monotonic() < deadline:
+        recorder.write("/joint_states", b"\x00\x01\x00\x00", 0)
+        time.sleep(0.02)
+    assert recorder.error is not None and "writer process" in recorder.error
+    assert not recorder.write("/joint_states", b"\x00\x01\x00\x00", 0)
+    recorder.close()
+
+
 @pytest.mark.parametrize("killed", ["node", "node and writer"])
 def test_sigkill_mid_recording_loses_nothing_handed_over(tmp_path, killed):
     """SIGKILL of the node alone: its writer process finishes the file with all it was given. SIGKILL of

@@ -6,9 +6,12 @@ serialised and frames it (about 15 µs per message); a node killed by SIGKILL (o
 leaves a finished file. Measured effect on latency: doc/safety.md, rule 13 (within this machine's
 noise). :class:`RecorderProcess` keeps :class:`~.recorder.TorqueRecorder`'s interface
 (``add_topic``, ``write``, ``stats``, ``backlog``, ``error``, ``paths``, ``close``) but only queues
-messages: a sender thread joins each batch into one buffer and writes it to a pipe (``os.write``
-runs without the GIL); a child interpreter (``python -m lagrange_dynamics.recording.writer_process``)
-runs the TorqueRecorder and reports its counts and errors back every ``report_period``.
+messages: a sender thread frames each ``batch_period``'s worth and hands the buffers to a
+non-blocking pipe with ``os.writev`` (no join: a 6.5 MB trajectory is not copied; the GIL is
+released while the kernel copies), what the pipe does not take waiting for the next batch. A
+child interpreter (``python -m lagrange_dynamics.recording.writer_process``), at nice 10, runs
+the TorqueRecorder and reports its counts and errors back every ``report_period``. (Pumping
+inline on the executor thread, right after each answer, measured no better: doc/safety.md.)
 
 Pipe, parent → child: frames ``<B I q q I`` (kind, topic index, log time [ns], publish time [ns],
 payload length) then the payload: kind 1 declares topic ``index`` (payload: JSON topic, type, QoS),
@@ -40,6 +43,7 @@ __all__ = ["RecorderProcess"]
 
 _FRAME = struct.Struct("<BIqqI")
 _TOPIC, _MESSAGE = 1, 2
+_NICE = 10
 
 
 class RecorderProcess:
@@ -72,11 +76,19 @@ class RecorderProcess:
         self._dropped = 0
         self._topics: dict[str, int] = {}
         self._queue: collections.deque = collections.deque()
+        self._pending: collections.deque = collections.deque()  # framed, not yet in the pipe (memoryviews)
         self._queue_size = queue_size
         self._batch_period = batch_period
+        self._fd = self._child.stdin.fileno()
+        os.set_blocking(self._fd, False)
+        try:  # a bigger pipe takes a long trajectory in fewer pumps (Linux; up to pipe-max-size, 1 MB)
+            import fcntl
+            fcntl.fcntl(self._fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), 1 << 20)
+        except (OSError, ImportError):
+            pass
         self._closed = False
         self._stop = threading.Event()
-        self._sender = threading.Thread(target=self._send_loop, name="mcap-sender", daemon=True)
+        self._sender = threading.Thread(target=self._pump_loop, name="mcap-sender", daemon=True)
         self._sender.start()
         self._reader = threading.Thread(target=self._read_loop, name="mcap-reports", daemon=True)
         self._reader.start()
@@ -101,8 +113,8 @@ class RecorderProcess:
 
     @property
     def backlog(self) -> int:
-        """Messages queued here or in the child and not yet written."""
-        return len(self._queue) + self._child_backlog
+        """Messages queued here (or framed, waiting for the pipe) or in the child, not yet written."""
+        return len(self._queue) + len(self._pending) // 2 + self._child_backlog
 
     @property
     def error(self) -> str | None:
@@ -115,7 +127,8 @@ class RecorderProcess:
 
         Returns False, and counts the message as dropped, if the queue is full or closed."""
         index = self._topics.get(topic)
-        if self._closed or index is None or self.error is not None or len(self._queue) >= self._queue_size:
+        if (self._closed or index is None or self.error is not None
+                or len(self._queue) + len(self._pending) // 2 >= self._queue_size):
             self._dropped += 1
             self.stats.dropped = self._dropped + self._child_dropped
             return False
@@ -130,6 +143,11 @@ class RecorderProcess:
         self._closed = True
         self._stop.set()
         self._sender.join()
+        try:
+            os.set_blocking(self._fd, True)
+        except OSError:
+            pass
+        self._pump()  # everything left, waiting for the pipe as long as the child reads
         try:
             self._child.stdin.close()
         except OSError:
@@ -148,39 +166,55 @@ class RecorderProcess:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    # --- sender and report threads --------------------------------------------------------------------
-    def _send_loop(self) -> None:
-        fd = self._child.stdin.fileno()
-        while True:
-            stopping = self._stop.wait(self._batch_period)
-            frames = []
-            while self._queue:
-                kind, index, log_ns, pub_ns, data = self._queue.popleft()
-                if self._pipe_error is not None:
-                    self._dropped += 1
-                    continue
-                try:
-                    if callable(data):
-                        data = data()
-                except Exception as exc:  # noqa: BLE001 - a message that cannot be serialised is dropped, counted
-                    self._dropped += 1
-                    self._pipe_error = self._pipe_error or f"cannot serialise a message: {type(exc).__name__}: {exc}"
-                    continue
-                frames.append(_FRAME.pack(kind, index, log_ns, pub_ns, len(data)))
-                frames.append(data)
-            if frames and self._pipe_error is None:
-                self._send(fd, b"".join(frames))
-            self.stats.dropped = self._dropped + self._child_dropped
-            if stopping:
-                return
+    # --- pumping and reports ----------------------------------------------------------------------------
+    def _pump_loop(self) -> None:
+        while not self._stop.wait(self._batch_period):
+            self._pump()
 
-    def _send(self, fd: int, buffer: bytes) -> None:
-        view = memoryview(buffer)
-        try:
-            while view:
-                view = view[os.write(fd, view):]
-        except OSError as exc:
-            self._pipe_error = f"the writer process is gone ({exc.strerror or exc}); nothing more is recorded"
+    def _pump(self) -> None:
+        """Frame what is queued and write what the pipe takes now (the rest waits for the next batch)."""
+        self._frame_queue()
+        self._write_pending()
+        self.stats.dropped = self._dropped + self._child_dropped
+
+    def _frame_queue(self) -> None:
+        while self._queue:
+            kind, index, log_ns, pub_ns, data = self._queue.popleft()
+            if self._pipe_error is not None:
+                self._dropped += 1
+                continue
+            try:
+                if callable(data):
+                    data = data()
+            except Exception as exc:  # noqa: BLE001 - a message that cannot be serialised is dropped, counted
+                self._dropped += 1
+                self._pipe_error = self._pipe_error or f"cannot serialise a message: {type(exc).__name__}: {exc}"
+                continue
+            self._pending.append(memoryview(_FRAME.pack(kind, index, log_ns, pub_ns, len(data))))
+            self._pending.append(memoryview(data))
+
+    def _write_pending(self) -> None:
+        """os.writev of the framed buffers (no join: a 6.5 MB trajectory is not copied), as far as the pipe takes."""
+        pending = self._pending
+        while pending and self._pipe_error is None:
+            try:
+                written = os.writev(self._fd, [pending[k] for k in range(min(len(pending), 512))])
+            except BlockingIOError:
+                return
+            except OSError as exc:
+                self._pipe_error = f"the writer process is gone ({exc.strerror or exc}); nothing more is recorded"
+                break
+            while written and pending:
+                head = pending[0]
+                if written >= len(head):
+                    written -= len(head)
+                    pending.popleft()
+                else:
+                    pending[0] = head[written:]
+                    written = 0
+        if self._pipe_error is not None:
+            self._dropped += len(pending) // 2
+            pending.clear()
 
     def _read_line(self, timeout: float) -> dict:
         result: list[bytes] = []
@@ -227,6 +261,10 @@ def child_main(config_json: str, report_period: float = 0.2) -> int:
     from lagrange_dynamics.recording.recorder import TorqueRecorder
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
+    try:
+        os.nice(_NICE)  # background work: the node and its driver come first on a busy machine
+    except OSError:
+        pass
     out = sys.stdout
     config = json.loads(config_json)
     try:
