@@ -231,8 +231,8 @@ def test_a_20000_point_trajectory_does_not_stall_the_commands(tmp_path, peer):
     state_gap, arrival_gap, command_gap = (np.diff(t).max() * 1e-6 for t in (sent, arrived, commands))
     print(f"largest gap: states sent {state_gap:.1f} ms, arrived {arrival_gap:.1f} ms, commands {command_gap:.1f} ms "
           f"({len(sent)} states sent, {len(commands)} commands)")
-    # Target (issue 9): ≤ state gap + 2 ms. Measured alone: −1 to +3.5 ms; inside a full suite run
-    # +12 to +15 ms (doc/safety.md). rclpy copies the 6.5 MB twice holding the GIL (3 ms). Before
+    # Target (issue 9): ≤ state gap + 2 ms. Measured alone: −1 to +3.5 ms; in full suite runs −0.7,
+    # +12 and +15 ms (doc/safety.md). rclpy copies the 6.5 MB twice holding the GIL (3 ms). Before
     # intake left the cycle path it was +390 ms: the bound catches that, not the target (a figure,
     # not a timed assertion).
     assert command_gap <= state_gap + 50.0

@@ -227,7 +227,10 @@ class RecorderProcess:
 
     def _read_loop(self) -> None:
         for line in self._child.stdout:
-            report = json.loads(line)
+            try:
+                report = json.loads(line)
+            except ValueError:  # not ours (a library printing to stdout): ignored
+                continue
             stats = report.get("stats") or report.get("closed")
             if stats is None:
                 continue
