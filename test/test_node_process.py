@@ -202,3 +202,12 @@ def test_renamed_node_and_remapped_trajectory_topic_keep_their_qos_override(tmp_
         peer.destroy()
         rclpy.try_shutdown(context=context)
     assert code == 0, err
+
+
+def test_the_side_participant_takes_the_process_enclave_and_nothing_else():
+    from lagrange_dynamics.ros.side_participant import _enclave_arguments
+    assert _enclave_arguments(["node"]) == []
+    assert _enclave_arguments(["node", "--ros-args", "-r", "__node:=x", "-p", "a:=1"]) == []
+    assert _enclave_arguments(["node", "--ros-args", "-r", "__node:=x", "--enclave", "/cell/ff"]) == \
+        ["--ros-args", "--enclave", "/cell/ff"]
+    assert _enclave_arguments(["node", "--ros-args", "-e", "/cell/ff"]) == ["--ros-args", "--enclave", "/cell/ff"]

@@ -187,6 +187,9 @@ class FeedforwardNode(Node):
         # a long trajectory never holds up the states; rclpy's two copies of it come from resident heap
         self._side = SideParticipant(self, "trajectory_intake", reserve_bytes=2 * trajectory_bytes(
             self.settings.max_trajectory_points, self.device.n))
+        if self._side.reserve_refused:
+            self.get_logger().warning(f"cannot keep heap resident for trajectory intake "
+                                      f"({self._side.reserve_refused}): a long trajectory may delay the cycle more")
         self._worker = threading.Thread(target=self._trajectory_worker, name="trajectory_intake", daemon=True)
         self._worker.start()
         self._state_event = threading.Event()  # set after each command: the watchdog re-reads its deadline

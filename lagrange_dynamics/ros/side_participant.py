@@ -8,8 +8,8 @@ second participant (an rclpy ``Context`` of its own), beside the states rather t
 of them. Its spinning thread keeps heap resident for the copies rclpy makes of each message
 while it holds the GIL (10 ms → 3 ms for 6.5 MB; :func:`.realtime.reserve_heap`).
 
-The side node is named ``<owner>_<suffix>`` in the owner's namespace. It takes no ROS
-arguments (so a ``__node:=`` remap cannot give it the owner's name): topics are resolved on the
+The side node is named ``<owner>_<suffix>`` in the owner's namespace. It takes no ROS arguments
+but the process's ``--enclave`` (SROS2; so a ``__node:=`` remap cannot give it the owner's name): topics are resolved on the
 owner, with the owner's remaps, and QoS overrides (``qos_overrides.<topic>.subscription.*``)
 are declared as parameters of the owner, as if the owner had subscribed itself.
 
@@ -21,6 +21,7 @@ here; :meth:`subscribe` only adds the subscription later.
 from __future__ import annotations
 
 import copy
+import sys
 import threading
 from typing import Callable
 
@@ -40,6 +41,18 @@ from lagrange_dynamics.ros.realtime import reserve_heap
 __all__ = ["SideParticipant"]
 
 
+def _enclave_arguments(argv: list[str]) -> list[str]:
+    """The ``--enclave`` (``-e``) of the process's ROS arguments, for the side participant (SROS2:
+    the same identity and permissions as the owner's); [] without one."""
+    if "--ros-args" not in argv:
+        return []
+    ros = argv[argv.index("--ros-args") + 1:]
+    for k, token in enumerate(ros[:-1]):
+        if token in ("--enclave", "-e"):
+            return ["--ros-args", "--enclave", ros[k + 1]]
+    return []
+
+
 class SideParticipant:
     """A second participant for ``owner``'s large inputs (see the module docstring)."""
 
@@ -50,18 +63,22 @@ class SideParticipant:
         self._reserve_bytes = reserve_bytes
         self.reserve_refused: str | None = None
         self.context = Context()
-        rclpy.init(args=[], context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=_enclave_arguments(sys.argv), context=self.context,
+                   signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node(f"{owner.get_name()}_{suffix}", namespace=owner.get_namespace(),
                                       context=self.context, use_global_arguments=False,
                                       start_parameter_services=False, enable_rosout=False)
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, name=f"{suffix}_spin", daemon=True)
+        reserved = threading.Event()
+        self._thread = threading.Thread(target=self._spin, args=(reserved,), name=f"{suffix}_spin", daemon=True)
         self._thread.start()
+        reserved.wait(timeout=10.0)  # so that the owner can report a refusal (reserve_refused)
 
-    def _spin(self) -> None:
+    def _spin(self, reserved: threading.Event) -> None:
         if self._reserve_bytes:
             self.reserve_refused = reserve_heap(self._reserve_bytes)
+        reserved.set()
         try:
             while self.context.ok():
                 self._executor.spin_once(timeout_sec=0.1)
