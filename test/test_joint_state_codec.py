@@ -7,7 +7,7 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
 from lagrange_dynamics.replay.joint_state_codec import JointStateEncoder, decode_joint_states
-from lagrange_dynamics.ros.canonical_cdr import canonical_cdr
+from lagrange_dynamics.ros.canonical_cdr import canonical_cdr, rosbags_cdr
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -65,6 +65,22 @@ def test_bulk_encode_is_byte_identical_to_rosbags():
     for k, raw in enumerate(encoder.encode(stamps, q, qd, p)):
         msg = JointState(name=names, position=q[k].tolist(), velocity=qd[k].tolist(), effort=p[k].tolist())
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamps[k]), 10**9)
-        assert raw == canonical_cdr(msg, "sensor_msgs/msg/JointState")
+        assert raw == rosbags_cdr(msg, "sensor_msgs/msg/JointState")
         back = STORE.deserialize_cdr(raw, "sensor_msgs/msg/JointState")
         np.testing.assert_array_equal(back.effort, p[k])
+
+
+def test_fast_canonical_joint_state_equals_rosbags_byte_for_byte():
+    """The recorder's per-message fast path (templates by layout) against rosbags' serialiser:
+    any joint count, names of any length, empty arrays, frame ids, and a layout seen again."""
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        n = int(rng.integers(0, 14))
+        msg = JointState(name=[f"j{k}" * int(rng.integers(1, 4)) for k in range(n)])
+        msg.header.frame_id = ("", "base_link", "ü")[trial % 3]
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(rng.integers(0, 2**31)), int(rng.integers(0, 10**9))
+        for field in ("position", "velocity", "effort"):
+            if rng.random() < 0.7:
+                setattr(msg, field, rng.normal(size=n).tolist())
+        for _ in range(2):  # a new layout, then the cached template
+            assert canonical_cdr(msg, "sensor_msgs/msg/JointState") == rosbags_cdr(msg, "sensor_msgs/msg/JointState")
