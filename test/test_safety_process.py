@@ -7,7 +7,6 @@ misspelt parameter, broken configuration files. Figures the tests measure are pr
 """
 
 import contextlib
-import json
 import os
 import subprocess
 import sys
@@ -18,6 +17,7 @@ import numpy as np
 import pytest
 import rclpy.duration
 from ros_harness import joint_state, make_trajectory, status_values
+from stall_probe import gaps, stall_run
 from std_msgs.msg import Float64MultiArray
 from test_safety_rules import unlimited_model_text
 
@@ -150,93 +150,23 @@ def test_implausible_state_is_rejected_not_clamped(tmp_path, peer):
     assert "outside the model's position_limits" in err[0]
 
 
-STATE_STREAM = """
-import json, sys, time
-import rclpy
-sys.path.insert(0, sys.argv[1])
-from ros_harness import joint_state, matched_publisher
-from sensor_msgs.msg import JointState
-names, q, seconds = sys.argv[2].split(","), [float(v) for v in sys.argv[3].split(",")], float(sys.argv[4])
-node, pub = matched_publisher("state_stream", JointState, "/joint_states")
-print("streaming", flush=True)
-sent, due = [], time.monotonic()
-end = due + seconds
-while due < end:  # 1 kHz, each state stamped with its send time; a late one does not make a burst
-    due = max(due + 0.001, time.monotonic())
-    time.sleep(max(0.0, due - time.monotonic()))
-    msg = joint_state(names, q, [0.0] * len(q))
-    msg.header.stamp = node.get_clock().now().to_msg()
-    pub.publish(msg)
-    sent.append(time.time_ns())
-print(json.dumps(sent), flush=True)
-node.destroy_node()
-rclpy.shutdown()
-"""
-
-BIG_TRAJECTORY = """
-import sys, time
-import numpy as np
-import rclpy
-from rclpy.serialization import serialize_message
-sys.path.insert(0, sys.argv[1])
-from ros_harness import make_trajectory, matched_publisher
-from trajectory_msgs.msg import JointTrajectory
-names, count = sys.argv[2].split(","), int(sys.argv[3])
-q = [float(v) for v in sys.argv[4].split(",")]
-msg = make_trajectory(names, np.arange(1, count + 1) * 0.001, np.tile(q, (count, 1)),
-                      np.zeros((count, len(names))), np.zeros((count, len(names))))
-data = serialize_message(msg)  # built and serialised before: only the sending overlaps the stream
-node, pub = matched_publisher("big_trajectory", JointTrajectory, "/feedforward/joint_trajectory")
-print("ready", flush=True)
-sys.stdin.readline()
-print(time.time_ns(), flush=True)
-pub.publish(data)
-time.sleep(1.0)
-node.destroy_node()
-rclpy.shutdown()
-"""
-
-
-def spawn(script: str, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-c", script, str(Path(__file__).parent), *args], env=dict(os.environ),
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-
-
 def test_a_20000_point_trajectory_does_not_stall_the_commands(tmp_path, peer):
     """States stream at 1 kHz from one process; another sends 20,000 points (6.5 MB) meanwhile; the
-    node's own recording shows when each state arrived and each command left."""
-    from mcap.reader import make_reader
+    node's own recording shows when each state arrived and each command left (test/stall_probe.py;
+    repeated, with the floor beside it: benchmarks/trajectory_stall.py)."""
     record = tmp_path / "cycle.mcap"
     with running_node(tmp_path, peer, f"state_timeout: 0.5\nrecord_path: {record}"):
-        sender = spawn(BIG_TRAJECTORY, ",".join(NAMES), "20000", ",".join(map(str, Q)))
-        assert sender.stdout.readline().strip() == "ready"
-        states = spawn(STATE_STREAM, ",".join(NAMES), ",".join(map(str, Q)), "2.0")
-        assert states.stdout.readline().strip() == "streaming"
-        peer.spin_for(0.8)
-        sender.stdin.write("go\n")
-        sender.stdin.flush()
-        sent_at = int(sender.stdout.readline())
-        peer.spin_for(1.4)
-        assert sender.wait(timeout=20) == 0
-        state_sent = np.array(json.loads(states.stdout.readline()), dtype=np.int64)
-        assert states.wait(timeout=10) == 0
+        run = stall_run(peer, record, NAMES, Q)
         assert peer.spin_until(lambda: status_values(latest(peer)).get("setpoint_age_s", "never") != "never", timeout=5)
-    log = {"/joint_states": [], "/feedforward/effort_commands": []}
-    with record.open("rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(topics=list(log)):
-            log[channel.topic].append(message.log_time)
-    window = (sent_at - 300_000_000, state_sent[-1])  # from just before the trajectory to the last state
-    inside = lambda t: np.asarray(t)[(np.asarray(t) >= window[0]) & (np.asarray(t) <= window[1])]  # noqa: E731
-    sent, arrived, commands = inside(state_sent), inside(log["/joint_states"]), inside(log["/feedforward/effort_commands"])
-    state_gap, arrival_gap, command_gap = (np.diff(t).max() * 1e-6 for t in (sent, arrived, commands))
-    print(f"largest gap: states sent {state_gap:.1f} ms, arrived {arrival_gap:.1f} ms, commands {command_gap:.1f} ms "
-          f"({len(sent)} states sent, {len(commands)} commands)")
+    g = gaps(run)
+    print(f"largest gap: states sent {g['state_gap']:.1f} ms, arrived {g['arrival_gap']:.1f} ms, commands "
+          f"{g['command_gap']:.1f} ms ({g['sent']} states sent, {g['commands']} commands)")
     # Target (issue 9): ≤ state gap + 2 ms. Measured alone: −1 to +3.5 ms; in full suite runs −0.7,
     # +12 and +15 ms (doc/safety.md). rclpy copies the 6.5 MB twice holding the GIL (3 ms). Before
     # intake left the cycle path it was +390 ms: the bound catches that, not the target (a figure,
     # not a timed assertion).
-    assert command_gap <= state_gap + 50.0
-    assert len(commands) >= 0.99 * len(sent)
+    assert g["command_gap"] <= g["state_gap"] + 50.0
+    assert g["commands"] >= 0.99 * g["sent"]
 
 
 def test_trajectory_limit_empty_and_expired_trajectories(tmp_path, peer):
