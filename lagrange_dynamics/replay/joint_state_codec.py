@@ -12,6 +12,7 @@ structure bytes (counts and names); rows that do not fall back to per-message de
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -23,6 +24,7 @@ from lagrange_dynamics.errors import ReplayError
 __all__ = ["DecodedStates", "JointStateEncoder", "StateGroup", "decode_joint_states"]
 
 TYPE = "sensor_msgs/msg/JointState"
+_STAMP = struct.Struct("<iI")
 _STORE = get_typestore(Stores.ROS2_JAZZY)
 
 
@@ -179,36 +181,53 @@ def _matches(raw: bytes, layout: _Layout, single: StateGroup) -> bool:
 
 
 class JointStateEncoder:
-    """Canonical CDR of JointStates with fixed names and full arrays, many at a time.
+    """Canonical CDR of JointStates of one layout, many at a time or one by one.
 
     Args:
-        names: the joint names of every message.
+        names: the joint names of every message. frame_id: their header's frame_id.
+        counts: lengths of position, velocity, effort (default: full, ``len(names)`` each).
+
+    Raises:
+        ReplayError: rosbags serialises this layout differently from the CDR rules used here.
     """
 
-    def __init__(self, names: Sequence[str]) -> None:
+    def __init__(self, names: Sequence[str], frame_id: str = "", counts: tuple[int, int, int] | None = None) -> None:
         n = len(names)
-        self.layout = _layout(list(names), "", (n, n, n))
+        self.counts = counts if counts is not None else (n, n, n)
+        self.layout = _layout(list(names), frame_id, self.counts)
         msg_type = _STORE.types[TYPE]
         header = _STORE.types["std_msgs/msg/Header"](stamp=_STORE.types["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
-                                                      frame_id="")
-        zeros = np.zeros(n)
-        template = bytes(_STORE.serialize_cdr(msg_type(header=header, name=list(names), position=zeros,
-                                                       velocity=zeros, effort=zeros), TYPE))
+                                                      frame_id=frame_id)
+        template = bytes(_STORE.serialize_cdr(msg_type(header=header, name=list(names), position=np.zeros(self.counts[0]),
+                                                       velocity=np.zeros(self.counts[1]), effort=np.zeros(self.counts[2])),
+                                              TYPE))
         if len(template) < self.layout.length:
             raise ReplayError("JointState layout does not match rosbags' serialisation")
+        self._template_bytes = template
         self._template = np.frombuffer(template, dtype=np.uint8)
         self.n = n
 
     def encode(self, stamp_ns: np.ndarray, position: np.ndarray, velocity: np.ndarray,
                effort: np.ndarray) -> list[bytes]:
-        """Messages for stamps (N,) and (N, n) arrays, as bytes each."""
+        """Messages for stamps (N,) and (N, count) arrays, as bytes each."""
         count = stamp_ns.shape[0]
         block = np.tile(self._template, (count, 1))
         sec, nanosec = np.divmod(np.asarray(stamp_ns, dtype=np.int64), 1_000_000_000)
         block[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(count, 4)
         block[:, 8:12] = nanosec.astype("<u4").view(np.uint8).reshape(count, 4)
-        for values, offset in zip((position, velocity, effort), self.layout.data_offsets):
-            block[:, offset:offset + 8 * self.n] = np.ascontiguousarray(values, dtype="<f8").view(np.uint8)
+        for values, offset, width in zip((position, velocity, effort), self.layout.data_offsets, self.counts):
+            if width:
+                block[:, offset:offset + 8 * width] = np.ascontiguousarray(values, dtype="<f8").view(np.uint8)
         width = block.shape[1]
         flat = block.tobytes()
         return [flat[k * width:(k + 1) * width] for k in range(count)]
+
+    def encode_one(self, sec: int, nanosec: int, position: Sequence[float], velocity: Sequence[float],
+                   effort: Sequence[float]) -> bytes:
+        """One message (the live recorder's path: about 4 µs, no numpy batch set-up)."""
+        out = bytearray(self._template_bytes)
+        _STAMP.pack_into(out, 4, sec, nanosec)
+        for values, offset, width in zip((position, velocity, effort), self.layout.data_offsets, self.counts):
+            if width:
+                out[offset:offset + 8 * width] = np.asarray(values, dtype="<f8").tobytes()
+        return bytes(out)

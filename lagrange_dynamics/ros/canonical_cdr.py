@@ -7,20 +7,22 @@ accelerations, has one. The recorder stores those inputs re-encoded by rosbags' 
 (canonical CDR, same content, read by all three); other messages keep rclpy's bytes. The
 conversion runs in the recorder's sender thread, not in the control callback.
 
-JointStates (one per cycle) take a fast path: per layout (frame_id, names, array lengths) rosbags
-serialises one template, and each message is that template with its stamp and float64 arrays
-written in at offsets from the CDR rules (:func:`~lagrange_dynamics.replay.joint_state_codec`'s
-layout): about 4 µs against 16 µs through rosbags' objects, GIL time that raised the node's p99
+JointStates (one per cycle) take a fast path: replay's
+:class:`~lagrange_dynamics.replay.joint_state_codec.JointStateEncoder`, one per layout (frame_id,
+names, array lengths), writes stamp and float64 arrays into a template rosbags serialised once:
+about 4 µs against 16 µs through rosbags' objects, GIL time that raised the node's p99
 latency with recording on (doc/safety.md, rule 13). Equal byte for byte (tested).
 """
 
 from __future__ import annotations
 
-import struct
 from typing import Any
 
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
+
+from lagrange_dynamics.errors import ReplayError
+from lagrange_dynamics.replay.joint_state_codec import JointStateEncoder  # numpy + rosbags only
 
 __all__ = ["canonical_cdr", "needs_canonical_cdr", "rosbags_cdr"]
 
@@ -63,34 +65,24 @@ def canonical_cdr(msg: Any, type_name: str) -> bytes:
 
 
 _JOINT_STATE = "sensor_msgs/msg/JointState"
-_STAMP = struct.Struct("<iI")
-_TEMPLATES: dict[tuple, tuple[bytes, tuple[int, int, int]]] = {}
-_MAX_TEMPLATES = 64
+_ENCODERS: dict[tuple, JointStateEncoder | None] = {}  # by layout; None: not one the encoder knows
+_MAX_ENCODERS = 64
 
 
 def _joint_state_cdr(msg: Any) -> bytes:
-    from lagrange_dynamics.replay.joint_state_codec import _layout  # the CDR offsets, shared with replay
-    arrays = (msg.position, msg.velocity, msg.effort)
-    counts = tuple(len(a) for a in arrays)
-    key = (msg.header.frame_id, tuple(msg.name), counts)
-    entry = _TEMPLATES.get(key)
-    if entry is None:
-        template = rosbags_cdr(type(msg)(name=list(key[1]), position=[0.0] * counts[0], velocity=[0.0] * counts[1],
-                                         effort=[0.0] * counts[2], header=type(msg.header)(frame_id=key[0])),
-                               _JOINT_STATE)
-        layout = _layout(list(key[1]), key[0], counts)
-        if len(template) != layout.length:  # not the layout we know: always the slow path for it
-            return rosbags_cdr(msg, _JOINT_STATE)
-        if len(_TEMPLATES) >= _MAX_TEMPLATES:
-            _TEMPLATES.clear()
-        entry = _TEMPLATES[key] = (template, layout.data_offsets)
-    template, offsets = entry
-    out = bytearray(template)
-    _STAMP.pack_into(out, 4, msg.header.stamp.sec, msg.header.stamp.nanosec)
-    for values, offset, count in zip(arrays, offsets, counts):
-        if count:
-            out[offset:offset + 8 * count] = np.asarray(values, dtype="<f8").tobytes()
-    return bytes(out)
+    key = (msg.header.frame_id, tuple(msg.name), (len(msg.position), len(msg.velocity), len(msg.effort)))
+    encoder = _ENCODERS.get(key, False)
+    if encoder is False:
+        if len(_ENCODERS) >= _MAX_ENCODERS:
+            _ENCODERS.clear()
+        try:
+            encoder = _ENCODERS[key] = JointStateEncoder(key[1], key[0], key[2])
+        except ReplayError:
+            encoder = _ENCODERS[key] = None
+    if encoder is None:
+        return rosbags_cdr(msg, _JOINT_STATE)
+    stamp = msg.header.stamp
+    return encoder.encode_one(stamp.sec, stamp.nanosec, msg.position, msg.velocity, msg.effort)
 
 
 def needs_canonical_cdr(msg: Any, type_name: str) -> bool:

@@ -79,7 +79,6 @@ def reserve_heap(nbytes: int) -> str | None:
             return "mallopt refused"
     except (OSError, AttributeError) as exc:
         return f"no glibc mallopt: {exc}"
-    block = bytearray(min(int(nbytes), _MMAP_THRESHOLD_MAX - (1 << 20)))
-    block[::4096] = b"\x01" * len(block[::4096])  # touch every page
+    block = bytearray(min(int(nbytes), _MMAP_THRESHOLD_MAX - (1 << 20)))  # zero-filled: every page touched
     del block
     return None
