@@ -15,7 +15,8 @@ converts messages, owns parameters, timers and diagnostics, and never lets a bad
 model error crash a callback. The state watchdog is a thread of its own, in every trigger mode: it
 sleeps until the newest state would go stale and then sends the zero command.
 Trajectories arrive as serialised bytes on a DDS participant of their own (:mod:`.side_participant`:
-a 6.5 MB sample would otherwise hold up the joint states behind it) and are read with numpy on a
+a 6.5 MB sample would otherwise hold up the joint states behind it), taken through rcl with the
+GIL released (:mod:`.serialized_take`), and are read with numpy on a
 worker thread (:mod:`.trajectory_cdr`), so a long one never stalls the cycle; the worker hands them
 to the controller under the same lock the cycle takes. Real-time options (``thread_priority``,
 ``cpu_affinity``, ``lock_memory``) apply to every thread of the process: :mod:`.realtime`.
@@ -184,9 +185,12 @@ class FeedforwardNode(Node):
         self.hand = HandControllerIO(self, COMMAND_QOS)
         self.recorder = self._start_recorder()
         self.state_sub = self.trajectory_sub = None
-        # a long trajectory never holds up the states; rclpy's two copies of it come from resident heap
+        # a long trajectory never holds up the states: its own participant, taken with the GIL released
         self._side = SideParticipant(self, "trajectory_intake", reserve_bytes=2 * trajectory_bytes(
             self.settings.max_trajectory_points, self.device.n))
+        if self._side.take_fallback:
+            self.get_logger().warning(f"trajectories are taken through rclpy ({self._side.take_fallback}): "
+                                      "a long trajectory holds the cycle up while it is copied (3 ms per 6.5 MB)")
         if self._side.reserve_refused:
             self.get_logger().warning(f"cannot keep heap resident for trajectory intake "
                                       f"({self._side.reserve_refused}): a long trajectory may delay the cycle more")
@@ -376,7 +380,7 @@ class FeedforwardNode(Node):
         if not self.recorder.has_topic(topic):  # the publishers' offered QoS, as rosbag2 records it
             offered = [endpoint.qos_profile for endpoint in self.get_publishers_info_by_topic(topic)]
             self.recorder.add_topic(topic, type_name, qos_profiles_yaml(offered))
-        if isinstance(msg, bytes):
+        if isinstance(msg, (bytes, memoryview)):
             data = msg
         elif self._canonical.needs_canonical_cdr(msg, type_name):
             data = lambda: self._canonical.canonical_cdr(msg, type_name)  # noqa: E731 - in the writer thread
@@ -444,7 +448,7 @@ class FeedforwardNode(Node):
         if self.recorder is not None:
             self._record_input(self.state_sub, "sensor_msgs/msg/JointState", msg, info or {}, now)
 
-    def _on_trajectory(self, raw: bytes, info: dict | None = None) -> None:
+    def _on_trajectory(self, raw: bytes | memoryview, info: dict | None = None) -> None:
         """Hand the serialised trajectory to the worker thread (the cycle never waits for intake)."""
         now = self._now_ns()
         try:
@@ -468,12 +472,12 @@ class FeedforwardNode(Node):
                 self.internal_errors += 1
                 self._reject("joint_trajectory", f"cannot decode: {type(exc).__name__}: {exc}")
 
-    def _take_trajectory(self, raw: bytes, received_ns: int) -> None:
+    def _take_trajectory(self, raw: bytes | memoryview, received_ns: int) -> None:
         limit = self.settings.max_trajectory_points
         fields = decode_trajectory(raw, limit)
         if fields is None:  # not for the fast path: rclpy's decoder (slow for long trajectories, rare)
             from rclpy.serialization import deserialize_message
-            fields = trajectory_fields(deserialize_message(raw, JointTrajectory), limit)
+            fields = trajectory_fields(deserialize_message(bytes(raw), JointTrajectory), limit)
         # Validate and build the sampler without the lock (60 ms for 20,000 points here): this thread is
         # the only one that changes setpoints, so reading them meanwhile is safe; the cycle waits only
         # for the activation itself.

@@ -5,8 +5,12 @@ Why: Fast DDS hands all of a participant's incoming user data to the same receiv
 1 kHz joint states queued behind it and the cycle fell 6–9 ms behind the state stream (measured
 on the 2-core development machine, doc/safety.md). Large, rare inputs therefore come in on a
 second participant (an rclpy ``Context`` of its own), beside the states rather than in front
-of them. Its spinning thread keeps heap resident for the copies rclpy makes of each message
-while it holds the GIL (10 ms → 3 ms for 6.5 MB; :func:`.realtime.reserve_heap`).
+of them. A ``raw`` subscription is not taken by rclpy's executor but by a thread of its own
+through rcl, with the GIL released (:mod:`.serialized_take`): rclpy's own take copies the sample
+twice while holding the GIL, which held the cycle up 3 ms per 6.5 MB (median 3.6 ms against
+0.5 ms through rcl, ``benchmarks/take_pause.py``). Where rcl cannot be called so
+(:attr:`SideParticipant.take_fallback` says why), the executor takes it as usual, from heap kept
+resident (10 ms → 3 ms; :func:`.realtime.reserve_heap`).
 
 The side node is named ``<owner>_<suffix>`` in the owner's namespace. It takes no ROS arguments
 but the process's ``--enclave`` (SROS2; so a ``__node:=`` remap cannot give it the owner's name): topics are resolved on the
@@ -14,13 +18,14 @@ owner, with the owner's remaps, and QoS overrides (``qos_overrides.<topic>.subsc
 are declared as parameters of the owner, as if the owner had subscribed itself.
 
 Create it in the owner's constructor, before real-time options are applied (ros/realtime.py
-applies them to the threads that exist then): its DDS threads and its spinning thread start
-here; :meth:`subscribe` only adds the subscription later.
+applies them to the threads that exist then): its DDS threads, its spinning thread and its
+taking thread start here; :meth:`subscribe` only adds the subscription later.
 """
 
 from __future__ import annotations
 
 import copy
+import inspect
 import sys
 import threading
 from typing import Callable
@@ -37,6 +42,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 
 from lagrange_dynamics.ros.realtime import reserve_heap
+from lagrange_dynamics.ros.serialized_take import SerializedTake, TakenElsewhere, load_error
 
 __all__ = ["SideParticipant"]
 
@@ -56,12 +62,22 @@ def _enclave_arguments(argv: list[str]) -> list[str]:
 class SideParticipant:
     """A second participant for ``owner``'s large inputs (see the module docstring)."""
 
-    def __init__(self, owner: Node, suffix: str, reserve_bytes: int = 0) -> None:
-        """Args: reserve_bytes: heap to keep resident for the spinning thread, which copies each
-        message while holding the GIL (:func:`.realtime.reserve_heap`); 0 for none."""
+    def __init__(self, owner: Node, suffix: str, reserve_bytes: int = 0, take_through_rcl: bool = True) -> None:
+        """Args:
+            reserve_bytes: heap to keep resident for the large copies of each message
+                (:func:`.realtime.reserve_heap`); 0 for none.
+            take_through_rcl: take the first ``raw`` subscription through rcl with the GIL released
+                (:mod:`.serialized_take`); False: rclpy's executor takes it.
+        """
         self._owner = owner
         self._reserve_bytes = reserve_bytes
         self.reserve_refused: str | None = None
+        #: None while raw subscriptions are taken through rcl, else why the executor takes them
+        self.take_fallback: str | None = load_error() if take_through_rcl else "not asked for"
+        self._take: SerializedTake | None = None
+        self._take_callback: Callable | None = None
+        self._take_added = threading.Event()
+        self._closing = threading.Event()
         self.context = Context()
         rclpy.init(args=_enclave_arguments(sys.argv), context=self.context,
                    signal_handler_options=SignalHandlerOptions.NO)
@@ -73,10 +89,14 @@ class SideParticipant:
         reserved = threading.Event()
         self._thread = threading.Thread(target=self._spin, args=(reserved,), name=f"{suffix}_spin", daemon=True)
         self._thread.start()
+        self._take_thread = None
+        if self.take_fallback is None:
+            self._take_thread = threading.Thread(target=self._take_loop, name=f"{suffix}_take", daemon=True)
+            self._take_thread.start()
         reserved.wait(timeout=10.0)  # so that the owner can report a refusal (reserve_refused)
 
     def _spin(self, reserved: threading.Event) -> None:
-        if self._reserve_bytes:
+        if self._reserve_bytes:  # the thread that makes the large allocations (the take's, else this one)
             self.reserve_refused = reserve_heap(self._reserve_bytes)
         reserved.set()
         try:
@@ -85,18 +105,53 @@ class SideParticipant:
         except (ExternalShutdownException, rclpy.executors.ShutdownException):
             pass
 
+    def _take_loop(self) -> None:
+        self._take_added.wait()
+        if self._take is None:  # closed before anything was subscribed
+            return
+        logger = self._owner.get_logger()
+
+        def deliver(message, info) -> None:
+            try:
+                self._take_callback(message, info)
+            except Exception as exc:  # noqa: BLE001 - one bad delivery must not end the intake
+                logger.error(f"{self.node.get_name()}: callback failed: {type(exc).__name__}: {exc}")
+
+        try:
+            self._take.run(deliver, lambda: not self._closing.is_set() and self.context.ok())
+        except RuntimeError as exc:
+            if not self._closing.is_set():
+                logger.error(f"{self.node.get_name()}: taking messages stopped: {exc}")
+        finally:
+            self._take.close()
+
     def subscribe(self, msg_type, topic: str, callback: Callable, qos: QoSProfile, *, raw: bool = False) -> Subscription:
         """Subscribe to ``topic`` as the owner names it (``~/x`` is the owner's private topic).
 
-        The QoS may be overridden by the owner's ``qos_overrides.<topic>.subscription.*`` parameters."""
+        The QoS may be overridden by the owner's ``qos_overrides.<topic>.subscription.*`` parameters.
+        The first ``raw`` subscription is taken through rcl (module docstring); its callback, as
+        rclpy's, gets the serialised message (here a ``memoryview``) and, if it takes two
+        arguments, the message info dict."""
         resolved = self._owner.resolve_topic_name(topic)
         qos = copy.copy(qos)
         _declare_qos_parameters(Subscription, self._owner, resolved, qos, QoSOverridingOptions.with_default_policies())
-        return self.node.create_subscription(msg_type, resolved, callback, qos, raw=raw)
+        if not raw or self._take_thread is None or self._take_added.is_set():
+            return self.node.create_subscription(msg_type, resolved, callback, qos, raw=raw)
+        sub = self.node.create_subscription(msg_type, resolved, lambda message: None, qos, raw=True,
+                                            callback_group=TakenElsewhere())
+        self._take = SerializedTake(sub, self.context.handle.pointer)
+        with_info = len(inspect.signature(callback).parameters) >= 2
+        self._take_callback = callback if with_info else (lambda message, info: callback(message))
+        self._take_added.set()
+        return sub
 
     def close(self) -> None:
         """Stop spinning and leave the DDS graph. Idempotent."""
         if self._thread.is_alive():
+            self._closing.set()
+            self._take_added.set()
+            if self._take_thread is not None:
+                self._take_thread.join(timeout=2.0)  # before the subscription and context go
             rclpy.try_shutdown(context=self.context)  # ends the spin thread's spin_once
             self._thread.join(timeout=2.0)
             self._executor.shutdown(timeout_sec=1.0)

@@ -50,7 +50,7 @@ def _layout(residue: int, counts: tuple[int, ...], pad_empty: bool) -> tuple[lis
 
 
 class _Reader:
-    def __init__(self, raw: bytes) -> None:
+    def __init__(self, raw: memoryview) -> None:
         self.raw, self.pos = raw, 4
 
     def u32(self) -> int:
@@ -61,12 +61,12 @@ class _Reader:
 
     def string(self) -> str:
         length = self.u32()
-        text = self.raw[self.pos:self.pos + length]
+        text = bytes(self.raw[self.pos:self.pos + length])
         self.pos += length
         return text.rstrip(b"\0").decode("utf-8", errors="replace")
 
 
-def _first_point_counts(raw: bytes, start: int, pad_empty: bool) -> tuple[int, ...] | None:
+def _first_point_counts(raw: memoryview, start: int, pad_empty: bool) -> tuple[int, ...] | None:
     reader = _Reader(raw)
     reader.pos = start
     counts = []
@@ -81,8 +81,9 @@ def _first_point_counts(raw: bytes, start: int, pad_empty: bool) -> tuple[int, .
     return tuple(counts)
 
 
-def decode_trajectory(raw: bytes, max_points: int | None = None) -> TrajectoryFields | None:
-    """Read a serialised ``trajectory_msgs/msg/JointTrajectory`` (little-endian CDR).
+def decode_trajectory(raw: bytes | memoryview, max_points: int | None = None) -> TrajectoryFields | None:
+    """Read a serialised ``trajectory_msgs/msg/JointTrajectory`` (little-endian CDR), from any
+    bytes-like object, without copying it (the arrays returned are copies of their own).
 
     Returns None where the fast path does not apply (big-endian, points of differing effort counts,
     a size it cannot account for): decode it another way then.
@@ -91,7 +92,7 @@ def decode_trajectory(raw: bytes, max_points: int | None = None) -> TrajectoryFi
         StateError: more than ``max_points`` points, or a point whose fields differ from points[0]
             (named like :func:`lagrange_dynamics.feedforward.messages.trajectory_fields`).
     """
-    raw = bytes(raw)
+    raw = memoryview(raw).cast("B")
     if len(raw) < 16 or raw[1] != 1:  # CDR_LE / PL_CDR_LE only
         return None
     reader = _Reader(raw)
