@@ -189,6 +189,59 @@ def test_writer_process_writes_every_message_in_order_a_long_trajectory_included
     assert [(t, d == long) for t, _, d in got if t == "/trajectory"] == [("/trajectory", True)]
 
 
+def _thread_policies(pid: int) -> list[int]:
+    """The scheduling policy of each thread of ``pid`` (field 41 of /proc/<pid>/task/<tid>/stat)."""
+    policies = []
+    for stat in Path(f"/proc/{pid}/task").glob("*/stat"):
+        fields = stat.read_text().rsplit(")", 1)[1].split()
+        policies.append(int(fields[41 - 3]))  # fields after "(comm)" start at field 3
+    return policies
+
+
+def test_writer_process_keeps_up_on_a_machine_that_is_never_idle(tmp_path):
+    """Its MCAP writer thread runs under SCHED_IDLE (only spare CPU time); with every core kept busy
+    by a normal-priority loop it gets next to none, and the reading thread writes instead: nothing lost."""
+    from lagrange_dynamics.recording.writer_process import RecorderProcess
+    recorder = RecorderProcess(tmp_path / "busy.mcap")
+    assert os.SCHED_IDLE in _thread_policies(recorder._child.pid)
+    state = lambda k: canonical_cdr(joint_state(["a"] * 12, [float(k)] * 12), "sensor_msgs/msg/JointState")  # noqa: E731
+    messages = [state(k) for k in range(6000)]
+    recorder.add_topic("/joint_states", "sensor_msgs/msg/JointState", "")
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 1)]
+    try:
+        for k, data in enumerate(messages):  # 2 kHz for 3 s
+            assert recorder.write("/joint_states", data, 1_000_000_000 + k * 500_000)
+            if k % 20 == 19:
+                time.sleep(0.01)
+        recorder.close()
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+    print(f"catch-ups by the reading thread under load: {recorder.catch_ups}")
+    assert recorder.error is None and recorder.stats.written == 6000 and recorder.stats.dropped == 0
+    with recorder.paths[0].open("rb") as stream:
+        got = [message.data for _, _, message in make_reader(stream).iter_messages(log_time_order=False)]
+    assert got == messages
+
+
+def test_recorder_drain_from_another_thread_keeps_the_order(tmp_path):
+    """drain() (the catch-up) and the writer thread share the file under a lock: every message once, in order."""
+    recorder = TorqueRecorder(tmp_path / "drain.mcap", idle_priority=True, batch_period=0.001)
+    recorder.add_topic("/joint_states", "sensor_msgs/msg/JointState", "")
+    messages = [canonical_cdr(joint_state(["a"], [float(k)]), "sensor_msgs/msg/JointState") for k in range(5000)]
+    drained = 0
+    for k, data in enumerate(messages):
+        recorder.write("/joint_states", data, k * 1_000_000)
+        if k % 50 == 0:
+            drained += recorder.drain(keep=10)
+    recorder.close()
+    assert drained > 0 and recorder.stats.written == 5000
+    with recorder.paths[0].open("rb") as stream:
+        got = [message.data for _, _, message in make_reader(stream).iter_messages(log_time_order=False)]
+    assert got == messages
+
+
 def test_writer_process_refusal_and_death_are_reported(tmp_path):
     from lagrange_dynamics.errors import RecordingError
     from lagrange_dynamics.recording.writer_process import RecorderProcess

@@ -23,6 +23,7 @@ killed recording's directory still opens. A non-empty existing directory is neve
 from __future__ import annotations
 
 import collections
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -76,6 +77,9 @@ class TorqueRecorder:
         split_bytes: start a new file after this many bytes (0: never).
         split_seconds: start a new file after this much log time [s] (0: never).
         chunk_size: bytes of one chunk before it is finished (smaller = less lost on a kill).
+        idle_priority: run the writer thread under ``SCHED_IDLE`` (only CPU time nothing else
+            wants; where refused, as usual); on a machine that is never idle, call :meth:`drain`
+            from a thread of normal policy to keep up.
 
     Raises:
         RecordingError: the file cannot be created.
@@ -83,7 +87,7 @@ class TorqueRecorder:
 
     def __init__(self, path: str | Path, *, flush_period: float = 1.0, queue_size: int = 100_000,
                  split_bytes: int = 0, split_seconds: float = 0.0, chunk_size: int = 256 * 1024,
-                 batch_period: float = 0.01) -> None:
+                 batch_period: float = 0.01, idle_priority: bool = False) -> None:
         requested = Path(path)
         self.bag_directory = is_bag_directory(path)
         self.path = free_directory(requested) if self.bag_directory else free_path(requested)
@@ -103,6 +107,9 @@ class TorqueRecorder:
         self._topics: dict[str, TopicSummary] = {}
         self._closed = False
         self._lock = threading.Lock()
+        self._write_lock = threading.Lock()  # the file: the writer thread or drain()
+        self._next_flush = time.monotonic() + flush_period
+        self._idle_priority = idle_priority
         if self.bag_directory:
             try:
                 self.path.mkdir(parents=True, exist_ok=True)
@@ -153,6 +160,12 @@ class TorqueRecorder:
         self._closed = True
         self._stop.set()
         self._thread.join()
+        self.drain()  # the rest, and the file's end, in the caller's thread (not an idle-priority one)
+        self._flush()
+        try:
+            self._finish_file()
+        except OSError as exc:
+            self.error = f"{type(exc).__name__}: {exc}"
 
     def __enter__(self) -> "TorqueRecorder":
         return self
@@ -204,24 +217,33 @@ class TorqueRecorder:
             self._file_start_ns = log_time_ns
 
     def _run(self) -> None:
-        next_flush = time.monotonic() + self._flush_period
-        while True:
-            stopping = self._stop.wait(self._batch_period)
-            while self._queue:
+        if self._idle_priority:
+            try:
+                os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))  # this thread only (Linux)
+            except (OSError, AttributeError):
+                pass
+        while not self._stop.wait(self._batch_period):
+            self.drain()
+            with self._write_lock:
+                self._flush_if_due()
+
+    def drain(self, keep: int = 0) -> int:
+        """Write queued messages in the calling thread until at most ``keep`` are left (the writer
+        thread does this every ``batch_period``; see ``idle_priority``). Returns how many were written."""
+        written = 0
+        while len(self._queue) > keep:
+            with self._write_lock:
+                if not self._queue:
+                    break
                 self._write_one(self._queue.popleft())
-                if time.monotonic() >= next_flush:  # behind or not, the file is readable up to a second ago
-                    self._flush()
-                    next_flush = time.monotonic() + self._flush_period
-            if time.monotonic() >= next_flush:
-                self._flush()
-                next_flush = time.monotonic() + self._flush_period
-            if stopping:
-                break
-        self._flush()
-        try:
-            self._finish_file()
-        except OSError as exc:
-            self.error = f"{type(exc).__name__}: {exc}"
+                self._flush_if_due()  # behind or not, the file is readable up to a second ago
+            written += 1
+        return written
+
+    def _flush_if_due(self) -> None:
+        if time.monotonic() >= self._next_flush:
+            self._flush()
+            self._next_flush = time.monotonic() + self._flush_period
 
     def _write_one(self, item) -> None:
         if self.error is not None:

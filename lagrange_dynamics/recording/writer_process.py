@@ -9,9 +9,19 @@ noise). :class:`RecorderProcess` keeps :class:`~.recorder.TorqueRecorder`'s inte
 messages: a sender thread frames each ``batch_period``'s worth and hands the buffers to a
 non-blocking pipe with ``os.writev`` (no join: a 6.5 MB trajectory is not copied; the GIL is
 released while the kernel copies), what the pipe does not take waiting for the next batch. A
-child interpreter (``python -m lagrange_dynamics.recording.writer_process``), at nice 10, runs
-the TorqueRecorder and reports its counts and errors back every ``report_period``. (Pumping
-inline on the executor thread, right after each answer, measured no better: doc/safety.md.)
+child interpreter (``python -m lagrange_dynamics.recording.writer_process``) runs the
+TorqueRecorder and reports its counts and errors back every ``report_period``. (Pumping inline
+on the executor thread, right after each answer, measured no better: doc/safety.md.)
+
+Scheduling of the child: it reads the pipe at nice 10; the TorqueRecorder's writer thread (MCAP
+encoding, compression, file writes) runs under ``SCHED_IDLE``, on CPU time that nothing else
+wants, so that a thread of the node or its driver that wakes preempts it at once. At nice 10 it
+did not: recording raised the node's p99 latency 1.5× at normal scheduling on the 2-core
+machine, against 1.02× with a child that read the pipe and discarded it (doc/safety.md, rule
+13). On a machine that is never idle the reading thread catches up itself (an unprivileged
+thread may not leave ``SCHED_IDLE``, but threads keep the policy they were created with): with
+more than ``_CATCH_UP_HIGH`` messages waiting it writes them down to ``_CATCH_UP_LOW``, and at
+end of file it writes the rest, so nothing is lost to the idle policy.
 
 Pipe, parent → child: frames ``<B I q q I`` (kind, topic index, log time [ns], publish time [ns],
 payload length) then the payload: kind 1 declares topic ``index`` (payload: JSON topic, type, QoS),
@@ -44,6 +54,7 @@ __all__ = ["RecorderProcess"]
 _FRAME = struct.Struct("<BIqqI")
 _TOPIC, _MESSAGE = 1, 2
 _NICE = 10
+_CATCH_UP_HIGH, _CATCH_UP_LOW = 1000, 100  # messages waiting in the child's recorder (0.5 s at 2 kHz)
 
 
 class RecorderProcess:
@@ -73,6 +84,8 @@ class RecorderProcess:
         self._pipe_error: str | None = None
         self._child_backlog = 0
         self._child_dropped = 0
+        #: times the child's reading thread wrote because its idle-priority writer fell behind
+        self.catch_ups = 0
         self._dropped = 0
         self._topics: dict[str, int] = {}
         self._queue: collections.deque = collections.deque()
@@ -236,6 +249,7 @@ class RecorderProcess:
                 continue
             self._child_backlog = stats["backlog"]
             self._child_dropped = stats["dropped"]
+            self.catch_ups = stats.get("catch_ups", 0)
             self.stats.written, self.stats.files = stats["written"], stats["files"]
             self.stats.dropped = self._dropped + self._child_dropped
             self.paths = [Path(p) for p in stats["paths"]]
@@ -246,11 +260,11 @@ class RecorderProcess:
 
 
 # --- the child ----------------------------------------------------------------------------------------
-def _report(out, key: str, recorder) -> None:
+def _report(out, key: str, recorder, **extra) -> None:
     stats = recorder.stats
     out.write(json.dumps({key: {"written": stats.written, "dropped": stats.dropped, "files": stats.files,
                                 "backlog": recorder.backlog, "error": recorder.error,
-                                "paths": [str(p) for p in recorder.paths]}}) + "\n")
+                                "paths": [str(p) for p in recorder.paths], **extra}}) + "\n")
     out.flush()
 
 
@@ -271,7 +285,8 @@ def child_main(config_json: str, report_period: float = 0.2) -> int:
     out = sys.stdout
     config = json.loads(config_json)
     try:
-        recorder = TorqueRecorder(config["path"], split_bytes=config["split_bytes"], split_seconds=config["split_seconds"])
+        recorder = TorqueRecorder(config["path"], split_bytes=config["split_bytes"], split_seconds=config["split_seconds"],
+                                  idle_priority=True)
     except RecordingError as exc:
         out.write(json.dumps({"refused": str(exc)}) + "\n")
         out.flush()
@@ -281,10 +296,11 @@ def child_main(config_json: str, report_period: float = 0.2) -> int:
                                     "paths": [str(p) for p in recorder.paths]}}) + "\n")
     out.flush()
     stop = threading.Event()
+    counters = {"catch_ups": 0}  # times the reading thread wrote because the idle writer fell behind
 
     def report_loop() -> None:
         while not stop.wait(report_period):
-            _report(out, "stats", recorder)
+            _report(out, "stats", recorder, **counters)
 
     reporter = threading.Thread(target=report_loop, daemon=True)
     reporter.start()
@@ -301,10 +317,13 @@ def child_main(config_json: str, report_period: float = 0.2) -> int:
             recorder.add_topic(spec["topic"], spec["type"], spec["qos"])
         else:
             recorder.write(topics[index], payload, log_ns, pub_ns)
+            if recorder.backlog > _CATCH_UP_HIGH:  # the idle-priority writer is not getting CPU time
+                counters["catch_ups"] += 1
+                recorder.drain(keep=_CATCH_UP_LOW)
     recorder.close()
     stop.set()
     reporter.join()
-    _report(out, "closed", recorder)
+    _report(out, "closed", recorder, **counters)
     return 0
 
 
