@@ -162,3 +162,43 @@ def test_bad_plausibility_limits_are_named(tmp_path, limits, message):
     path.write_text(text)
     with pytest.raises(ModelError, match=re.escape(message)):
         load_device(path)
+
+
+# --- back to YAML (model_export) -------------------------------------------------------------------
+@pytest.mark.parametrize("seed", range(5))
+def test_device_to_yaml_and_back_gives_the_same_device(tmp_path, seed):
+    """Random arms (every axis kind, origin rotations, friction, limits, a tool) and the default
+    device: written as YAML and read again, the same dynamics and tool poses."""
+    from reference import random_arm
+    from lagrange_dynamics.dynamics.device import Device
+    from lagrange_dynamics.model import device_from_dict, read_device_file
+    from lagrange_dynamics.model_export import write_device_yaml
+    rng = np.random.default_rng(seed)
+    if seed == 0:
+        spec = read_device_file(default_model_path())
+    else:
+        arms = [random_arm(rng, int(rng.integers(1, 7)), name=f"arm{k}") for k in range(2)]
+        for arm in arms:
+            arm["tool"] = {"xyz": rng.uniform(-0.1, 0.1, 3).tolist(), "rpy": rng.uniform(-3, 3, 3).tolist()}
+            arm["links"][0].update(effort_limit=50.0, position_limits=[-1.0, 2.0], velocity_limit=3.0,
+                                   acceleration_limit=30.0)
+        spec = device_from_dict({"name": "random", "gravity": rng.normal(size=3).tolist(), "arms": arms})
+    again = read_device_file(write_device_yaml(spec, tmp_path / "again.yaml", comment="written by a test"))
+    assert (tmp_path / "again.yaml").read_text().startswith("# written by a test\n")
+    a, b = Device(spec), Device(again)
+    assert a.joint_names == b.joint_names
+    q, qd, qdd = (rng.uniform(-1, 1, (20, a.n)) for _ in range(3))
+    np.testing.assert_allclose(b.inverse_dynamics(q, qd, qdd), a.inverse_dynamics(q, qd, qdd), rtol=1e-12, atol=1e-12)
+    for name in a.arms:
+        part = q[:, a.slices[name]]
+        np.testing.assert_allclose(b.arms[name].tool_pose(part), a.arms[name].tool_pose(part), atol=1e-12)
+    np.testing.assert_array_equal(b.position_limits, a.position_limits)
+    np.testing.assert_array_equal(b.effort_limit, a.effort_limit)
+
+
+def test_device_to_yaml_refuses_what_yaml_cannot_say():
+    from lagrange_dynamics.model import read_device_file
+    from lagrange_dynamics.model_export import device_to_dict
+    urdf = read_device_file(Path(__file__).parent / "data" / "ur5e.urdf")
+    with pytest.raises(ModelError, match="cannot describe its frame names"):
+        device_to_dict(urdf)

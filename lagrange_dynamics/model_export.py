@@ -1,0 +1,87 @@
+"""A device description back to the YAML schema of model.py (e.g. a model with identified parameters).
+
+:func:`device_to_dict` is the inverse of :func:`~lagrange_dynamics.model.device_from_dict` for
+every field that schema has: exact rotation matrices (from a URDF) are written as roll-pitch-yaw
+(R = Rz(yaw)·Ry(pitch)·Rx(roll), to rounding), inertias as URDF's six numbers. What the YAML
+schema cannot say is refused, not dropped: frame names and a base frame other than R_0 (a URDF's
+fixed joints), locked joints.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from lagrange_dynamics.errors import ModelError
+from lagrange_dynamics.model import ArmSpec, DeviceSpec, LinkSpec
+
+__all__ = ["device_to_dict", "matrix_to_rpy", "write_device_yaml"]
+
+
+def matrix_to_rpy(rotation: Any) -> list[float]:
+    """[roll, pitch, yaw] [rad] of a rotation matrix (3, 3), R = Rz(yaw)·Ry(pitch)·Rx(roll)."""
+    r = np.asarray(rotation, float)
+    pitch = math.atan2(-r[2, 0], math.hypot(r[2, 1], r[2, 2]))
+    if math.hypot(r[2, 1], r[2, 2]) < 1e-12:  # gimbal lock: yaw taken as 0
+        return [math.atan2(-r[1, 2], r[1, 1]), pitch, 0.0]
+    return [math.atan2(r[2, 1], r[2, 2]), pitch, math.atan2(r[1, 0], r[0, 0])]
+
+
+def _floats(values) -> list[float]:
+    return [float(v) for v in values]
+
+
+def _link_to_dict(link: LinkSpec) -> dict:
+    inertia = np.asarray(link.inertia, float)
+    out: dict[str, Any] = {
+        "joint": link.joint, "type": link.type, "axis": _floats(link.axis), "mass": float(link.mass),
+        "inertia": _floats([inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]),
+        "r_a": _floats(link.r_a), "r_e": _floats(link.r_e),
+        "origin_rpy": matrix_to_rpy(link.origin_matrix) if link.origin_rotation is not None else _floats(link.origin_rpy),
+    }
+    if math.isfinite(link.effort_limit):
+        out["effort_limit"] = float(link.effort_limit)
+    if link.viscous_friction or link.coulomb_friction:
+        out["friction"] = {"viscous": float(link.viscous_friction), "coulomb": float(link.coulomb_friction)}
+    if link.position_limits != (-math.inf, math.inf):
+        out["position_limits"] = _floats(link.position_limits)
+    for key in ("velocity_limit", "acceleration_limit"):
+        if math.isfinite(getattr(link, key)):
+            out[key] = float(getattr(link, key))
+    return out
+
+
+def _arm_to_dict(arm: ArmSpec) -> dict:
+    unsaid = [what for what, present in (
+        ("frame names", bool(arm.base_frame or arm.tool_frame)),
+        ("a base frame other than R_0", arm.base_frame_rotation is not None or arm.base_frame_xyz is not None),
+        ("locked joints", bool(arm.locked_joints))) if present]
+    if unsaid:
+        raise ModelError(f"arm '{arm.name}': the YAML schema cannot describe its {', '.join(unsaid)} (from a URDF?)")
+    return {"name": arm.name,
+            "base": {"xyz": _floats(arm.base_xyz), "rpy": matrix_to_rpy(arm.base_matrix)
+                     if arm.base_rotation is not None else _floats(arm.base_rpy)},
+            "tool": {"xyz": _floats(arm.tool_xyz), "rpy": matrix_to_rpy(arm.tool_matrix)},
+            "links": [_link_to_dict(link) for link in arm.links]}
+
+
+def device_to_dict(spec: DeviceSpec) -> dict:
+    """The device as the YAML schema's mapping (module docstring).
+
+    Raises:
+        ModelError: a field the schema cannot describe, naming the arm.
+    """
+    return {"name": spec.name, "gravity": _floats(spec.gravity), "arms": [_arm_to_dict(arm) for arm in spec.arms]}
+
+
+def write_device_yaml(spec: DeviceSpec, path: str | Path, comment: str = "") -> Path:
+    """Write :func:`device_to_dict` as YAML (``comment`` lines first, as ``#`` comments); returns the path."""
+    path = Path(path)
+    header = "".join(f"# {line}\n" for line in comment.splitlines())
+    path.write_text(header + yaml.safe_dump(device_to_dict(spec), sort_keys=False, default_flow_style=None),
+                    encoding="utf-8")
+    return path
