@@ -165,3 +165,23 @@ def test_hand_scenario_over_dds_compensation_relieves_the_hand_and_renders_the_w
         contact = runs[name]["contact"]
         assert contact["commanded_n"] > 5.0 and contact["error_percent"] < 20.0, contact
     assert (tmp_path / "hand.png").stat().st_size > 10_000 and (tmp_path / "hand_summary.json").exists()
+
+
+def test_hand_scenario_with_gravity_calibration_renders_the_wall_within_five_percent(tmp_path):
+    """--calibrate: the model's gravity identified on the plant from static holds; the node runs on the
+    written calibrated_model.yaml and the wall is felt within the issue's 5 % (uncalibrated: ~8 %)."""
+    from lagrange_dynamics.demo.hand_run import HandOptions, hand_report, run_hand_demo
+    from lagrange_dynamics.model import read_device_file
+
+    summary = run_hand_demo(HandOptions(str(default_model_path()), tmp_path, duration=6.0, calibrate=True))
+    print(hand_report(summary))
+    calibration = summary["calibration"]
+    assert calibration["model_file"] == str(tmp_path / "calibrated_model.yaml")
+    read_device_file(calibration["model_file"])  # a valid model file
+    for fit in calibration["arms"].values():
+        assert fit["holding_rms_before"] > 0.5 and fit["holding_rms_after"] < 1e-9
+    for name in ("gravity", "dynamic"):
+        contact = summary["runs"][name]["contact"]
+        assert contact["commanded_n"] > 5.0 and contact["error_percent"] < 5.0, contact
+    command = (tmp_path / "hand_gravity_node.log").read_text().splitlines()[0]
+    assert f"model_file:={calibration['model_file']}" in command  # the node ran on the calibrated model

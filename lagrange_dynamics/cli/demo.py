@@ -55,6 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", choices=("closed-loop", "hand"), default="closed-loop",
                         help="closed-loop: setpoints, PD and feedforward (default); hand: an operator's hand drives "
                              "the device with and without compensation, and feels a rendered wall (doc/demo.md)")
+    parser.add_argument("--calibrate", action="store_true",
+                        help="hand scenario: identify the model's gravity on the simulated device first, from "
+                             "static holds (doc/demo.md)")
     args = parser.parse_args(argv)
     try:
         device = load_device(args.model)
@@ -67,6 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.duration <= 1.0:
         print("lagrange-demo: --duration must be more than 1 s", file=sys.stderr)
         return 2
+    if args.calibrate and args.scenario != "hand":
+        print("lagrange-demo: --calibrate is for --scenario hand", file=sys.stderr)
+        return 2
     out = (args.out or Path(f"lagrange_demo_{time.strftime('%Y%m%d-%H%M%S')}")).resolve()
     model = str(Path(args.model).resolve())
     hand = args.scenario == "hand"
@@ -74,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     payload = args.payload if args.payload is not None else (0.02 if hand else 0.05)
     if hand:
         from lagrange_dynamics.demo.hand_run import HandOptions, hand_report, run_hand_demo
-        run = lambda: run_hand_demo(HandOptions(model, out, args.duration, mass_error, payload))  # noqa: E731
+        run = lambda: run_hand_demo(HandOptions(model, out, args.duration, mass_error, payload,  # noqa: E731
+                                                args.calibrate))
         describe = hand_report
     else:
         from lagrange_dynamics.demo.run import DemoOptions, report, run_demo

@@ -16,6 +16,10 @@ machine's load (no real-time claim is made here; doc/safety.md has those). Runs:
 Reported per arm, over the free motion after the first second: the RMS and peak force the hand
 exerts; and for the left arm, in the last second of contact, the wall force commanded against the
 force felt at the hand along the wall's normal.
+
+With ``calibrate``, the model's gravity is first identified on the simulated device from static
+holds (:mod:`.calibration`), written as ``calibrated_model.yaml`` in the output folder, and that
+file is the node's ``model_file`` in every run (inertias and friction stay the model's).
 """
 
 from __future__ import annotations
@@ -25,17 +29,19 @@ import os
 import signal
 import subprocess
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from lagrange_dynamics.demo.calibration import calibrate_gravity
 from lagrange_dynamics.demo.hand import HandScenario
 from lagrange_dynamics.demo.plant import perturbed_spec
 from lagrange_dynamics.demo.processes import demo_env, spawn_node
 from lagrange_dynamics.demo.sim_node import HOME
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.model import read_device_file
+from lagrange_dynamics.model_export import write_device_yaml
 
 __all__ = ["HandOptions", "RUNS", "hand_report", "run_hand_demo"]
 
@@ -50,13 +56,15 @@ ANSWER_TIMEOUT_S = 5.0
 
 @dataclass(frozen=True)
 class HandOptions:
-    """model_file, out folder, duration [s], the plant's mass error and unmodelled handle mass [kg]."""
+    """model_file, out folder, duration [s], the plant's mass error and unmodelled handle mass [kg];
+    calibrate: identify the model's gravity on the plant first (module docstring)."""
 
     model_file: str
     out: Path
     duration: float = 8.0
     mass_error: float = 0.05
     payload_kg: float = 0.02
+    calibrate: bool = False
 
 
 def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gains: dict | None) -> dict:
@@ -161,6 +169,20 @@ def run_hand_demo(options: HandOptions) -> dict:
         raise RuntimeError("the hand scenario needs an arm named 'left' (the default device)")
     plant = Device(perturbed_spec(spec, options.mass_error, options.payload_kg, (0.0, 0.0, 0.03)))
     options.out.mkdir(parents=True, exist_ok=True)
+    calibration = None
+    if options.calibrate:
+        print("calibration: holding the simulated device still at 40 poses ...", flush=True)
+        calibrated, fits, holds = calibrate_gravity(plant, model, HOME(model))
+        path = write_device_yaml(calibrated, options.out / "calibrated_model.yaml", comment=(
+            f"{spec.name} with gravity identified from {len(holds.q)} static holds on the demo's plant "
+            "(lagrange-demo --scenario hand --calibrate)"))
+        calibration = {"model_file": str(path), "holds": int(len(holds.q)), "residual_speed": holds.residual_speed,
+                       "arms": {name: {"rank": fit.rank, "rank_of": 4 * len(fit.prior),
+                                       "holding_rms_before": float(fit.residual_before.max()),
+                                       "holding_rms_after": float(fit.residual_after.max())}
+                                for name, fit in fits.items()}}
+        options = replace(options, model_file=str(path))
+        model = Device(calibrated)
     results = {}
     for name, gains in RUNS.items():
         print(f"hand run {name}: {options.duration:g} s, compensation {gains if gains is not None else 'off'} ...",
@@ -168,6 +190,7 @@ def run_hand_demo(options: HandOptions) -> dict:
         results[name] = _one_run(options, model, plant, name, gains)
     summary = {
         "duration_s": options.duration, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
+        "calibration": calibration,
         "runs": {name: {"forces": r["forces"], "contact": r["contact"], "wall_seconds": round(r["seconds"], 1)}
                  for name, r in results.items()},
     }
@@ -191,6 +214,13 @@ def hand_report(summary: dict) -> str:
             factor = run.get("factor", {}).get(arm)
             lines.append(f"{arm:8} {name:10} {run['forces'][arm]['rms_n']:8.2f} {run['forces'][arm]['peak_n']:8.2f} "
                          f"{'' if factor is None else f'{factor:12.1f}x'}")
+    calibration = summary.get("calibration")
+    if calibration:
+        lines.append(f"gravity calibrated from {calibration['holds']} static holds on the plant "
+                     f"({calibration['model_file']}); largest per-joint RMS holding-torque error of the model:")
+        for arm, fit in calibration["arms"].items():
+            lines.append(f"  {arm:8} {fit['holding_rms_before']:.4f} before, {fit['holding_rms_after']:.2e} after "
+                         f"[N m | N] (regressor rank {fit['rank']} of {fit['rank_of']})")
     lines.append("rendered wall (left arm, last second of contact): force commanded by the remote side vs felt "
                  "at the hand along the wall normal")
     for name in ("gravity", "dynamic"):
@@ -198,6 +228,8 @@ def hand_report(summary: dict) -> str:
         lines.append(f"  {name:10} commanded {c['commanded_n']:6.2f} N, felt {c['felt_n']:6.2f} N, "
                      f"error {c['error_percent']:.1f} %")
     lines.append("targets: compensation cuts the hand's RMS force >= 5x; steady contact within 5 % of the commanded force")
+    if not calibration:
+        lines.append("(the model's gravity is uncalibrated here: --calibrate identifies it on the device first)")
     return "\n".join(lines)
 
 
