@@ -31,8 +31,9 @@ from lagrange_dynamics.dynamics.device import Device
 
 __all__ = ["DemoOptions", "RunRecord", "run_demo"]
 
-LEAD_S = 2.0  # discovery and start-up before the motion starts
+LEAD_S = 4.0  # discovery and start-up before the motion starts (a late DDS participant: up to 3 s)
 SETTLE_S = 0.5  # the first half second of motion is not scored (fade-in)
+NO_SETPOINT = "no fresh setpoint"  # the node's diagnostics (feedforward/controller.py): it lacked the motion
 # The simulated device runs at 500 Hz in the demo: at its default 1 kHz the Python RK4 simulator alone
 # took 88-99 % of a core on this project's 2-core machine and, with the node beside it, fell to 300-600
 # states a second (measured): the demo then measured the machine, not feedforward.
@@ -161,7 +162,9 @@ def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()
     Degraded: fewer than 30 % of the device's nominal states seen, a device stall longer than its
     command watchdog, or the device without a fresh
     feedforward command (its ``command_timeout`` dropped it: gaps, the node's zero commands) for
-    more than 5 % of the window. Noted only: the node's WARN/ERROR diagnostics during the motion.
+    more than 5 % of the window, or the node without a fresh setpoint during the motion (its
+    diagnostics say so: it then sent gravity compensation, and a factor would credit feedforward
+    for a run it did not feed). Noted only: the node's other WARN/ERROR diagnostics during the motion.
     """
     first, last = start_ns + int(SETTLE_S * 1e9), start_ns + int(duration * 1e9)
     window_s = (last - first) * 1e-9
@@ -189,6 +192,9 @@ def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()
     for t, level, message in diagnostics:
         if first + int(1e9) <= t <= last and level > 0:  # a period that lies within the motion
             notes.append(f"{record.name}: node diagnostics {('OK', 'WARN', 'ERROR')[min(level, 2)]}: {message}")
+            if NO_SETPOINT in message and NO_SETPOINT not in " ".join(problems):
+                problems.append(f"{record.name}: the node had {NO_SETPOINT} during the motion (its diagnostics: "
+                                f"{message[:200]}): it computed gravity compensation, not the motion's feedforward")
     return problems, notes
 
 
