@@ -47,6 +47,7 @@ setup(
             "lagrange-demo = lagrange_dynamics.cli.demo:main",
             "lagrange-replay = lagrange_dynamics.replay.cli:main",
             "lagrange-urdf = lagrange_dynamics.cli.urdf:main",
+            "lagrange-calibrate = lagrange_dynamics.cli.calibrate:main",
             "lagrange_feedforward_node = lagrange_dynamics.ros.node:main",
             "lagrange_device_sim = lagrange_dynamics.demo.sim_node:main",
             "lagrange_setpoint_source = lagrange_dynamics.demo.setpoint_node:main",

@@ -114,6 +114,21 @@ def test_gravity_only_feedforward_holds_the_simulated_device_still():
     np.testing.assert_allclose(peer.commands[-1], gravity, rtol=0, atol=1e-9)  # …and the node sent it
 
 
+def test_a_run_whose_node_lacked_setpoints_is_degraded_not_a_factor():
+    """The node's "no fresh setpoint" WARN inside the motion (a late-matched trajectory subscription:
+    it sent gravity compensation) makes the run degraded; before the motion it is only start-up."""
+    from lagrange_dynamics.demo.run import RunRecord, run_health
+    start, duration = 10_000_000_000, 3.0
+    stamps = list(range(start, start + int(duration * 1e9) + 1, 2_000_000))  # the device at 500 Hz
+    record = RunRecord("feedforward", stamps, [[0.0]] * len(stamps), [[0.0]] * len(stamps),
+                       [(t, [1.0]) for t in stamps])
+    warn = "left: no fresh setpoint, gravity compensation; right: no fresh setpoint, gravity compensation"
+    assert run_health(record, start, duration, [(start - 500_000_000, 1, warn)]) == ([], [])
+    problems, notes = run_health(record, start, duration, [(start + 2_000_000_000, 1, warn)])
+    assert len(problems) == 1 and "no fresh setpoint during the motion" in problems[0] and len(notes) == 1
+    assert run_health(record, start, duration, [(start + 2_000_000_000, 1, "compute time p99 above half")])[0] == []
+
+
 def run_demo_healthy(tmp_path, *args, attempts: int = 3):
     """Run lagrange-demo until a run is healthy; a degraded run must say so (exit 1, reasons, no factor).
 

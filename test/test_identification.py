@@ -110,3 +110,109 @@ def test_demo_calibration_holds_measure_the_plant_and_fix_the_model():
     fresh = HOME(model) + rng.uniform(-0.6, 0.6, (100, 12)) * np.where(model.revolute, 1.0, 0.2)
     np.testing.assert_allclose(Device(calibrated).gravity_forces(fresh), plant.gravity_forces(fresh), atol=1e-8)
     assert {name: fit.rank for name, fit in fits.items()} == {"left": 11, "right": 11}
+
+
+# --- lagrange-calibrate: holds found in a recording -------------------------------------------------
+def _recorded_holds(path, plant, model, poses, noise: float, rng, with_effort: bool = True, rate: float = 200.0):
+    """An MCAP of JointStates (both arms per message): 0.5 s moving to each pose, 1 s held there with
+    the plant's gravity (+ noise) as the drives' effort."""
+    from ros_harness import joint_state
+    from lagrange_dynamics.recording import TorqueRecorder
+    from lagrange_dynamics.ros.canonical_cdr import canonical_cdr
+    recorder = TorqueRecorder(path)
+    recorder.add_topic("/joint_states", "sensor_msgs/msg/JointState", "")
+    t, previous = 1.0, poses[0] + 0.2  # it arrives at the first pose moving, as at the others
+    for pose in poses:
+        samples = []
+        for k in range(int(0.5 * rate)):  # moving: efforts of no interest
+            samples.append((previous + (pose - previous) * (k + 1) / (0.5 * rate), model.gravity_forces(pose)))
+        held = plant.gravity_forces(pose)
+        samples += [(pose, held + rng.normal(0.0, noise, held.shape)) for _ in range(int(1.0 * rate))]
+        for q, effort in samples:
+            msg = joint_state(model.joint_names, q)
+            if with_effort:
+                msg.effort = [float(v) for v in effort]
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(t * 1e9), 1_000_000_000)
+            recorder.write("/joint_states", canonical_cdr(msg, "sensor_msgs/msg/JointState"), int(t * 1e9))
+            t += 1.0 / rate
+        previous = pose
+    recorder.close()
+    return path
+
+
+def test_lagrange_calibrate_fits_the_plant_from_a_recording(tmp_path, capsys):
+    from lagrange_dynamics.cli.calibrate import main
+    from lagrange_dynamics.demo.calibration import hold_poses
+    from lagrange_dynamics.demo.plant import perturbed_spec
+    from lagrange_dynamics.demo.sim_node import HOME
+    from lagrange_dynamics.dynamics.device import Device
+    spec = read_device_file(default_model_path())
+    model = Device(spec)
+    plant = Device(perturbed_spec(spec, 0.05, 0.02, (0.0, 0.0, 0.03)))
+    rng = np.random.default_rng(11)
+    bag = _recorded_holds(tmp_path / "holds.mcap", plant, model, hold_poses(model, HOME(model), 20, seed=4), 0.005, rng)
+    out = tmp_path / "calibrated.yaml"
+    assert main([str(bag), "--model", str(default_model_path()), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "arm left: 20 holds; regressor rank 11 of 24" in printed and f"written: {out}" in printed
+    calibrated = Device(read_device_file(out))
+    fresh = HOME(model) + rng.uniform(-0.6, 0.6, (100, 12)) * np.where(model.revolute, 1.0, 0.2)
+    before = np.abs(model.gravity_forces(fresh) - plant.gravity_forces(fresh)).max()
+    after = np.abs(calibrated.gravity_forces(fresh) - plant.gravity_forces(fresh)).max()
+    print(f"largest gravity error at 100 fresh poses: {before:.3f} before, {after:.4f} after [N m | N]")
+    assert before > 0.5 and after < 0.005  # noise 5 mN m per sample, averaged over each hold
+    assert main([str(bag), "--model", str(default_model_path()), "--out", str(out)]) == 2  # never overwritten
+    assert "exists already" in capsys.readouterr().err
+
+
+def test_lagrange_calibrate_names_what_stops_it(tmp_path, capsys):
+    from lagrange_dynamics.cli.calibrate import main
+    from lagrange_dynamics.dynamics.device import Device
+    spec = read_device_file(default_model_path())
+    model = Device(spec)
+    rng = np.random.default_rng(2)
+    few = [np.zeros(12), np.full(12, 0.1)]
+    cases = {
+        "no efforts": (_recorded_holds(tmp_path / "bare.mcap", model, model, few, 0.0, rng, with_effort=False),
+                       [], "carry no efforts"),
+        "too few holds": (_recorded_holds(tmp_path / "few.mcap", model, model, few, 0.0, rng), [],
+                          "2 holds found"),
+        "wrong topic": (tmp_path / "few.mcap", ["--topic", "/states"], "no sensor_msgs/msg/JointState topic /states"),
+        "bad speed": (tmp_path / "few.mcap", ["--still-speed", "0"], "--still-speed must be > 0"),
+    }
+    for name, (bag, extra, message) in cases.items():
+        assert main([str(bag), "--model", str(default_model_path()), "--out", str(tmp_path / f"{name}.yaml"),
+                     *extra]) == 2, name
+        assert message in capsys.readouterr().err, name
+
+
+def test_lagrange_calibrate_on_a_public_bag_without_torques(tmp_path, capsys):
+    """The shared velocity-controlled iiwa bag stands still before and after its motion, but its efforts
+    are all zero (bags README): refused, saying so. Its URDF comes from the effort-controlled bag."""
+    from conftest import need_shared_bags
+    from lagrange_dynamics.cli.calibrate import main
+    from lagrange_dynamics.replay.bag import BagSource
+    bags = need_shared_bags()
+    source = BagSource(bags / "iiwa14_sim_effort_jointspace")
+    urdf = [source.deserialize(raw, "std_msgs/msg/String").data for _, _, raw in source.messages(["/robot_description"])]
+    source.close()
+    (tmp_path / "iiwa14.urdf").write_text(urdf[-1])
+    code = main([str(bags / "iiwa14_sim_velctrl_rl2025hw02"), "--model", str(tmp_path / "iiwa14.urdf"),
+                 "--out", str(tmp_path / "x.yaml")])
+    assert code == 2 and "every effort on /joint_states is zero: the recording carries no torques" in capsys.readouterr().err
+
+
+def test_find_holds_on_irregular_samples():
+    """Still stretches at least min_duration long, irregular sample times, the settling part not averaged."""
+    from lagrange_dynamics.identification.holds import find_holds
+    rng = np.random.default_rng(0)
+    times = np.cumsum(rng.uniform(0.002, 0.008, 2000))  # 2–8 ms steps, ~10 s
+    q = np.zeros((times.size, 2))
+    q[:, 0] = np.interp(times, [0, 2, 3, 3.3, 4, 6, 7], [0, 0, 1, 1, 2, 2, 3])  # still: 0–2 s, 3–3.3 s, 4–6 s, 7 s–
+    effort = np.column_stack([times, -times])
+    holds = find_holds(times, q, effort, still_speed=1e-3, min_duration=0.5, settle=0.2)
+    assert holds.count == 3  # the 0.3 s stretch is too short
+    np.testing.assert_allclose(holds.q[:, 0], [0.0, 2.0, 3.0])
+    assert (holds.spans[:, 0] >= np.array([0.2, 4.2, 7.2]) - 0.01).all() and (holds.spans[:, 0] < [0.25, 4.25, 7.25]).all()
+    np.testing.assert_allclose(holds.effort[:, 0], holds.spans.mean(axis=1), atol=0.02)  # mean over the averaged span
+    assert find_holds(times[:2], q[:2], effort[:2]).count == 0
