@@ -39,6 +39,7 @@ __all__ = [
     "LinkSpec",
     "arm_from_dict",
     "device_from_dict",
+    "matrix_to_rpy",
     "read_device_file",
     "rpy_to_matrix",
     "with_gravity",
@@ -71,6 +72,17 @@ def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
         [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
         [-sp, cp * sr, cp * cr],
     ])
+
+
+def matrix_to_rpy(rotation: Any) -> tuple[float, float, float]:
+    """Roll, pitch, yaw [rad] of a rotation matrix (3, 3): the inverse of :func:`rpy_to_matrix`
+    (at pitch ±π/2, where only roll − yaw or roll + yaw is defined, yaw is taken as 0)."""
+    r = np.asarray(rotation, float)
+    cos_pitch = math.hypot(r[2, 1], r[2, 2])
+    pitch = math.atan2(-r[2, 0], cos_pitch)
+    if cos_pitch < 1e-12:
+        return math.atan2(-r[1, 2], r[1, 1]), pitch, 0.0
+    return math.atan2(r[2, 1], r[2, 2]), pitch, math.atan2(r[1, 0], r[0, 0])
 
 
 @dataclass(frozen=True)

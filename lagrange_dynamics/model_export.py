@@ -17,18 +17,9 @@ import numpy as np
 import yaml
 
 from lagrange_dynamics.errors import ModelError
-from lagrange_dynamics.model import ArmSpec, DeviceSpec, LinkSpec
+from lagrange_dynamics.model import ArmSpec, DeviceSpec, LinkSpec, matrix_to_rpy
 
-__all__ = ["device_to_dict", "matrix_to_rpy", "write_device_yaml"]
-
-
-def matrix_to_rpy(rotation: Any) -> list[float]:
-    """[roll, pitch, yaw] [rad] of a rotation matrix (3, 3), R = Rz(yaw)·Ry(pitch)·Rx(roll)."""
-    r = np.asarray(rotation, float)
-    pitch = math.atan2(-r[2, 0], math.hypot(r[2, 1], r[2, 2]))
-    if math.hypot(r[2, 1], r[2, 2]) < 1e-12:  # gimbal lock: yaw taken as 0
-        return [math.atan2(-r[1, 2], r[1, 1]), pitch, 0.0]
-    return [math.atan2(r[2, 1], r[2, 2]), pitch, math.atan2(r[1, 0], r[0, 0])]
+__all__ = ["device_to_dict", "write_device_yaml"]
 
 
 def _floats(values) -> list[float]:
@@ -41,7 +32,7 @@ def _link_to_dict(link: LinkSpec) -> dict:
         "joint": link.joint, "type": link.type, "axis": _floats(link.axis), "mass": float(link.mass),
         "inertia": _floats([inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]),
         "r_a": _floats(link.r_a), "r_e": _floats(link.r_e),
-        "origin_rpy": matrix_to_rpy(link.origin_matrix) if link.origin_rotation is not None else _floats(link.origin_rpy),
+        "origin_rpy": _floats(matrix_to_rpy(link.origin_matrix)) if link.origin_rotation is not None else _floats(link.origin_rpy),
     }
     if math.isfinite(link.effort_limit):
         out["effort_limit"] = float(link.effort_limit)
@@ -63,9 +54,9 @@ def _arm_to_dict(arm: ArmSpec) -> dict:
     if unsaid:
         raise ModelError(f"arm '{arm.name}': the YAML schema cannot describe its {', '.join(unsaid)} (from a URDF?)")
     return {"name": arm.name,
-            "base": {"xyz": _floats(arm.base_xyz), "rpy": matrix_to_rpy(arm.base_matrix)
+            "base": {"xyz": _floats(arm.base_xyz), "rpy": _floats(matrix_to_rpy(arm.base_matrix))
                      if arm.base_rotation is not None else _floats(arm.base_rpy)},
-            "tool": {"xyz": _floats(arm.tool_xyz), "rpy": matrix_to_rpy(arm.tool_matrix)},
+            "tool": {"xyz": _floats(arm.tool_xyz), "rpy": _floats(matrix_to_rpy(arm.tool_matrix))},
             "links": [_link_to_dict(link) for link in arm.links]}
 
 

@@ -41,7 +41,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from lagrange_dynamics.errors import ModelError
-from lagrange_dynamics.model import ArmSpec, DeviceSpec, LinkSpec, rpy_to_matrix
+from lagrange_dynamics.model import ArmSpec, DeviceSpec, LinkSpec, matrix_to_rpy, rpy_to_matrix
 
 __all__ = ["arm_from_urdf", "device_from_urdf", "locked_joints_line", "parse_locked_joints", "read_urdf",
            "spec_to_urdf"]
@@ -348,18 +348,12 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
     def fmt(values) -> str:
         return " ".join(repr(float(v)) for v in values)
 
-    def rpy(matrix: np.ndarray) -> tuple[float, float, float]:
-        pitch = math.asin(max(-1.0, min(1.0, -matrix[2, 0])))
-        if abs(math.cos(pitch)) > 1e-9:
-            return math.atan2(matrix[2, 1], matrix[2, 2]), pitch, math.atan2(matrix[1, 0], matrix[0, 0])
-        return 0.0, pitch, math.atan2(-matrix[0, 1], matrix[1, 1])
-
     for arm in spec.arms:
         parent, origin_xyz, origin_rot = "world", np.asarray(arm.base_xyz), arm.base_matrix
         if arm.base_frame_name != "world":  # the arm's base frame, where base-frame wrenches are expressed
             out += [f'  <link name="{arm.base_frame_name}"/>',
                     f'  <joint name="{arm.base_frame_name}_joint" type="fixed">',
-                    f'    <origin xyz="{fmt(origin_xyz)}" rpy="{fmt(rpy(origin_rot))}"/>',
+                    f'    <origin xyz="{fmt(origin_xyz)}" rpy="{fmt(matrix_to_rpy(origin_rot))}"/>',
                     '    <parent link="world"/>', f'    <child link="{arm.base_frame_name}"/>', '  </joint>']
             parent, origin_xyz, origin_rot = arm.base_frame_name, np.zeros(3), np.eye(3)
         for k, link in enumerate(arm.links):
@@ -374,7 +368,7 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
                         ("ixx", 0, 0), ("ixy", 0, 1), ("ixz", 0, 2), ("iyy", 1, 1), ("iyz", 1, 2), ("izz", 2, 2))) + '/>',
                     '    </inertial>', '  </link>',
                     f'  <joint name="{link.joint}" type="{kind}">',
-                    f'    <origin xyz="{fmt(origin_xyz)}" rpy="{fmt(rpy(rotation))}"/>',
+                    f'    <origin xyz="{fmt(origin_xyz)}" rpy="{fmt(matrix_to_rpy(rotation))}"/>',
                     f'    <parent link="{parent}"/>', f'    <child link="{child}"/>',
                     f'    <axis xyz="{fmt(link.axis)}"/>']
             lower, upper = link.position_limits
@@ -389,7 +383,7 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
             origin_rot = np.eye(3)
         tool = origin_xyz + np.asarray(arm.tool_xyz, float)  # the tool frame after the last link's end point
         out += [f'  <link name="{arm.tool_frame_name}"/>', f'  <joint name="{arm.tool_frame_name}_joint" type="fixed">',
-                f'    <origin xyz="{fmt(tool)}" rpy="{fmt(rpy(arm.tool_matrix))}"/>',
+                f'    <origin xyz="{fmt(tool)}" rpy="{fmt(matrix_to_rpy(arm.tool_matrix))}"/>',
                 f'    <parent link="{parent}"/>', f'    <child link="{arm.tool_frame_name}"/>', '  </joint>']
     out.append("</robot>")
     return "\n".join(out) + "\n"

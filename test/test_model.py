@@ -202,3 +202,12 @@ def test_device_to_yaml_refuses_what_yaml_cannot_say():
     urdf = read_device_file(Path(__file__).parent / "data" / "ur5e.urdf")
     with pytest.raises(ModelError, match="cannot describe its frame names"):
         device_to_dict(urdf)
+
+
+def test_matrix_to_rpy_inverts_rpy_to_matrix_at_gimbal_lock_too():
+    from lagrange_dynamics.model import matrix_to_rpy, rpy_to_matrix
+    rng = np.random.default_rng(8)
+    cases = [rng.uniform(-3, 3, 3) for _ in range(50)] + [[0.4, np.pi / 2, -1.1], [1.3, -np.pi / 2, 0.2]]
+    for rpy in cases:
+        rotation = rpy_to_matrix(rpy)
+        np.testing.assert_allclose(rpy_to_matrix(matrix_to_rpy(rotation)), rotation, atol=1e-12)
