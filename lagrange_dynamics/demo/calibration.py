@@ -7,7 +7,8 @@ to them (:mod:`lagrange_dynamics.identification.gravity`). Here the device is th
 
     τ = G_model(q) + M_model(q) (K_p (q* − q) − K_d q̇),   K_p = ω², K_d = 2ω (critically damped),
 
-integrated with RK4 from rest at the target until every joint is still (|q̇| below ``still``).
+stepped from rest at the target by the demo's simulator (RK4) until every joint is still (|q̇|
+below ``still``).
 At rest the plant's equations give τ = G_plant(q), whatever the model's error: that pair
 (q, τ) is the measurement. The poses: ``count`` random ones within ``spread`` of the home pose,
 inside the model's position limits. On a real device the same fit takes recorded holds (the node
@@ -20,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lagrange_dynamics.demo.simulator import DeviceSimulator
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.identification.gravity import GravityFit, fit_device_gravity
 from lagrange_dynamics.model import DeviceSpec
@@ -30,7 +32,7 @@ __all__ = ["Holds", "calibrate_gravity", "hold_poses", "simulate_holds"]
 @dataclass(frozen=True)
 class Holds:
     """Where the device came to rest (K, n) [rad | m], the torques holding it there (K, n)
-    [N m | N], the largest |q̇| left at the end, and the simulated time [s]."""
+    [N m | N], the largest |q̇| left at the end, and the longest simulated hold [s]."""
 
     q: np.ndarray
     effort: np.ndarray
@@ -49,30 +51,23 @@ def hold_poses(model: Device, home: np.ndarray, count: int, spread: float = 0.6,
 
 def simulate_holds(plant: Device, model: Device, targets: np.ndarray, omega: float = 20.0, step: float = 0.002,
                    seconds: float = 2.0, still: float = 1e-9) -> Holds:
-    """Hold ``plant`` at ``targets`` (K, n) with the PD above until still (module docstring)."""
+    """Hold ``plant`` at each of ``targets`` (K, n) with the PD above until still (module docstring),
+    stepped by the demo's :class:`~.simulator.DeviceSimulator` (RK4, torque held over the step)."""
     kp, kd = omega ** 2, 2.0 * omega
-    zero = np.zeros_like(targets)
-
-    def torque(q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        return model.inverse_dynamics(q, zero, kp * (targets - q) - kd * qd)  # G + M a at q̇ = 0
-
-    def derivative(q: np.ndarray, qd: np.ndarray, effort: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return qd, plant.forward_dynamics(q, qd, effort)
-
-    q, qd = targets.copy(), zero.copy()
-    t = 0.0
-    while True:
-        effort = torque(q, qd)  # held over the step, as a drive would
-        k1 = derivative(q, qd, effort)
-        k2 = derivative(q + 0.5 * step * k1[0], qd + 0.5 * step * k1[1], effort)
-        k3 = derivative(q + 0.5 * step * k2[0], qd + 0.5 * step * k2[1], effort)
-        k4 = derivative(q + step * k3[0], qd + step * k3[1], effort)
-        q = q + step / 6.0 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        qd = qd + step / 6.0 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-        t += step
-        speed = float(np.abs(qd).max())
-        if (t >= seconds and speed < still) or t >= 10 * seconds:
-            return Holds(q, torque(q, qd), speed, t)
+    zero = np.zeros(model.n)
+    rest_q, rest_effort, speeds, longest = [], [], [], 0.0
+    for target in targets:
+        sim = DeviceSimulator(plant, target, zero, zero, dt=step)  # no joint controller of its own: ours
+        while True:
+            sim.step(model.inverse_dynamics(sim.q, zero, kp * (target - sim.q) - kd * sim.qd))  # G + M a at q̇ = 0
+            speed = float(np.abs(sim.qd).max())
+            if (sim.time >= seconds and speed < still) or sim.time >= 10 * seconds:
+                break
+        rest_q.append(sim.q)
+        rest_effort.append(model.inverse_dynamics(sim.q, zero, kp * (target - sim.q) - kd * sim.qd))
+        speeds.append(speed)
+        longest = max(longest, sim.time)
+    return Holds(np.array(rest_q), np.array(rest_effort), max(speeds), longest)
 
 
 def calibrate_gravity(plant: Device, model: Device, home: np.ndarray, count: int = 40,
