@@ -32,6 +32,7 @@ import numpy as np
 import yaml
 
 from lagrange_dynamics.errors import ModelError
+from lagrange_dynamics.model_text import read_text_file
 
 __all__ = [
     "ArmSpec",
@@ -415,12 +416,9 @@ def read_device_file(path: str | Path) -> DeviceSpec:
     if path.suffix.lower() == ".urdf":
         from lagrange_dynamics.urdf import device_from_urdf
         return device_from_urdf(path)
+    text = read_text_file(path, "model file")  # a regular file of bounded size: never a device or a FIFO
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ModelError(f"{path}: cannot read model file: {exc.strerror or exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ModelError(f"{path}: not a text file (not UTF-8 at byte {exc.start})") from None
+        data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ModelError(f"{path}: not valid YAML: {exc}") from None
     if isinstance(data, Mapping) and "urdf" in data:

@@ -41,16 +41,21 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from lagrange_dynamics.errors import ModelError
+from lagrange_dynamics.model_text import read_text_file, urdf_text
 from lagrange_dynamics.model import ArmSpec, DeviceSpec, LinkSpec, matrix_to_rpy, rpy_to_matrix
 
-__all__ = ["arm_from_urdf", "device_from_urdf", "locked_joints_line", "parse_locked_joints", "read_urdf",
-           "spec_to_urdf"]
+__all__ = ["arm_from_urdf", "check_urdf_numbers", "device_from_urdf", "locked_joints_line", "parse_locked_joints",
+           "read_urdf", "spec_to_urdf"]
 
 MOVABLE = {"revolute": "revolute", "continuous": "revolute", "prismatic": "prismatic"}
 
 
 def read_urdf(source: str | Path):
-    """Parse URDF text or a file (``urdf_parser_py`` Robot); returns (robot, where-text).
+    """Parse URDF text (a ``str``) or a file (a ``Path``); returns (robot, where-text).
+
+    A ``str`` is always URDF text (``robot_description``), never a file name: a ``str`` that is not
+    XML is refused, so a topic or parameter can never make the process open a file. Every number the
+    dynamics use is checked finite and in range, naming the element (:func:`check_urdf_numbers`).
 
     Raises:
         ModelError: unreadable file or invalid URDF (naming the element).
@@ -68,19 +73,57 @@ def read_urdf(source: str | Path):
         raise ModelError(f"{where}: not a valid URDF: {exc}") from None
     finally:
         core.on_error = previous
+    check_urdf_numbers(robot, where)
     return robot, where
 
 
 def _text(source: str | Path) -> tuple[str, str]:
-    if isinstance(source, Path) or not str(source).lstrip().startswith("<"):
-        path = Path(source)
-        try:
-            return path.read_text(encoding="utf-8"), str(path)
-        except OSError as exc:
-            raise ModelError(f"{path}: cannot read URDF: {exc.strerror or exc}") from None
-        except UnicodeDecodeError as exc:
-            raise ModelError(f"{path}: not a text file (not UTF-8 at byte {exc.start})") from None
-    return str(source), "robot_description"
+    if isinstance(source, Path):
+        return read_text_file(source, "URDF"), str(source)
+    return urdf_text(source), "robot_description"
+
+
+def _finite(values, what: str, where: str, *, low: float = -math.inf, rule: str = "") -> None:
+    for value in values if isinstance(values, (list, tuple)) else [values]:
+        if value is None:
+            continue
+        number = float(value)
+        if not math.isfinite(number) or number < low:
+            raise ModelError(f"{where}: {what}: expected a finite number{rule}, got {value!r}")
+
+
+def check_urdf_numbers(robot, where: str) -> None:
+    """Every number of ``robot`` the model is built from is finite (and limits, masses ≥ 0), else
+    ModelError naming the joint or link and the element: ``<origin>``, ``<axis>``, ``<limit>``,
+    ``<safety_controller>``, ``<inertial>`` (origin, mass, inertia)."""
+    for joint in robot.joints:
+        at = f"joint '{joint.name}'"
+        if joint.origin is not None:
+            _finite(list(joint.origin.xyz or []), f"{at}: field 'origin/xyz'", where)
+            _finite(list(joint.origin.rpy or []), f"{at}: field 'origin/rpy'", where)
+        if joint.axis is not None:
+            _finite(list(joint.axis), f"{at}: field 'axis/xyz'", where)
+        if joint.limit is not None:
+            for key in ("lower", "upper"):
+                _finite(getattr(joint.limit, key, None), f"{at}: field 'limit/{key}'", where)
+            for key in ("effort", "velocity"):
+                _finite(getattr(joint.limit, key, None), f"{at}: field 'limit/{key}'", where, low=0.0, rule=" ≥ 0")
+        safety = getattr(joint, "safety_controller", None)
+        if safety is not None:
+            for key in ("soft_lower_limit", "soft_upper_limit", "k_position", "k_velocity"):
+                _finite(getattr(safety, key, None), f"{at}: field 'safety_controller/{key}'", where)
+    for link in robot.links:
+        inertial = link.inertial
+        if inertial is None:
+            continue
+        at = f"link '{link.name}'"
+        if inertial.origin is not None:
+            _finite(list(inertial.origin.xyz or []), f"{at}: field 'inertial/origin/xyz'", where)
+            _finite(list(inertial.origin.rpy or []), f"{at}: field 'inertial/origin/rpy'", where)
+        _finite(inertial.mass, f"{at}: field 'inertial/mass'", where, low=0.0, rule=" ≥ 0")
+        if inertial.inertia is not None:
+            for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+                _finite(getattr(inertial.inertia, key, None), f"{at}: field 'inertial/inertia/{key}'", where)
 
 
 def _transform(origin) -> np.ndarray:

@@ -87,7 +87,8 @@ class Chain:
     @classmethod
     def from_urdf(cls, text_or_path: str | Path, base_link: str, tip_link: str,
                   gravity: Sequence[float] = (0.0, 0.0, -9.81)) -> "Chain":
-        """The serial chain from ``base_link`` to ``tip_link`` of a URDF (text or file; see :mod:`lagrange_dynamics.urdf`)."""
+        """The serial chain from ``base_link`` to ``tip_link`` of a URDF: a ``str`` is URDF text, a file is
+        a ``Path`` (as Pinocchio's buildModelFromXML / buildModelFromUrdf; see :mod:`lagrange_dynamics.urdf`)."""
         from lagrange_dynamics.urdf import arm_from_urdf
         return cls(arm_from_urdf(text_or_path, base_link, tip_link, gravity=gravity))
 

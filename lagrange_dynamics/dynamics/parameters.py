@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lagrange_dynamics.errors import ModelError
 from lagrange_dynamics.model import ArmSpec
 
 __all__ = ["ChainParameters"]
@@ -56,8 +57,23 @@ class ChainParameters:
 
     @classmethod
     def from_spec(cls, spec: ArmSpec) -> "ChainParameters":
-        """Stack the validated link descriptions of one arm."""
+        """Stack the validated link descriptions of one arm.
+
+        Raises:
+            ModelError: a number the dynamics use is not finite (a spec built by hand, not read from a
+                file): naming the arm, link and field. Nothing non-finite reaches the generated code.
+        """
         links = spec.links
+        for field_name in ("axis", "mass", "inertia", "r_a", "r_e", "viscous_friction", "coulomb_friction"):
+            for link in links:
+                if not np.isfinite(np.asarray(getattr(link, field_name), float)).all():
+                    raise ModelError(f"arm '{spec.name}': link {link.joint}: field '{field_name}' is not finite")
+        for link in links:
+            if not np.isfinite(link.origin_matrix).all():
+                raise ModelError(f"arm '{spec.name}': link {link.joint}: field 'origin' is not finite")
+        for field_name, value in (("base", spec.base_matrix), ("gravity", spec.gravity)):
+            if not np.isfinite(np.asarray(value, float)).all():
+                raise ModelError(f"arm '{spec.name}': field '{field_name}' is not finite")
         return cls(
             revolute=_frozen([1.0 if link.is_revolute else 0.0 for link in links]),
             axis=_frozen([link.axis for link in links]),

@@ -28,9 +28,9 @@ from typing import Sequence
 import numpy as np
 
 from lagrange_dynamics.dynamics.device import Device
-from lagrange_dynamics.errors import StateError
+from lagrange_dynamics.errors import ModelError, StateError
 
-__all__ = ["CommandResult", "CyclePolicy", "STATE_SOURCES", "model_inputs", "model_inputs_many"]
+__all__ = ["CommandResult", "CyclePolicy", "STATE_SOURCES", "check_device_limits", "model_inputs", "model_inputs_many"]
 
 STATE_SOURCES = ("setpoint", "measured")
 
@@ -62,6 +62,22 @@ def model_inputs_many(state_source: str, q: np.ndarray, qd: np.ndarray, has_qd: 
     return q_d, qd_d, qdd_d
 
 
+def check_device_limits(device: Device) -> None:
+    """The limits every command rule relies on are numbers (never NaN): effort limits > 0 (inf: none),
+    velocity and acceleration limits > 0, position limits lower < upper. A model loaded from YAML or
+    URDF is checked where it is read (naming the element); this is the last guard before a motor,
+    for a model built any other way. Raises ModelError naming the joint and limit."""
+    checks = (("effort_limit", device.effort_limit), ("velocity_limit", device.velocity_limit),
+              ("acceleration_limit", device.acceleration_limit))
+    for name, values in checks:
+        for joint, value in zip(device.joint_names, np.asarray(values, float)):
+            if not value > 0.0:  # NaN fails this too
+                raise ModelError(f"joint {joint}: {name} must be > 0 (inf: none), got {value}")
+    for joint, (lower, upper) in zip(device.joint_names, np.asarray(device.position_limits, float)):
+        if not lower < upper:
+            raise ModelError(f"joint {joint}: position_limits must be lower < upper, got [{lower}, {upper}]")
+
+
 def _unit(joint_is_revolute: bool, order: int) -> str:
     base = "rad" if joint_is_revolute else "m"
     return base + ("", "/s", "/s²")[order]
@@ -80,6 +96,7 @@ class CyclePolicy:
                  state_timeout: float = 0.05) -> None:
         self.device = device
         self.joint_names = list(device.joint_names)
+        check_device_limits(device)
         self._revolute = np.concatenate([c.params.revolute > 0 for c in device.arms.values()]).tolist()
         self._effort = device.effort_limit.tolist()
         self._effort_array = np.asarray(device.effort_limit, float)
@@ -217,6 +234,8 @@ class CyclePolicy:
             elif value < -limit:
                 command[k] = -limit
                 saturated.append(self.joint_names[k])
+        if not all(map(math.isfinite, command)):  # cannot happen with validated limits: never sent all the same
+            return CommandResult([0.0] * len(effort), [], False)
         return CommandResult(command, saturated, True)
 
     def commands(self, effort: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -225,4 +244,6 @@ class CyclePolicy:
         finite = np.isfinite(effort).all(axis=1)
         scaled = np.where(finite[:, None], effort, 0.0) * self.torque_scale
         saturated = np.abs(scaled) > self._effort_array
-        return np.clip(scaled, -self._effort_array, self._effort_array), saturated, finite
+        command = np.clip(scaled, -self._effort_array, self._effort_array)
+        finite &= np.isfinite(command).all(axis=1)  # cannot fail with validated limits: never sent all the same
+        return np.where(finite[:, None], command, 0.0), saturated, finite

@@ -8,6 +8,8 @@ for the report's first line.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -58,7 +60,7 @@ def choose_model(source: BagSource, model: str | None, gravity: Sequence[float] 
         if model is not None:
             if (arms or locked) and str(model).lower().endswith(".urdf"):
                 from lagrange_dynamics.urdf import device_from_urdf
-                spec = device_from_urdf(model, list(arms) or None, locked_joints=locked)
+                spec = device_from_urdf(Path(model), list(arms) or None, locked_joints=locked)
             else:
                 spec = read_device_file(model)
             where = str(model)

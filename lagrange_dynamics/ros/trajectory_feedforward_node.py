@@ -13,7 +13,10 @@ Topics (relative names; remap as usual):
 
 A trajectory that the feedforward node would refuse (unknown or partial arms, non-finite values,
 outside the model's limits, too many points) is not forwarded: the log and diagnostics say why,
-and JTC keeps what it had. An empty trajectory (JTC: stop) is forwarded as it is.
+and JTC keeps what it had. An empty trajectory (JTC: stop), with or without joint names, is
+forwarded as it is. The trajectory is taken as serialised bytes and its point count read from them
+first (:mod:`.trajectory_cdr`): one over ``max_trajectory_points`` is refused before any message
+object is built, so a huge one costs milliseconds, and a stop sent after it is not held up.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.serialization import deserialize_message
 from trajectory_msgs.msg import JointTrajectory
 
 from lagrange_dynamics.errors import LagrangeError, StateError
@@ -38,6 +42,7 @@ from lagrange_dynamics.feedforward.setpoints import SetpointStore
 from lagrange_dynamics.ros.model_source import ModelSourceError, declare_model_parameters, load_model
 from lagrange_dynamics.ros.process import run_node
 from lagrange_dynamics.ros.ros_io import ns_to_time
+from lagrange_dynamics.ros.trajectory_cdr import decode_trajectory
 
 __all__ = ["TrajectoryFeedforwardNode", "main"]
 
@@ -96,7 +101,7 @@ class TrajectoryFeedforwardNode(Node):
         self.publisher = self.create_publisher(JointTrajectory, "~/effort_trajectory", TRAJECTORY_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.subscription = self.create_subscription(
-            JointTrajectory, "~/joint_trajectory", self._on_trajectory, TRAJECTORY_QOS,
+            JointTrajectory, "~/joint_trajectory", self._on_trajectory, TRAJECTORY_QOS, raw=True,
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
         self.create_timer(float(self.get_parameter("diagnostics_period").value), self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -112,11 +117,19 @@ class TrajectoryFeedforwardNode(Node):
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 
-    def _on_trajectory(self, msg: JointTrajectory) -> None:
+    def _on_trajectory(self, raw: bytes) -> None:
         self.counts["received"] += 1
         try:
+            fields = decode_trajectory(raw, self.max_points)  # the point count first: no message built yet
+            msg = deserialize_message(raw, JointTrajectory)
+            if fields is None:  # an encoding the numpy reader does not take
+                fields = trajectory_fields(msg, self.max_points)
+            if fields.count == 0 and not fields.joint_names:  # JTC's stop: forwarded as it is
+                self.publisher.publish(msg)
+                self.counts["forwarded"] += 1
+                return
             with self.lock:
-                efforts = point_efforts(trajectory_fields(msg, self.max_points), self.device, self.policy, self.store)
+                efforts = point_efforts(fields, self.device, self.policy, self.store)
         except StateError as exc:
             self._reject(str(exc))
             return
