@@ -205,3 +205,46 @@ def test_node_exits_2_naming_a_bad_model():
     done = subprocess.run([str(EXECUTABLE), "--ros-args", "-p", "model_file:=/nonexistent.yaml"],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "model_file" in done.stderr and "nonexistent" in done.stderr, done.stderr
+
+
+def _huge_trajectory_bytes(joints, count: int) -> bytes:
+    """A serialised JointTrajectory claiming ``count`` points (built from the bytes of a 1- and a
+    2-point message, without building ``count`` point objects: the node must refuse it by its count)."""
+    from rclpy.serialization import serialize_message
+    one = serialize_message(make_trajectory(joints, [0.1], np.zeros((1, len(joints)))))
+    two = serialize_message(make_trajectory(joints, [0.1, 0.2], np.zeros((2, len(joints)))))
+    block = two[len(one):]
+    at = len(one) - len(block) - 4  # the points' sequence length, just before points[0]
+    assert int.from_bytes(two[at:at + 4], "little") == 2
+    return one[:at] + count.to_bytes(4, "little") + one[at + 4:] + block * (count - 1)
+
+
+def test_a_huge_trajectory_is_refused_by_its_count_and_a_stop_after_it_is_forwarded():
+    """Issue 17 point 12: a 200,000-point trajectory (18 MB) over max_trajectory_points is refused from
+    its bytes, before a message is built; an empty stop without joint names sent right after it
+    reaches JTC (a regression guard: the refusal took 20 s when the message was built first)."""
+    from trajectory_msgs.msg import JointTrajectory
+    process = subprocess.Popen([str(EXECUTABLE), "--ros-args", "-p", "diagnostics_period:=0.2",
+                                "-p", "max_trajectory_points:=1000",
+                                "-r", "~/joint_trajectory:=/planner/joint_trajectory",
+                                "-r", "~/effort_trajectory:=/arm_controller/joint_trajectory"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    peer = TrajectoryPeer()
+    try:
+        assert peer.spin_until(lambda: peer.pub.get_subscription_count() > 0 and
+                               peer.node.count_publishers("/arm_controller/joint_trajectory") > 0, 20)
+        peer.pub.publish(_huge_trajectory_bytes(LEFT, 200_000))
+        sent = time.monotonic()
+        peer.pub.publish(JointTrajectory())  # JTC's stop: no joint names, no points
+        assert peer.spin_until(lambda: peer.received, timeout=30)
+        forwarded_after = time.monotonic() - sent
+        assert len(peer.received) == 1 and not peer.received[0].joint_names and not peer.received[0].points
+        assert peer.spin_until(lambda: any("max_trajectory_points" in status_values(d.status[0])["last_rejection"]
+                                           for d in peer.diagnostics))
+        assert forwarded_after < 5.0, forwarded_after  # regression guard (the rule is the count check above)
+    finally:
+        peer.close()
+        process.send_signal(signal.SIGINT)
+        _, err = process.communicate(timeout=10)
+    assert process.returncode == 0, err
+    assert "200000 points, more than max_trajectory_points (1000)" in err, err
