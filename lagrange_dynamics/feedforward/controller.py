@@ -34,9 +34,10 @@ is sent. A non-finite P never leaves as a command (zeros instead, ERROR), and is
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from dataclasses import fields as dataclass_fields
 from enum import IntEnum
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -46,10 +47,18 @@ from lagrange_dynamics.feedforward.compensation import CompensationGains, Veloci
 from lagrange_dynamics.feedforward.policy import STATE_SOURCES, CyclePolicy, model_inputs
 from lagrange_dynamics.feedforward.setpoints import ActiveTrajectory, SetpointStore
 
-__all__ = ["ActiveTrajectory", "CycleOutput", "FeedforwardController", "Level", "MODES", "STATE_SOURCES", "WRENCH_FRAMES"]
+__all__ = ["ActiveTrajectory", "CycleOutput", "FEEDBACK_PARAMETERS", "FeedforwardController", "GAIN_PARAMETERS", "Level",
+           "MODES", "RUNTIME_PARAMETERS", "STATE_SOURCES", "WRENCH_FRAMES"]
 
 MODES = ("feedforward", "compensation")
 WRENCH_FRAMES = ("base", "tool")
+# The node's parameters that change the cycle at run time, by the names the node declares them with.
+# GAIN_PARAMETERS are in CompensationGains' field order.
+GAIN_PARAMETERS = ("compensation_gravity", "compensation_friction", "compensation_coriolis", "compensation_inertia",
+                   "friction_band", "acceleration_cutoff_hz")
+FEEDBACK_PARAMETERS = ("wrench_timeout", "force_feedback_scale", "max_wrench_force", "max_wrench_torque")
+SETTING_PARAMETERS = ("state_source", "setpoint_timeout", "state_timeout", "torque_scale", "limit_margin")
+RUNTIME_PARAMETERS = SETTING_PARAMETERS + ("check_state_stamps", "mode") + GAIN_PARAMETERS + FEEDBACK_PARAMETERS
 
 
 class Level(IntEnum):
@@ -187,13 +196,8 @@ class FeedforwardController:
     def configure_force_feedback(self, *, wrench_timeout: float | None = None, force_feedback_scale: float | None = None,
                                  max_wrench_force: float | None = None, max_wrench_torque: float | None = None) -> None:
         """Change the force feedback settings (None: unchanged); raises ValueError naming a bad one."""
-        checks = (("wrench_timeout", wrench_timeout, lambda v: v > 0.0, "> 0 s"),
-                  ("force_feedback_scale", force_feedback_scale, lambda v: 0.0 <= v <= 2.0, "in [0, 2]"),
-                  ("max_wrench_force", max_wrench_force, lambda v: v > 0.0, "> 0 N"),
-                  ("max_wrench_torque", max_wrench_torque, lambda v: v > 0.0, "> 0 N m"))
-        for name, value, ok, rule in checks:
-            if value is not None and not ok(value):
-                raise ValueError(f"{name}: must be {rule}, got {value}")
+        self.check_force_feedback(wrench_timeout=wrench_timeout, force_feedback_scale=force_feedback_scale,
+                                  max_wrench_force=max_wrench_force, max_wrench_torque=max_wrench_torque)
         if wrench_timeout is not None:
             self._wrench_timeout_ns = int(wrench_timeout * 1e9)
         if force_feedback_scale is not None:
@@ -202,6 +206,51 @@ class FeedforwardController:
             self.max_wrench_force = float(max_wrench_force)
         if max_wrench_torque is not None:
             self.max_wrench_torque = float(max_wrench_torque)
+
+    @staticmethod
+    def check_force_feedback(*, wrench_timeout: float | None = None, force_feedback_scale: float | None = None,
+                             max_wrench_force: float | None = None, max_wrench_torque: float | None = None) -> None:
+        """Raise ValueError naming the first invalid force feedback setting (None: not being changed)."""
+        checks = (("wrench_timeout", wrench_timeout, lambda v: v > 0.0, "> 0 s"),
+                  ("force_feedback_scale", force_feedback_scale, lambda v: 0.0 <= v <= 2.0, "in [0, 2]"),
+                  ("max_wrench_force", max_wrench_force, lambda v: v > 0.0, "> 0 N"),
+                  ("max_wrench_torque", max_wrench_torque, lambda v: v > 0.0, "> 0 N m"))
+        for name, value, ok, rule in checks:
+            if value is not None and not ok(value):
+                raise ValueError(f"{name}: must be {rule}, got {value}")
+
+    def set_parameters(self, changes: Mapping[str, Any]) -> None:
+        """Apply a set of run-time parameter changes (RUNTIME_PARAMETERS names → values) all or none:
+        every value is validated first, then all are applied. The node calls this for each accepted
+        parameter set, and replay for each recorded one, at the same cycle.
+
+        Raises:
+            ValueError: naming the first invalid value or an unknown name; nothing has changed.
+        """
+        unknown = sorted(set(changes) - set(RUNTIME_PARAMETERS))
+        if unknown:
+            raise ValueError(f"{unknown[0]}: not a run-time parameter of the cycle")
+        settings = {name: changes[name] for name in SETTING_PARAMETERS if name in changes}
+        feedback = {name: changes[name] for name in FEEDBACK_PARAMETERS if name in changes}
+        self.check_settings(**settings)
+        self.check_force_feedback(**feedback)
+        mode = changes.get("mode", self.mode)
+        if mode not in MODES:
+            raise ValueError(f"mode: {mode!r} is not one of {', '.join(MODES)}")
+        gains = None
+        if set(changes) & set(GAIN_PARAMETERS):
+            fields = [f.name for f in dataclass_fields(CompensationGains)]
+            gains = replace(self.gains, **{field_name: float(changes[name]) for field_name, name
+                                           in zip(fields, GAIN_PARAMETERS) if name in changes})  # validates
+        stamps = changes.get("check_state_stamps")
+        if stamps is not None and not isinstance(stamps, bool):
+            raise ValueError(f"check_state_stamps: expected true or false, got {stamps!r}")
+        # everything is valid: apply it all
+        self.configure(**settings)
+        self.configure_force_feedback(**feedback)
+        if stamps is not None:
+            self.check_stamps = stamps
+        self.set_mode(mode, gains)
 
     def set_wrench(self, arm: str, force: Sequence[float], torque: Sequence[float], frame_id: str,
                    now_ns: int) -> str:

@@ -24,14 +24,11 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.compensation import CompensationGains
-from lagrange_dynamics.feedforward.controller import MODES
+from lagrange_dynamics.feedforward.controller import GAIN_PARAMETERS, MODES
 from lagrange_dynamics.ros.ros_io import ns_to_time
 
 __all__ = ["GAIN_PARAMETERS", "HandControllerIO", "declare_hand_parameters", "matrix_to_quaternion"]
 
-GAIN_PARAMETERS = ("compensation_gravity", "compensation_friction", "compensation_coriolis", "compensation_inertia",
-                   "friction_band", "acceleration_cutoff_hz")
-FEEDBACK_PARAMETERS = ("wrench_timeout", "force_feedback_scale", "max_wrench_force", "max_wrench_torque")
 
 
 def _range(low: float, high: float) -> list[FloatingPointRange]:
@@ -69,12 +66,10 @@ def declare_hand_parameters(node) -> None:
         floating_point_range=_range(0.0, 1000.0)))
 
 
-def gains_from(node, changes: dict | None = None) -> CompensationGains:
-    """CompensationGains from the node's parameters, with ``changes`` (name → value, being set now)
-    taking precedence (ValueError naming a bad one). GAIN_PARAMETERS are in CompensationGains' order."""
-    changes = changes or {}
-    return CompensationGains(*(float(changes[name] if name in changes else node.get_parameter(name).value)
-                               for name in GAIN_PARAMETERS))
+def gains_from(node) -> CompensationGains:
+    """CompensationGains from the node's parameters (ValueError naming a bad one); GAIN_PARAMETERS
+    are in CompensationGains' order."""
+    return CompensationGains(*(float(node.get_parameter(name).value) for name in GAIN_PARAMETERS))
 
 
 def matrix_to_quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:

@@ -58,8 +58,8 @@ from lagrange_dynamics.feedforward.rates import InputRate, rate_problems
 from lagrange_dynamics.ros import realtime
 from lagrange_dynamics.ros.model_source import ModelSourceError, array_parameter, declare_model_parameters, \
     load_model
-from lagrange_dynamics.ros.hand_controller import FEEDBACK_PARAMETERS, GAIN_PARAMETERS, HandControllerIO, \
-    declare_hand_parameters, gains_from
+from lagrange_dynamics.feedforward.controller import FEEDBACK_PARAMETERS, RUNTIME_PARAMETERS
+from lagrange_dynamics.ros.hand_controller import HandControllerIO, declare_hand_parameters, gains_from
 from lagrange_dynamics.ros.process import init_ros, make_executor, parse_error, spin_until_stopped, stop_on_signals
 from lagrange_dynamics.ros.ros_io import TorqueMessages, ns_to_time, qos_profiles_yaml
 from lagrange_dynamics.ros.side_participant import SideParticipant
@@ -407,19 +407,14 @@ class FeedforwardNode(Node):
             self.recorder.close()
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        changes = {p.name: p.value for p in params if p.name in
-                   ("state_source", "setpoint_timeout", "state_timeout", "torque_scale", "limit_margin")}
-        given = {p.name: p.value for p in params}
+        """One parameter set (``set_parameters_atomically``, or one of ``set_parameters``): validated
+        whole, then applied whole by the controller, or refused with nothing changed."""
+        changes = {p.name: p.value for p in params if p.name in RUNTIME_PARAMETERS}
+        if not changes:
+            return SetParametersResult(successful=True)
         try:
             with self.lock:
-                self.controller.configure(**changes)
-                if "check_state_stamps" in given:
-                    self.controller.check_stamps = bool(given["check_state_stamps"])
-                if "mode" in given or set(given) & set(GAIN_PARAMETERS):
-                    self.controller.set_mode(given.get("mode", self.controller.mode), gains_from(self, given))
-                feedback = {name: given[name] for name in FEEDBACK_PARAMETERS if name in given}
-                if feedback:
-                    self.controller.configure_force_feedback(**feedback)
+                self.controller.set_parameters(changes)
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
