@@ -230,3 +230,21 @@ def test_losses_by_dds_sequence_number_where_known():
     for seq in [16, 17, 3, 18]:  # a second publisher: the numbers say nothing any more
         rate.add(0, sequence=seq)
     assert rate.summary()["lost"] == 0
+
+
+@pytest.mark.parametrize("has_velocity", [True, False])
+def test_hold_is_gravity_compensation_in_measured_mode_too(has_velocity):
+    """Issue 17 point 8: in ``measured`` mode an empty trajectory's hold gives G(q) at the measured
+    position, not U(q, q̇) with the Coriolis and friction terms of the measured velocity."""
+    c = FeedforwardController(DEVICE, state_source="measured")
+    q_m = np.linspace(-0.3, 0.3, 12)
+    qd_m = [0.8] * 12 if has_velocity else None
+    c.set_measured(q_m.tolist(), qd_m, T0)
+    take_fields(fields([], [], np.zeros((0, 0))), c, T0 + MS)  # stop every arm
+    q_later = q_m + 0.05  # the arms sag a little: compensation is at the measured position
+    c.set_measured(q_later.tolist(), qd_m, T0 + 2 * MS)
+    out = c.cycle(T0 + 2 * MS)
+    np.testing.assert_allclose(out.effort, DEVICE.gravity_forces(q_later), rtol=0, atol=1e-12)
+    assert out.qd == [0.0] * 12 and out.level == Level.OK, out.message
+    moving = DEVICE.inverse_dynamics(q_later, np.full(12, 0.8), np.zeros(12))
+    assert not np.allclose(moving, out.effort)  # the measured velocity would have changed the torque

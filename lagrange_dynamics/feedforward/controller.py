@@ -483,10 +483,11 @@ class FeedforwardController:
                 notes.append(f"{name}: no fresh setpoint, gravity compensation")
                 self.counters.gravity_only += 1
                 continue
-            if source == "measured" and qd_arm is None:
+            hold = self.setpoints.setpoint_for(name, now_ns).trajectory.is_hold  # gravity compensation
+            if source == "measured" and qd_arm is None and not hold:
                 level = max(level, Level.WARN)
                 notes.append(f"{name}: velocity not measured, using the setpoint velocity")
-            q_in, qd_in, qdd_in = model_inputs(source, q_arm, qd_arm, setpoint)
+            q_in, qd_in, qdd_in = model_inputs(source, q_arm, qd_arm, setpoint, hold)
             effort += self._with_wrench(name, q_arm, gen.inverse_dynamics_list(q_in, qd_in, qdd_in), now_ns, notes)
             q_used += q_in
             qd_used += qd_in

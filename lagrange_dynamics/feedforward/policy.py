@@ -10,7 +10,9 @@ Per cycle, in this order (README "Safety behaviour"):
 2. **Fresh input.** A state whose ``header.stamp`` is on the node's clock (non-zero, not in the
    future) and older than ``state_timeout`` at compute time is stale: not answered.
 3. **Model inputs by mode.** ``setpoint``: (q_d, q̇_d, q̈_d); ``measured``: (q, q̇, q̈_d), with q̇_d
-   where the velocity is not measured; no fresh setpoint: gravity compensation U(q, 0).
+   where the velocity is not measured; no fresh setpoint: gravity compensation U(q, 0). A hold (an
+   empty trajectory) is gravity compensation in both: U(q_held, 0) with ``setpoint``, U(q, 0) with
+   ``measured`` (never the Coriolis and friction terms at the measured velocity).
 4. **Finite output first.** If any P of a cycle is not finite, the whole command is zero (ERROR):
    the check comes before scaling and clamping, so ±inf can never become ±effort_limit.
 5. **Scale, then clamp** to ``effort_limit`` (WARN, counted per joint).
@@ -45,20 +47,24 @@ class CommandResult:
 
 
 def model_inputs(state_source: str, q: list[float], qd: list[float] | None,
-                 setpoint: tuple[list[float], list[float], list[float]]) -> tuple[list[float], list[float], list[float]]:
-    """Rule 3 for one arm, lists: the (q, q̇, q̈) the model gets. ``qd`` None = velocity not measured."""
+                 setpoint: tuple[list[float], list[float], list[float]], hold: bool = False
+                 ) -> tuple[list[float], list[float], list[float]]:
+    """Rule 3 for one arm, lists: the (q, q̇, q̈) the model gets. ``qd`` None = velocity not measured;
+    ``hold``: the setpoint is an empty trajectory's hold (q̇_d = q̈_d = 0)."""
     q_d, qd_d, qdd_d = setpoint
     if state_source == "measured":
-        return q, (qd if qd is not None else qd_d), qdd_d
+        return q, (qd_d if hold or qd is None else qd), qdd_d
     return q_d, qd_d, qdd_d
 
 
 def model_inputs_many(state_source: str, q: np.ndarray, qd: np.ndarray, has_qd: np.ndarray,
-                      setpoint: tuple[np.ndarray, np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rule 3 for one arm, arrays: q, qd (N, m); has_qd (N,) bool; setpoint (q_d, q̇_d, q̈_d) each (N, m)."""
+                      setpoint: tuple[np.ndarray, np.ndarray, np.ndarray], hold: bool = False
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rule 3 for one arm, arrays: q, qd (N, m); has_qd (N,) bool; setpoint (q_d, q̇_d, q̈_d) each (N, m);
+    ``hold``: the setpoint is an empty trajectory's hold."""
     q_d, qd_d, qdd_d = setpoint
     if state_source == "measured":
-        return q, np.where(np.asarray(has_qd)[:, None], qd, qd_d), qdd_d
+        return q, np.where(np.asarray(has_qd)[:, None] & (not hold), qd, qd_d), qdd_d
     return q_d, qd_d, qdd_d
 
 

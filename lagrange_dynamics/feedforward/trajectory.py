@@ -87,6 +87,7 @@ class Trajectory:
         self.start_ns = int(start_ns)
         self.m = m
         self.streaming = count == 1 and times[0] == 0.0
+        self.is_hold = False  # an empty trajectory's hold (Trajectory.hold)
         zeros = np.zeros_like(positions)
         order = 5 if accelerations is not None else (3 if velocities is not None else 1)
         vel = zeros if velocities is None else np.asarray(velocities, float)
@@ -112,6 +113,7 @@ class Trajectory:
         """Hold ``positions`` (m,) at rest from ``start_ns`` on, for ever (what an empty trajectory asks for)."""
         trajectory = cls(start_ns, [0.0], [list(positions)])
         trajectory.streaming = False  # a hold never times out
+        trajectory.is_hold = True  # gravity compensation in every state_source (policy.model_inputs)
         trajectory._last = Setpoint(list(map(float, positions)), [0.0] * len(positions), [0.0] * len(positions))
         return trajectory
 

@@ -348,7 +348,8 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
             sq, sqd, sqdd = active.trajectory.sample_many(stamp[idx])
             pick = active.picks[name]
             q_in, qd_in, qdd_in = model_inputs_many(settings.state_source, q_all[idx, part], qd_all[idx, part],
-                                                    has_qd[idx, a], (sq[:, pick], sqd[:, pick], sqdd[:, pick]))
+                                                    has_qd[idx, a], (sq[:, pick], sqd[:, pick], sqdd[:, pick]),
+                                                    active.trajectory.is_hold)
             effort[idx, part] = chain.inverse_dynamics(q_in, qd_in, qdd_in)
             q_used[idx, part], qd_used[idx, part] = q_in, qd_in
         _add_force_feedback(effort, q_all, stamp, np.nonzero(source >= -1)[0], name, chain, part,
