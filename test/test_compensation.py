@@ -230,3 +230,45 @@ def test_batched_compensation_equals_the_cycle_form():
         single = compensation_torque(chain.generated, chain.params.viscous, chain.params.coulomb, q[k].tolist(),
                                      qd[k].tolist(), qdd[k].tolist(), gains)
         np.testing.assert_allclose(batched[k], single, rtol=0, atol=1e-12)
+
+
+def test_implausible_estimates_never_become_torque():
+    """Issue 17 point 7: without measured velocity, a position step gives an estimated q̇ above the
+    velocity limit; alternating legal ±velocity_limit velocities give q̈̂ far above the acceleration limit.
+    Neither is turned into torque: that arm gets its compensation at rest (k_g G(q)), WARN, named."""
+    gains = CompensationGains(0.9, 1.0, 1.0, 1.0, cutoff_hz=40.0)
+    c = compensating(gains)
+    q = np.linspace(-0.3, 0.3, 12)
+    c.set_measured(q.tolist(), None, T0)
+    c.cycle(T0)
+    jumped = q.copy()
+    jumped[:6] += 0.2  # the left arm's positions step by 0.2 rad in 1 ms: q̇ estimate ≈ 45 rad/s
+    c.set_measured(jumped.tolist(), None, T0 + MS)
+    out = c.cycle(T0 + MS)
+    np.testing.assert_allclose(out.effort[LEFT], 0.9 * DEVICE.gravity_forces(jumped)[LEFT], rtol=0, atol=1e-12)
+    assert out.qd[LEFT] == [0.0] * 6 and out.level == Level.WARN
+    assert "left: estimated velocity: left_joint_1" in out.message and "velocity_limit 10" in out.message
+    assert c.counters.implausible_estimates == 1
+    c2 = compensating(gains)
+    for k in range(20):  # each velocity is legal, the derivative between them is not
+        sign = 1.0 if k % 2 else -1.0
+        qd = (sign * DEVICE.velocity_limit[LEFT]).tolist() + [0.0] * 6
+        c2.set_measured(q.tolist(), qd, T0 + k * MS)
+        out = c2.cycle(T0 + k * MS)
+        if k:
+            assert "left: estimated acceleration" in out.message, out.message
+            np.testing.assert_allclose(out.effort[LEFT], 0.9 * DEVICE.gravity_forces(q)[LEFT], rtol=0, atol=1e-12)
+    assert c2.counters.implausible_estimates == 19
+    assert np.max(np.abs(out.command)) < 50.0
+
+
+def test_batched_estimate_check_equals_the_cycle_form():
+    from lagrange_dynamics.feedforward.policy import CyclePolicy
+    policy = CyclePolicy(DEVICE)
+    rng = np.random.default_rng(3)
+    qd, qdd = rng.uniform(-12, 12, (50, 6)), rng.uniform(-250, 250, (50, 6))
+    qdd[::3] = 0.0
+    qd[1] = np.nan
+    mask = policy.estimate_violations(LEFT, qd, qdd)
+    single = [policy.estimate_violation(range(6), qd[k].tolist(), qdd[k].tolist()) is not None for k in range(50)]
+    assert mask.tolist() == single and any(single) and not all(single)

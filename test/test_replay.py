@@ -174,6 +174,43 @@ def test_replay_of_a_hand_controller_recording_matches_the_node(tmp_path):
         np.testing.assert_allclose(replayed[key].velocity, node_msg.velocity, rtol=0, atol=1e-12)
 
 
+def test_replay_reproduces_the_node_when_estimates_are_implausible(tmp_path):
+    """Issue 17 point 7 through the recording: states without velocity whose positions step (the
+    estimated q̇ above the limit) and legal velocities that flip (q̈̂ above it): the node sends its
+    compensation at rest for those cycles, and replay reproduces every command."""
+    recording = tmp_path / "estimates.mcap"
+    ros = InProcess(record_path=str(recording), mode="compensation", compensation_coriolis=1.0,
+                    compensation_inertia=1.0, acceleration_cutoff_hz=40.0, state_timeout=1.0)
+    peer = ros.peer
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-0.2, 0.2, 12)
+    limit = DEVICE.velocity_limit
+    for k in range(60):
+        step = 0.15 if k % 7 == 3 else 0.0
+        q = q + rng.uniform(-0.002, 0.002, 12) + step
+        q = np.clip(q, DEVICE.position_limits[:, 0] + 0.1, DEVICE.position_limits[:, 1] - 0.1)
+        qd = None if k % 2 else (limit if k % 4 == 0 else -limit) * 0.99
+        before = len(peer.torques)
+        peer.state_pub.publish(joint_state(NAMES, q, qd))
+        assert peer.spin_until(lambda: len(peer.torques) > before, timeout=5)
+        peer.spin_for(0.002)
+    implausible = ros.ff.controller.counters.implausible_estimates
+    ros.close()
+    assert implausible > 10, implausible
+    out = tmp_path / "replayed.mcap"
+    assert replay_main([str(recording), "--mode", "compensation", "--gains", "1", "0", "1", "1",
+                        "--acceleration-cutoff-hz", "40", "--state-timeout", "1.0", "--mcap", str(out),
+                        "--no-progress"]) == 0
+    state_times = {t for t, _ in read(recording, "/joint_states")}
+    recorded = {(m.header.stamp.sec, m.header.stamp.nanosec): m for t, m in read(recording, "/feedforward/torques")
+                if t in state_times}
+    replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(out, "/feedforward/torques")}
+    assert len(recorded) >= 60 and set(recorded) == set(replayed)
+    for key, node_msg in recorded.items():
+        np.testing.assert_allclose(replayed[key].effort, node_msg.effort, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(replayed[key].velocity, node_msg.velocity, rtol=0, atol=1e-12)
+
+
 def _foreign_bag(tmp_path, storage, rng):
     """A bag as another tool writes it: rosbags' Writer, JointStates and a streaming setpoint."""
     path = tmp_path / f"foreign_{storage.name.lower()}"

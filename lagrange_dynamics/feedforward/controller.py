@@ -107,6 +107,7 @@ class Counters:
     stale_arm_cycles: int = 0
     wrench_cycles: int = 0
     stale_wrenches: int = 0
+    implausible_estimates: int = 0  # arm cycles whose estimated q̇ or q̈̂ was outside the limits
 
 
 class FeedforwardController:
@@ -465,10 +466,16 @@ class FeedforwardController:
                 continue
             self._zeroed[name] = False
             if self.mode == "compensation":
-                qd_arm = self._qd_estimate[name]
+                qd_arm, qdd_arm = self._qd_estimate[name], self._qdd_estimate[name]
+                implausible = self.policy.estimate_violation(self._arm_indices[name], qd_arm, qdd_arm)
+                if implausible is not None:  # an estimate is an input: never turned into torque
+                    qd_arm, qdd_arm = [0.0] * len(q_arm), [0.0] * len(q_arm)
+                    self.counters.implausible_estimates += 1
+                    level = max(level, Level.WARN)
+                    notes.append(f"{name}: {implausible}: compensation at rest (gravity only)")
                 chain = self._chains[name]
                 tau = compensation_torque(gen, chain.params.viscous, chain.params.coulomb, q_arm, qd_arm,
-                                          self._qdd_estimate[name], self.gains)
+                                          qdd_arm, self.gains)
                 effort += self._with_wrench(name, q_arm, tau, now_ns, notes)
                 q_used += q_arm
                 qd_used += qd_arm

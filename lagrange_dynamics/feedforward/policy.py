@@ -4,7 +4,10 @@ Per cycle, in this order (README "Safety behaviour"):
 
 1. **Plausible input.** A measured state (q, q̇) or a setpoint (q_d, q̇_d, q̈_d) outside the model's
    ``position_limits``, ``velocity_limit`` or ``acceleration_limit`` widened by ``limit_margin``
-   is bad input: rejected and named like a malformed message, never turned into torque. The
+   is bad input: rejected and named like a malformed message, never turned into torque. An
+   estimate is an input too: the compensation's q̇ (differentiated from positions when not
+   measured) and q̈̂ outside the same bounds are not used — that arm gets its compensation at rest,
+   k_g G(q), for that cycle (WARN, naming joint and value). The
    margin widens a position range [lo, hi] to [lo − m·(hi − lo), hi + m·(hi − lo)] and a bound b
    to (1 + m)·b. Joints without limits are only checked for finiteness.
 2. **Fresh input.** A state whose ``header.stamp`` is on the node's clock (non-zero, not in the
@@ -189,6 +192,24 @@ class CyclePolicy:
                 k = int(np.argmax(bad_qd[r]))
                 reasons.append(self._describe("velocity", 1, k, float(qd[r, k])))
         return bad, reasons
+
+    def estimate_violation(self, indices: Sequence[int], qd: Sequence[float], qdd: Sequence[float]) -> str | None:
+        """Rule 1 for estimates, lists: q̇ (estimated from positions, or measured) and q̈̂ (estimated)
+        (m,) on the device joints ``indices`` are inputs too: the reason naming the first joint
+        outside its velocity or acceleration bound, or None when they are plausible."""
+        for order, values, bound in ((1, qd, self._vel), (2, qdd, self._acc)):
+            for value, k in zip(values, indices):
+                if not abs(value) <= bound[k]:  # NaN is outside too
+                    return self._describe("estimated " + ("velocity" if order == 1 else "acceleration"), order, k,
+                                          value)
+        return None
+
+    def estimate_violations(self, part: slice, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """Rule 1 for estimates, arrays: q̇, q̈̂ (N, m) on the device joints ``part`` → (N,) bool, outside."""
+        with np.errstate(invalid="ignore"):
+            ok = (np.abs(qd) <= self.velocity_bound[part]).all(axis=1) & \
+                (np.abs(qdd) <= self.acceleration_bound[part]).all(axis=1)
+        return ~ok
 
     def check_setpoints(self, indices: Sequence[int], positions: np.ndarray, velocities: np.ndarray | None,
                         accelerations: np.ndarray | None) -> None:

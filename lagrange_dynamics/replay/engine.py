@@ -319,9 +319,11 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
         if compensating:  # from the measured state alone; no setpoints
             idx = np.nonzero(fresh_arm)[0]
             if idx.size:
-                effort[idx, part] = compensation_torques(chain, q_all[idx, part], qd_estimate[idx, part],
-                                                         qdd_estimate[idx, part], settings.gains)
-                qd_used[idx, part] = qd_estimate[idx, part]
+                qd_arm, qdd_arm = qd_estimate[idx, part], qdd_estimate[idx, part]
+                implausible = controller.policy.estimate_violations(part, qd_arm, qdd_arm)  # at rest, as the node
+                qd_arm[implausible], qdd_arm[implausible] = 0.0, 0.0
+                effort[idx, part] = compensation_torques(chain, q_all[idx, part], qd_arm, qdd_arm, settings.gains)
+                qd_used[idx, part] = qd_arm
             _add_force_feedback(effort, q_all, stamp, idx, name, chain, part, wrenches.get(name, []), settings)
             continue
         source = np.full(valid.size, -1)  # per state: index into `actives`, −1 = gravity compensation

@@ -623,6 +623,7 @@ class FeedforwardNode(Node):
             "non_finite_outputs": c.non_finite, "rejected_joint_states": self.rejected["joint_states"],
             "rejected_trajectories": self.rejected["joint_trajectory"], "last_rejection": self._last_rejection,
             "mode": self.controller.mode, "wrench_cycles": c.wrench_cycles, "stale_wrenches": c.stale_wrenches,
+            "implausible_estimates": c.implausible_estimates,
             "rejected_wrenches": self.rejected["wrench"],
             "internal_errors": self.internal_errors,
         }
