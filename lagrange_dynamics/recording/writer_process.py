@@ -88,6 +88,7 @@ class RecorderProcess:
         self.catch_ups = 0
         self._dropped = 0
         self._topics: dict[str, int] = {}
+        self._topic_lock = threading.Lock()
         self._queue: collections.deque = collections.deque()
         self._pending: collections.deque = collections.deque()  # framed, not yet in the pipe (memoryviews)
         self._queue_size = queue_size
@@ -114,11 +115,13 @@ class RecorderProcess:
             RecordingError: no ``.msg`` definition is installed for the type.
         """
         ros2msg_schema(type_name)  # check now, in the caller
-        if topic in self._topics:
-            return
-        index = self._topics[topic] = len(self._topics)
         payload = json.dumps({"topic": topic, "type": type_name, "qos": offered_qos_profiles}).encode()
-        self._queue.append((_TOPIC, index, 0, 0, payload))
+        with self._topic_lock:  # callers on several threads: one index per topic, declared before its messages
+            if topic in self._topics:
+                return
+            index = len(self._topics)
+            self._queue.append((_TOPIC, index, 0, 0, payload))
+            self._topics[topic] = index
 
     def has_topic(self, topic: str) -> bool:
         """Whether :meth:`add_topic` was called for ``topic``."""

@@ -174,6 +174,7 @@ class FeedforwardNode(Node):
         self._last_rejection = ""
         self._warned: dict[str, tuple[float, int]] = {}
         self._notes: dict[str, Level] = {}  # distinct problems seen in this diagnostics period
+        self._notes_lock = threading.Lock()  # notes come from the cycle, the watchdog and the intake threads
         self.times = CycleTimes(int(1e9 / self.settings.rate_hz) if self.settings.trigger == "timer" else 0)
         self.command_pub = self.create_publisher(Float64MultiArray, "~/effort_commands", COMMAND_QOS)
         self.arm_pubs = []
@@ -477,7 +478,10 @@ class FeedforwardNode(Node):
         # the only one that changes setpoints, so reading them meanwhile is safe; the cycle waits only
         # for the activation itself.
         controller = self.controller
-        measured = controller.measured
+        with self.lock:  # a copy: per-arm states edit the measured vectors in place on the executor thread
+            measured = controller.measured
+            measured = None if measured is None else (list(measured[0]), None if measured[1] is None
+                                                      else list(measured[1]))
         intake = trajectory_intake(fields, controller.setpoints, received_ns, controller.policy, measured)
         with self.lock:
             apply_intake(intake, controller.setpoints, measured[0] if measured else None, received_ns)
@@ -563,15 +567,17 @@ class FeedforwardNode(Node):
             self._warned[key] = (last, suppressed + 1)
 
     def _note(self, level: Level, message: str) -> None:
-        if message in self._notes or len(self._notes) < MAX_NOTES:
-            self._notes[message] = max(level, self._notes.get(message, Level.OK))
-        else:
-            self._notes["(more problems not listed)"] = level
+        with self._notes_lock:
+            if message in self._notes or len(self._notes) < MAX_NOTES or level >= Level.ERROR:  # an ERROR is always said
+                self._notes[message] = max(level, self._notes.get(message, Level.OK))
+            else:
+                key = "(more problems not listed)"
+                self._notes[key] = max(level, self._notes.get(key, Level.OK))
 
     def _status(self, cycles: int, rates: dict) -> tuple[Level, str]:
         """Worst level of the period and its distinct problems, worst first."""
-        notes = dict(self._notes)
-        self._notes = {}
+        with self._notes_lock:  # the period's notes, taken whole: none added meanwhile is lost
+            notes, self._notes = self._notes, {}
         if cycles == 0:
             notes["no cycle ran in this period (no joint_states?)"] = Level.ERROR
         for text in rates["problems"]:
