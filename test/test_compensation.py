@@ -172,8 +172,8 @@ def test_node_in_compensation_mode_takes_wrenches_and_publishes_tool_poses(tmp_p
         msg.header.frame_id = "left_tool"
         msg.wrench.force.x, msg.wrench.force.z = 2.0, -4.0
         wrench_pub.publish(msg)
-        assert ros.peer.spin_until(lambda: ros.ff.controller.counters.wrench_cycles == 0 and
-                                   "left" in ros.ff.controller._wrench)
+        assert ros.peer.spin_until(lambda: ros.ff.hand.received["left"] == 1)  # taken by the next cycle
+        assert ros.ff.controller.counters.wrench_cycles == 0 and "left" not in ros.ff.controller._wrench
         _, torques = ros.peer.exchange(ros.names, q, np.zeros(12))
         left = DEVICE.arms["left"]
         expected = DEVICE.gravity_forces(q)[LEFT] + left.jacobian(q[LEFT], "tool")[:3].T @ [2.0, 0.0, -4.0]
@@ -181,6 +181,8 @@ def test_node_in_compensation_mode_takes_wrenches_and_publishes_tool_poses(tmp_p
         msg.header.frame_id = "map"
         rejected = ros.ff.rejected["wrench"]
         wrench_pub.publish(msg)
+        assert ros.peer.spin_until(lambda: ros.ff.hand.received["left"] == 2)
+        ros.peer.exchange(ros.names, q, np.zeros(12))  # the cycle takes it, and refuses it
         assert ros.peer.spin_until(lambda: ros.ff.rejected["wrench"] == rejected + 1)
         assert "neither the arm's base frame nor its tool frame ('left_base', 'left_tool')" in ros.ff._last_rejection
         assert ros.peer.spin_until(lambda: len(poses) >= 3)

@@ -254,13 +254,15 @@ class FeedforwardController:
         self.set_mode(mode, gains)
 
     def set_wrench(self, arm: str, force: Sequence[float], torque: Sequence[float], frame_id: str,
-                   now_ns: int) -> str:
+                   now_ns: int, stamp_ns: int = 0) -> str:
         """Take a wrench for ``arm``: force [N] and torque [N m] at its tool point, expressed in the
-        frame ``frame_id`` names — the arm's base frame or its tool frame — received at ``now_ns``.
-        Returns which axes that is: ``base`` or ``tool`` (WRENCH_FRAMES).
+        frame ``frame_id`` names — the arm's base frame or its tool frame — taken at ``now_ns``, with
+        its ``header.stamp`` ``stamp_ns`` (0 = none). Returns which axes that is: ``base`` or ``tool``
+        (WRENCH_FRAMES).
 
         Raises:
-            StateError: unknown arm or frame, non-finite values, or beyond max_wrench_force/torque.
+            StateError: unknown arm or frame, non-finite values, beyond max_wrench_force/torque, or
+                (with ``check_stamps``) a stamp on the node's clock older than ``wrench_timeout``.
         """
         if arm not in self._chains:
             raise StateError(f"arm: {arm!r} is not one of {list(self._chains)}")
@@ -279,6 +281,12 @@ class FeedforwardController:
         if m > self.max_wrench_torque:
             raise StateError(f"wrench.torque: |M| = {m:.4g} N m is above max_wrench_torque "
                              f"{self.max_wrench_torque:g} N m")
+        age = self.policy.stamp_age_ns(stamp_ns, now_ns) if self.check_stamps else None
+        if age is not None and age > self._wrench_timeout_ns:
+            self.counters.stale_wrenches += 1
+            raise StateError(f"header.stamp: {age * 1e-9:.4f} s old, more than wrench_timeout "
+                             f"{self._wrench_timeout_ns * 1e-9:g} s (check_state_stamps false if the sender's "
+                             "clock is not the node's)")
         self._wrench[arm] = (wrench, frame, now_ns)
         return frame
 

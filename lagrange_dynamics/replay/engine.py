@@ -375,7 +375,8 @@ def _take_wrenches(events, wrench_topics: dict[str, str], controller: Feedforwar
         try:
             msg = _STORE.deserialize_cdr(raw, WRENCH)
             f, m = msg.wrench.force, msg.wrench.torque
-            frame = controller.set_wrench(arm, (f.x, f.y, f.z), (m.x, m.y, m.z), msg.header.frame_id, t)  # its checks
+            frame = controller.set_wrench(arm, (f.x, f.y, f.z), (m.x, m.y, m.z), msg.header.frame_id, t,
+                                          msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)  # its checks
         except StateError as exc:
             counts.reject(topic, f"{arm}: {exc}")
             continue

@@ -8,7 +8,14 @@ force feedback wrenches in, tool poses out.
   at run time (:mod:`lagrange_dynamics.feedforward.compensation` says what each does);
 * in  ``~/<arm>/wrench`` (geometry_msgs/WrenchStamped): the remote side's force at the arm's tool
   point, in the frame its ``header.frame_id`` names — the arm's base frame or its tool frame (for
-  the default device ``left_base`` / ``left_tool``; for a URDF the base and tip links);
+  the default device ``left_base`` / ``left_tool``; for a URDF the base and tip links). An
+  auxiliary input must never take the cycle's time: wrenches come in on the node's side participant
+  (its own DDS participant and thread, :mod:`.side_participant`), latest value only (a history of
+  one, at most WRENCH_INTAKE_HZ taken), and each cycle takes the newest one of each arm, checks it
+  (:meth:`~lagrange_dynamics.feedforward.FeedforwardController.set_wrench`: frame, bounds, finite,
+  and its ``header.stamp`` aged like a state's) and records it at that cycle's time, so that replay
+  applies it where the node did. Wrenches replaced by a newer one before a cycle took them are
+  counted (``wrenches_superseded``), not lost silently;
 * out ``~/<arm>/tool_pose`` (geometry_msgs/PoseStamped) at ``tool_pose_rate_hz``: the tool frame
   in the arm's base frame, from the newest measured state (what a teleoperation pipeline maps to
   the remote robot's target).
@@ -17,17 +24,25 @@ force feedback wrenches in, tool poses out.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.compensation import CompensationGains
 from lagrange_dynamics.feedforward.controller import GAIN_PARAMETERS, MODES
+from lagrange_dynamics.feedforward.messages import stamp_to_ns
 from lagrange_dynamics.ros.ros_io import ns_to_time
 
-__all__ = ["GAIN_PARAMETERS", "HandControllerIO", "declare_hand_parameters", "matrix_to_quaternion"]
+__all__ = ["GAIN_PARAMETERS", "HandControllerIO", "WRENCH_INTAKE_HZ", "declare_hand_parameters", "matrix_to_quaternion"]
+
+# A wrench stream faster than this is thinned by DDS (history of one): its intake thread pauses
+# 1 / WRENCH_INTAKE_HZ after each take, so a flood costs the process at most this many takes a second.
+WRENCH_INTAKE_HZ = 2000.0
+WRENCH_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)  # latest value only
 
 
 
@@ -106,26 +121,48 @@ class HandControllerIO:
                               for arm in device.arms}
         self._pose = PoseStamped()
         self.subscriptions: dict = {}
+        self._latest: dict[str, tuple] = {}  # arm → (message, receipt ns): the newest, not yet taken by a cycle
+        self.received = {arm: 0 for arm in device.arms}
+        self.taken = {arm: 0 for arm in device.arms}
 
     def start(self) -> None:
         """Subscribe the wrenches and start the pose timer (the node's last start-up step)."""
-        self.subscriptions = {arm: self.node.create_subscription(
-            WrenchStamped, f"~/{arm}/wrench", lambda msg, arm=arm: self._on_wrench(arm, msg), self._qos)
+        self.subscriptions = {arm: self.node.side.subscribe(
+            WrenchStamped, f"~/{arm}/wrench", lambda msg, arm=arm: self._on_wrench(arm, msg), WRENCH_QOS)
             for arm in self.node.device.arms}
         if self.pose_pubs:
             self.node.create_timer(1.0 / self.rate_hz, self._publish_poses)
 
+    @property
+    def superseded(self) -> int:
+        """Wrenches received but replaced by a newer one before a cycle took them."""
+        return sum(self.received.values()) - sum(self.taken.values()) - len(self._latest)
+
     def _on_wrench(self, arm: str, msg: WrenchStamped) -> None:
+        """On the side participant's thread: keep the newest only; then pause, so that a flood
+        cannot take more than WRENCH_INTAKE_HZ of the process's time (DDS keeps the newest meanwhile)."""
+        self._latest[arm] = (msg, self.node.get_clock().now().nanoseconds)
+        self.received[arm] += 1
+        time.sleep(1.0 / WRENCH_INTAKE_HZ)
+
+    def take_wrenches(self, now_ns: int) -> None:
+        """In the cycle, under the controller lock: hand each arm's newest wrench to the controller at
+        ``now_ns`` (refused ones are named and counted) and record it at that time, as replay applies it."""
         node = self.node
-        now = node.get_clock().now().nanoseconds
-        try:
-            f, m = msg.wrench.force, msg.wrench.torque
-            with node.lock:
-                node.controller.set_wrench(arm, (f.x, f.y, f.z), (m.x, m.y, m.z), msg.header.frame_id, now)
-        except StateError as exc:
-            node._reject("wrench", f"{arm}: {exc}")
-        if node.recorder is not None:  # every input is recorded, refused ones included
-            node._record_input(self.subscriptions[arm], "geometry_msgs/msg/WrenchStamped", msg, {}, now)
+        for arm in self.subscriptions:
+            item = self._latest.pop(arm, None)
+            if item is None:
+                continue
+            msg, _ = item
+            self.taken[arm] += 1
+            try:
+                f, m = msg.wrench.force, msg.wrench.torque
+                node.controller.set_wrench(arm, (f.x, f.y, f.z), (m.x, m.y, m.z), msg.header.frame_id, now_ns,
+                                           stamp_to_ns(msg.header.stamp))
+            except StateError as exc:
+                node._reject("wrench", f"{arm}: {exc}")
+            if node.recorder is not None:  # every wrench a cycle took is recorded, refused ones included
+                node._record_input(self.subscriptions[arm], "geometry_msgs/msg/WrenchStamped", msg, {}, now_ns)
 
     def _publish_poses(self) -> None:
         node = self.node

@@ -187,14 +187,14 @@ class FeedforwardNode(Node):
         self.recorder = self._start_recorder()
         self.state_sub = self.trajectory_sub = None
         # a long trajectory never holds up the states: its own participant, taken with the GIL released
-        self._side = SideParticipant(self, "trajectory_intake", reserve_bytes=2 * trajectory_bytes(
+        self.side = SideParticipant(self, "trajectory_intake", reserve_bytes=2 * trajectory_bytes(
             self.settings.max_trajectory_points, self.device.n))
-        if self._side.take_fallback:
-            self.get_logger().warning(f"trajectories are taken through rclpy ({self._side.take_fallback}): "
+        if self.side.take_fallback:
+            self.get_logger().warning(f"trajectories are taken through rclpy ({self.side.take_fallback}): "
                                       "a long trajectory holds the cycle up while it is copied (3 ms per 6.5 MB)")
-        if self._side.reserve_refused:
+        if self.side.reserve_refused:
             self.get_logger().warning(f"cannot keep heap resident for trajectory intake "
-                                      f"({self._side.reserve_refused}): a long trajectory may delay the cycle more")
+                                      f"({self.side.reserve_refused}): a long trajectory may delay the cycle more")
         self._worker = threading.Thread(target=self._trajectory_worker, name="trajectory_intake", daemon=True)
         self._worker.start()
         self._state_event = threading.Event()  # set after each command: the watchdog re-reads its deadline
@@ -226,7 +226,7 @@ class FeedforwardNode(Node):
             self.create_timer(1.0 / self.settings.rate_hz, self._on_timer)
         self._watchdog.start()
         self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics)
-        self.trajectory_sub = self._side.subscribe(JointTrajectory, "~/joint_trajectory", on_trajectory,
+        self.trajectory_sub = self.side.subscribe(JointTrajectory, "~/joint_trajectory", on_trajectory,
                                                    COMMAND_QOS, raw=True)
         self.state_sub = self.create_subscription(JointState, "joint_states", on_state, STATE_QOS,
                                                   qos_overriding_options=overridable)
@@ -403,7 +403,7 @@ class FeedforwardNode(Node):
             self._worker.join(timeout=5.0)
             if self._watchdog.is_alive():
                 self._watchdog.join(timeout=5.0)
-            self._side.close()
+            self.side.close()
         if self.recorder is not None:
             self.recorder.close()
 
@@ -520,6 +520,7 @@ class FeedforwardNode(Node):
     def _run_cycle(self, now_ns: int, started_ns: int) -> None:
         try:
             with self.lock:  # cycle and publish as one step: the watchdog's zero cannot slip in between
+                self.hand.take_wrenches(now_ns)
                 out = self.controller.cycle(now_ns)
                 if out is not None:
                     self._publish(out)
@@ -630,7 +631,7 @@ class FeedforwardNode(Node):
             "rejected_trajectories": self.rejected["joint_trajectory"], "last_rejection": self._last_rejection,
             "mode": self.controller.mode, "wrench_cycles": c.wrench_cycles, "stale_wrenches": c.stale_wrenches,
             "implausible_estimates": c.implausible_estimates,
-            "rejected_wrenches": self.rejected["wrench"],
+            "rejected_wrenches": self.rejected["wrench"], "wrenches_superseded": self.hand.superseded,
             "internal_errors": self.internal_errors,
         }
         for arm, age in self.controller.arm_state_ages(now).items():
