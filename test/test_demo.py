@@ -81,6 +81,7 @@ def test_gravity_only_feedforward_holds_the_simulated_device_still():
     env = dict(os.environ)
     sim = subprocess.Popen([str(BIN / "lagrange_device_sim"), "--ros-args", "-p", "mass_error:=0.0", "-p", "payload_kg:=0.0",
                             "-p", "bandwidth_hz:=0.0", "-p", "wait_for_command:=true", "-p", "command_timeout:=3600.0",
+                            "-p", "rate_hz:=500.0",  # 1 kHz is more than this 2-core machine holds beside the suite
                             "-r", "effort_commands:=/feedforward/effort_commands"], env=env, stderr=subprocess.PIPE)
     # state_timeout 1 s: a stall of the 1 kHz simulator on a loaded machine must not bring the
     # watchdog's zero (the arms would drop for a moment), which is not what this test measures.

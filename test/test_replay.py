@@ -392,3 +392,55 @@ def test_replay_commands_follow_torque_scale_and_clamp(tmp_path):
     limit = DEVICE.effort_limit
     np.testing.assert_allclose(table[:, 37:49], np.clip(2.0 * table[:, 1:13], -limit, limit), rtol=0, atol=1e-9)
     assert replay_main([str(path), "--torque-scale", "5.0", "--no-progress"]) == 2  # as the node: [0, 2]
+
+
+def test_replay_applies_the_recorded_parameter_changes_at_the_cycle_the_node_did(tmp_path):
+    """Issue 17 point 1: the node records its run-time parameters at start and every accepted set
+    on /parameter_events; replay with no options applies them where the node did — a scale, a
+    state_source and a mode change mid-run — and every command the node sent for a state is
+    reproduced to 1e-9 (the replay engine's commands against the recorded ~/effort_commands)."""
+    from rclpy.parameter import Parameter
+    from lagrange_dynamics.replay.bag import BagSource
+    from lagrange_dynamics.replay.engine import ReplayCounts, ReplaySettings, replay_chunks
+
+    recording = tmp_path / "changes.mcap"
+    ros = InProcess(record_path=str(recording), setpoint_timeout=30.0, torque_scale=1.5, limit_margin=0.2)
+    peer = ros.peer
+    rng = np.random.default_rng(21)
+    q, qd, qdd = rng.uniform(-0.4, 0.4, (3, 12))
+    peer.trajectory_pub.publish(make_trajectory(NAMES, [0.0], [q], [qd], [qdd]))
+    peer.spin_for(0.2)
+
+    def states(count):
+        for _ in range(count):
+            before = len(peer.torques)
+            peer.state_pub.publish(joint_state(NAMES, q + rng.uniform(-0.01, 0.01, 12), rng.uniform(-0.2, 0.2, 12)))
+            assert peer.spin_until(lambda: len(peer.torques) > before, timeout=5)
+
+    states(5)
+    for change in ([Parameter("torque_scale", value=0.5)], [Parameter("state_source", value="measured")],
+                   [Parameter("mode", value="compensation"), Parameter("compensation_gravity", value=0.7)],
+                   [Parameter("mode", value="bogus")]):  # refused: not recorded, not applied
+        ros.ff.set_parameters_atomically(change)
+        states(5)
+    ros.close()
+    counts = ReplayCounts()
+    with BagSource(recording) as source:
+        chunks = list(replay_chunks(source, ros.device, ReplaySettings(), counts))
+    assert counts.parameter_changes == 4  # the start values and three accepted sets
+    replayed = {int(t): c for chunk in chunks for t, c in zip(chunk.stamp_ns, chunk.command)}
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray
+    from mcap.reader import make_reader
+    sent = {}
+    with recording.open("rb") as stream:
+        for _, channel, message in make_reader(stream).iter_messages():
+            if channel.topic == "/feedforward/effort_commands":
+                sent[message.log_time] = list(deserialize_message(message.data, Float64MultiArray).data)
+    state_times = {t for t, _ in read(recording, "/joint_states")}
+    live = {t: c for t, c in sent.items() if t in state_times}
+    assert len(live) >= 25 and set(live) <= set(replayed)
+    for t, command in live.items():
+        np.testing.assert_allclose(replayed[t], command, rtol=0, atol=1e-9)
+    scales = [np.max(np.abs(c)) for c in live.values()]
+    assert len(set(np.round(scales, 6))) > 3  # the changes did change the commands

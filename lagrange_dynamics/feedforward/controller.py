@@ -291,6 +291,11 @@ class FeedforwardController:
         return frame
 
     @property
+    def wrench_timeout_ns(self) -> int:
+        """``wrench_timeout`` [ns]."""
+        return self._wrench_timeout_ns
+
+    @property
     def torque_scale(self) -> float:
         return self.policy.torque_scale
 

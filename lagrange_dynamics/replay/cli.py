@@ -199,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
                               limit_margin=args.limit_margin, state_timeout=args.state_timeout,
                               check_state_stamps=_stamp_check(args, source), mode=args.mode, gains=gains,
                               wrench_topic_prefix=args.trajectory_topic.rsplit("/", 1)[0] or "/",
-                              wrench_timeout=args.wrench_timeout, force_feedback_scale=args.force_feedback_scale)
+                              wrench_timeout=args.wrench_timeout, force_feedback_scale=args.force_feedback_scale,
+                              node_name=args.trajectory_topic.rsplit("/", 1)[0] or "/")
     try:
         FeedforwardController.check_settings(setpoint_timeout=args.setpoint_timeout, state_timeout=args.state_timeout,
                                              torque_scale=args.torque_scale, limit_margin=args.limit_margin)
@@ -253,8 +254,9 @@ def _report(args, source: BagSource, counts: ReplayCounts, stats: TorqueStatisti
         return
     span = (stats.last_ns - stats.first_ns) * 1e-9
     rejected = ", ".join(f"{t}: {c}" for t, c in counts.rejected.items()) or "none"
-    print(f"{source.path}: {stats.count} joint states over {span:.3f} s, {counts.trajectories} trajectories, "
-          f"state_source {args.state_source}; rejected: {rejected}")
+    changes = f", {counts.parameter_changes} recorded parameter changes applied" if counts.parameter_changes else ""
+    print(f"{source.path}: {stats.count} joint states over {span:.3f} s, {counts.trajectories} trajectories{changes}, "
+          f"state_source {args.state_source} at the start; rejected: {rejected}")
     for reason in counts.reasons:
         print(f"  rejected {reason}")
     print(stats.table())

@@ -36,6 +36,8 @@ __all__ = ["ReplayChunk", "ReplayCounts", "ReplaySettings", "replay_chunks"]
 
 _STORE = get_typestore(Stores.ROS2_JAZZY)
 JOINT_STATE = "sensor_msgs/msg/JointState"
+PARAMETER_EVENT = "rcl_interfaces/msg/ParameterEvent"
+PARAMETER_EVENTS_TOPIC = "/parameter_events"
 TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
 WRENCH = "geometry_msgs/msg/WrenchStamped"
 
@@ -69,6 +71,8 @@ class ReplaySettings:
     force_feedback_scale: float = 1.0
     max_wrench_force: float = 50.0
     max_wrench_torque: float = 5.0
+    node_name: str = "/feedforward"  # whose /parameter_events are the cycle's (the node's full name)
+    apply_parameter_changes: bool = True  # the recorded run-time parameter changes, at their log time
 
 
 @dataclass
@@ -90,6 +94,7 @@ class ReplayCounts:
 
     states: int = 0
     trajectories: int = 0
+    parameter_changes: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
     reasons: list[str] = field(default_factory=list)
 
@@ -235,6 +240,9 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
         if topic in source.topics:
             source.require(topic, WRENCH)
             topics.append(topic)
+    if PARAMETER_EVENTS_TOPIC in source.topics and settings.apply_parameter_changes:
+        source.require(PARAMETER_EVENTS_TOPIC, PARAMETER_EVENT)
+        topics.append(PARAMETER_EVENTS_TOPIC)
     controller = FeedforwardController(device, state_source=settings.state_source,
                                        setpoint_timeout=settings.setpoint_timeout, state_timeout=settings.state_timeout,
                                        torque_scale=settings.torque_scale, limit_margin=settings.limit_margin,
@@ -249,6 +257,21 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
     carry = _ArmCarry(np.clip(np.zeros(device.n), controller.policy.lower, controller.policy.upper),
                       np.zeros(device.n), np.zeros(arm_count, dtype=bool), np.full(arm_count, -1, dtype=np.int64))
     for event in source.messages(topics):
+        if event[0] == PARAMETER_EVENTS_TOPIC:  # the node changed its cycle here: so does replay
+            changes = _parameter_changes(event[2], settings.node_name)
+            if changes:
+                if events:
+                    yield from _compute(events, device, controller, settings, counts, carry)
+                    events, pending_states = [], 0
+                cutoff = controller.gains.cutoff_hz
+                try:
+                    controller.set_parameters(changes)  # the node's own function: all or nothing
+                except ValueError as exc:
+                    counts.reject(PARAMETER_EVENTS_TOPIC, str(exc))
+                if controller.gains.cutoff_hz != cutoff:  # the node restarts its filters then too
+                    carry.filters.clear()
+                counts.parameter_changes += 1
+            continue
         events.append(event)
         if event[0] == settings.joint_states_topic:
             pending_states += 1
@@ -309,10 +332,10 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
     segment_of = np.searchsorted([first for first, _ in segments], valid, side="right") - 1
     q_used, effort = q_all.copy(), np.zeros_like(q_all)
     qd_used = np.where(np.repeat(has_qd, [chain.n for chain in device.arms.values()], axis=1), qd_all, 0.0)
-    timeout_ns = int(settings.state_timeout * 1e9)
-    compensating = settings.mode == "compensation"
+    timeout_ns = int(controller.state_timeout * 1e9)
+    compensating = controller.mode == "compensation"
     if compensating:
-        qd_estimate, qdd_estimate = _estimate_derivatives(device, states, valid, times_all, settings, carry)
+        qd_estimate, qdd_estimate = _estimate_derivatives(device, states, valid, times_all, controller, carry)
     for a, (name, chain) in enumerate(device.arms.items()):
         part = device.slices[name]
         fresh_arm = (t_last[:, a] >= 0) & (stamp - t_last[:, a] <= timeout_ns)  # else: zero for this arm
@@ -322,9 +345,9 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
                 qd_arm, qdd_arm = qd_estimate[idx, part], qdd_estimate[idx, part]
                 implausible = controller.policy.estimate_violations(part, qd_arm, qdd_arm)  # at rest, as the node
                 qd_arm[implausible], qdd_arm[implausible] = 0.0, 0.0
-                effort[idx, part] = compensation_torques(chain, q_all[idx, part], qd_arm, qdd_arm, settings.gains)
+                effort[idx, part] = compensation_torques(chain, q_all[idx, part], qd_arm, qdd_arm, controller.gains)
                 qd_used[idx, part] = qd_arm
-            _add_force_feedback(effort, q_all, stamp, idx, name, chain, part, wrenches.get(name, []), settings)
+            _add_force_feedback(effort, q_all, stamp, idx, name, chain, part, wrenches.get(name, []), controller)
             continue
         source = np.full(valid.size, -1)  # per state: index into `actives`, −1 = gravity compensation
         actives = []
@@ -349,15 +372,26 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
                 continue
             sq, sqd, sqdd = active.trajectory.sample_many(stamp[idx])
             pick = active.picks[name]
-            q_in, qd_in, qdd_in = model_inputs_many(settings.state_source, q_all[idx, part], qd_all[idx, part],
+            q_in, qd_in, qdd_in = model_inputs_many(controller.state_source, q_all[idx, part], qd_all[idx, part],
                                                     has_qd[idx, a], (sq[:, pick], sqd[:, pick], sqdd[:, pick]),
                                                     active.trajectory.is_hold)
             effort[idx, part] = chain.inverse_dynamics(q_in, qd_in, qdd_in)
             q_used[idx, part], qd_used[idx, part] = q_in, qd_in
         _add_force_feedback(effort, q_all, stamp, np.nonzero(source >= -1)[0], name, chain, part,
-                            wrenches.get(name, []), settings)
+                            wrenches.get(name, []), controller)
     command, _, _ = controller.policy.commands(effort)
     yield ReplayChunk(stamp, q_used, qd_used, effort, command)
+
+
+def _parameter_changes(raw: bytes, node_name: str) -> dict:
+    """The run-time parameters a recorded ParameterEvent of ``node_name`` changed (name → value)."""
+    from lagrange_dynamics.feedforward.controller import RUNTIME_PARAMETERS
+    msg = _STORE.deserialize_cdr(raw, PARAMETER_EVENT)
+    if msg.node != node_name:
+        return {}
+    kinds = {1: "bool_value", 2: "integer_value", 3: "double_value", 4: "string_value"}
+    return {p.name: getattr(p.value, kinds[p.value.type]) for p in msg.changed_parameters
+            if p.name in RUNTIME_PARAMETERS and p.value.type in kinds}
 
 
 def _wrench_topics(device: Device, settings: ReplaySettings) -> dict[str, str]:
@@ -387,30 +421,30 @@ def _take_wrenches(events, wrench_topics: dict[str, str], controller: Feedforwar
 
 
 def _add_force_feedback(effort: np.ndarray, q_all: np.ndarray, stamp: np.ndarray, rows: np.ndarray, arm: str,
-                        chain, part: slice, wrenches: list, settings: ReplaySettings) -> None:
+                        chain, part: slice, wrenches: list, controller: FeedforwardController) -> None:
     """effort[rows, part] += s · J(q)ᵀ w for the samples whose newest wrench is fresh (as the node)."""
     if not wrenches or not rows.size:
         return
     times = np.asarray([w[0] for w in wrenches], dtype=np.int64)
     newest = np.searchsorted(times, stamp[rows], side="right") - 1
-    timeout_ns = int(settings.wrench_timeout * 1e9)
+    timeout_ns = controller.wrench_timeout_ns
     for k in np.unique(newest[newest >= 0]):
         t, wrench, frame = wrenches[k]
         idx = rows[(newest == k) & (stamp[rows] - t <= timeout_ns)]
         if idx.size:
             jac = chain.jacobian(q_all[idx, part], frame)  # (N, 6, n)
-            effort[idx, part] += settings.force_feedback_scale * np.einsum("krn,r->kn", jac, wrench)
+            effort[idx, part] += controller.force_feedback_scale * np.einsum("krn,r->kn", jac, wrench)
 
 
 def _estimate_derivatives(device: Device, states: _States, valid: np.ndarray, times_all: np.ndarray,
-                          settings: ReplaySettings, carry: _ArmCarry) -> tuple[np.ndarray, np.ndarray]:
+                          controller: FeedforwardController, carry: _ArmCarry) -> tuple[np.ndarray, np.ndarray]:
     """q̇ (measured, else filtered from q) and q̈̂ at every valid sample, per arm: the node's filters run
     over each arm's accepted states in order (stamp, else log time), held between its updates."""
     qd_out, qdd_out = np.zeros((valid.size, device.n)), np.zeros((valid.size, device.n))
     for a, (arm, chain) in enumerate(device.arms.items()):
         part = device.slices[arm]
         if arm not in carry.filters:
-            cutoff = settings.gains.cutoff_hz
+            cutoff = controller.gains.cutoff_hz
             carry.filters[arm] = (VelocityDifferentiator(chain.n, cutoff), VelocityDifferentiator(chain.n, cutoff))
             carry.qd_estimate[arm], carry.qdd_estimate[arm] = np.zeros(chain.n), np.zeros(chain.n)
         velocity_filter, acceleration_filter = carry.filters[arm]

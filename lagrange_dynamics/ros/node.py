@@ -38,10 +38,11 @@ import numpy as np
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterEvent, \
+    SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_parameter_events
 from rclpy.serialization import serialize_message
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.utilities import remove_ros_args
@@ -77,7 +78,8 @@ COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 WARN_THROTTLE_S = 1.0
 MAX_NOTES = 8  # distinct problems listed in one diagnostics message
-WATCHDOG_IDLE_S = 0.05  # the watchdog thread's longest sleep while there is nothing to stop
+WATCHDOG_IDLE_S = 0.05
+PARAMETER_EVENTS_TOPIC = "/parameter_events"  # accepted parameter sets are recorded here (replay applies them)  # the watchdog thread's longest sleep while there is nothing to stop
 # Parameters every rclpy node may be given that this node does not declare itself.
 FOREIGN_PARAMETERS = ("use_sim_time", "start_type_description_service", "qos_overrides.")
 
@@ -222,6 +224,8 @@ class FeedforwardNode(Node):
         else:  # with the DDS message info, for the publish time of what is recorded
             on_state = lambda msg, info: self._on_joint_state(msg, info)  # noqa: E731
             on_trajectory = lambda raw, info: self._on_trajectory(raw, info)  # noqa: E731
+        if self.recorder is not None:  # the run-time parameters the cycle starts with: replay starts with them too
+            self._record_parameter_set([self.get_parameter(name) for name in RUNTIME_PARAMETERS], self._now_ns())
         if self.settings.trigger == "timer":
             self.create_timer(1.0 / self.settings.rate_hz, self._on_timer)
         self._watchdog.start()
@@ -367,6 +371,8 @@ class FeedforwardNode(Node):
             outputs += [(pub, "std_msgs/msg/Float64MultiArray") for _, _, pub in self.arm_pubs]
             for pub, type_name in outputs:
                 recorder.add_topic(pub.topic_name, type_name, qos_profiles_yaml([pub.qos_profile]))
+            recorder.add_topic(PARAMETER_EVENTS_TOPIC, "rcl_interfaces/msg/ParameterEvent",
+                               qos_profiles_yaml([qos_profile_parameter_events]))  # rclpy's own publisher's
         except RecordingError as exc:
             raise ConfigurationError(f"record_path: {exc}") from None
         if recorder.renamed:
@@ -416,9 +422,20 @@ class FeedforwardNode(Node):
         try:
             with self.lock:
                 self.controller.set_parameters(changes)
+                if self.recorder is not None:  # at the time the cycle changed: replay applies it there
+                    self._record_parameter_set(params, self._now_ns())
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
+
+    def _record_parameter_set(self, params: list[Parameter], now: int) -> None:
+        """Record an accepted parameter set as the ParameterEvent rclpy publishes for it, on
+        /parameter_events, at the node time the controller took it."""
+        event = ParameterEvent(node=self.get_fully_qualified_name(),
+                               changed_parameters=[p.to_parameter_msg() for p in params])
+        event.stamp = ns_to_time(now)
+        self.recorder.write(PARAMETER_EVENTS_TOPIC, self._canonical.canonical_cdr(event, "rcl_interfaces/msg/ParameterEvent"),
+                            now, now)  # rosbags-readable bytes (rclpy pads some messages: ros/canonical_cdr.py)
 
     # --- callbacks ------------------------------------------------------------------------------------
     def _now_ns(self) -> int:
