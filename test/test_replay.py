@@ -444,3 +444,36 @@ def test_replay_applies_the_recorded_parameter_changes_at_the_cycle_the_node_did
         np.testing.assert_allclose(replayed[t], command, rtol=0, atol=1e-9)
     scales = [np.max(np.abs(c)) for c in live.values()]
     assert len(set(np.round(scales, 6))) > 3  # the changes did change the commands
+
+
+def test_replay_zeroes_a_non_finite_torque_as_the_node_did(tmp_path):
+    """Issue 17 point 9: where the model's P is not finite, the node sends zeros and its ~/torques
+    carries zeros; replay's MCAP, CSV and statistics carry the same, never NaN or inf."""
+    from test_safety_rules import unlimited_model_text
+    model = tmp_path / "unlimited.yaml"
+    model.write_text(unlimited_model_text())
+    recording = tmp_path / "inf.mcap"
+    ros = InProcess(record_path=str(recording), model_file=str(model), state_timeout=1.0)
+    peer = ros.peer
+    q = np.where(np.arange(12) % 6 == 2, 0.1, 0.3)
+    for k in range(6):
+        bad = q.copy()
+        if k == 3:
+            bad[2] = 1e308  # the prismatic joint far out: G(q) overflows
+        before = len(peer.torques)
+        peer.state_pub.publish(joint_state(NAMES, bad, np.zeros(12)))
+        assert peer.spin_until(lambda: len(peer.torques) > before, timeout=5)
+    non_finite = ros.ff.controller.counters.non_finite
+    ros.close()
+    assert non_finite == 1
+    out, csv = tmp_path / "replayed.mcap", tmp_path / "replayed.csv"
+    assert replay_main([str(recording), "--model", str(model), "--mcap", str(out), "--csv", str(csv),
+                        "--no-progress"]) == 0
+    recorded = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(recording, "/feedforward/torques")}
+    replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(out, "/feedforward/torques")}
+    assert set(replayed) <= set(recorded) and len(replayed) >= 6
+    for key, again in replayed.items():
+        np.testing.assert_array_equal(again.effort, recorded[key].effort)  # zeros where the node sent zeros
+    assert any(not np.any(m.effort) for m in replayed.values())
+    text = csv.read_text()
+    assert "nan" not in text.lower() and "inf" not in text.lower()

@@ -156,16 +156,25 @@ class TrajectoryPeer:
         rclpy.try_shutdown(context=self.context)
 
 
-def test_node_adds_effort_to_trajectories_and_rejects_bad_ones(motion):
-    times, positions, velocities, _ = motion
-    process = subprocess.Popen([str(EXECUTABLE), "--ros-args", "-p", "diagnostics_period:=0.2",
+def start_between_planner_and_jtc(*parameters: str):
+    """The node as a process between /planner and /arm_controller, and a peer that both have matched."""
+    process = subprocess.Popen([str(EXECUTABLE), "--ros-args", "-p", "diagnostics_period:=0.2", *parameters,
                                 "-r", "~/joint_trajectory:=/planner/joint_trajectory",
                                 "-r", "~/effort_trajectory:=/arm_controller/joint_trajectory"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
     peer = TrajectoryPeer()
+    if not peer.spin_until(lambda: peer.pub.get_subscription_count() > 0 and
+                           peer.node.count_publishers("/arm_controller/joint_trajectory") > 0, 20):
+        peer.close()
+        process.kill()
+        raise AssertionError(f"the node never matched: {process.communicate()[1][-2000:]}")
+    return process, peer
+
+
+def test_node_adds_effort_to_trajectories_and_rejects_bad_ones(motion):
+    times, positions, velocities, _ = motion
+    process, peer = start_between_planner_and_jtc()
     try:
-        assert peer.spin_until(lambda: peer.pub.get_subscription_count() > 0 and
-                               peer.node.count_publishers("/arm_controller/joint_trajectory") > 0, 20)
         msg = make_trajectory(LEFT, times, positions, velocities, start_ns=0)
         msg.header.frame_id = "kept"
         peer.pub.publish(msg)
@@ -224,15 +233,8 @@ def test_a_huge_trajectory_is_refused_by_its_count_and_a_stop_after_it_is_forwar
     its bytes, before a message is built; an empty stop without joint names sent right after it
     reaches JTC (a regression guard: the refusal took 20 s when the message was built first)."""
     from trajectory_msgs.msg import JointTrajectory
-    process = subprocess.Popen([str(EXECUTABLE), "--ros-args", "-p", "diagnostics_period:=0.2",
-                                "-p", "max_trajectory_points:=1000",
-                                "-r", "~/joint_trajectory:=/planner/joint_trajectory",
-                                "-r", "~/effort_trajectory:=/arm_controller/joint_trajectory"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
-    peer = TrajectoryPeer()
+    process, peer = start_between_planner_and_jtc("-p", "max_trajectory_points:=1000")
     try:
-        assert peer.spin_until(lambda: peer.pub.get_subscription_count() > 0 and
-                               peer.node.count_publishers("/arm_controller/joint_trajectory") > 0, 20)
         peer.pub.publish(_huge_trajectory_bytes(LEFT, 200_000))
         sent = time.monotonic()
         peer.pub.publish(JointTrajectory())  # JTC's stop: no joint names, no points

@@ -494,8 +494,8 @@ class FeedforwardController:
                 qd_used += qd_arm
                 continue
             qd_arm = qd_measured[part] if self._qd_known[name] else None
-            setpoint = self.setpoints.sample_arm(name, now_ns, cache)
-            if setpoint is None:
+            active = self.setpoints.setpoint_for(name, now_ns)
+            if active is None:
                 effort += self._with_wrench(name, q_arm, gen.gravity_list(q_arm), now_ns, notes)
                 q_used += q_arm
                 qd_used += [0.0] * len(q_arm)  # the velocity the model used: U(q, 0)
@@ -503,7 +503,8 @@ class FeedforwardController:
                 notes.append(f"{name}: no fresh setpoint, gravity compensation")
                 self.counters.gravity_only += 1
                 continue
-            hold = self.setpoints.setpoint_for(name, now_ns).trajectory.is_hold  # gravity compensation
+            setpoint = self.setpoints.sample_arm(name, active, now_ns, cache)
+            hold = active.trajectory.is_hold  # an empty trajectory's hold: gravity compensation in both sources
             if source == "measured" and qd_arm is None and not hold:
                 level = max(level, Level.WARN)
                 notes.append(f"{name}: velocity not measured, using the setpoint velocity")

@@ -269,7 +269,8 @@ class CyclePolicy:
         """Rules 4–5, arrays: P (N, n) → command (N, n), saturated (N, n) bool, finite (N,) bool."""
         effort = np.asarray(effort, float)
         finite = np.isfinite(effort).all(axis=1)
-        scaled = np.where(finite[:, None], effort, 0.0) * self.torque_scale
+        with np.errstate(over="ignore"):  # a finite P whose scaled value overflows is clamped like any other
+            scaled = np.where(finite[:, None], effort, 0.0) * self.torque_scale
         saturated = np.abs(scaled) > self._effort_array
         command = np.clip(scaled, -self._effort_array, self._effort_array)
         finite &= np.isfinite(command).all(axis=1)  # cannot fail with validated limits: never sent all the same

@@ -153,15 +153,13 @@ class SetpointStore:
             return (np.asarray(now_ns) - active.received_ns) <= self._timeout_ns
         return np.ones(np.shape(now_ns), dtype=bool)
 
-    def sample_arm(self, arm: str, now_ns: int, cache: dict | None = None
-                   ) -> tuple[list[float], list[float], list[float]] | None:
-        """The arm's setpoint (q_d, q̇_d, q̈_d) at ``now_ns`` in its joint order, None without a fresh one.
+    def sample_arm(self, arm: str, active: ActiveTrajectory, now_ns: int, cache: dict | None = None
+                   ) -> tuple[list[float], list[float], list[float]]:
+        """The arm's setpoint (q_d, q̇_d, q̈_d) at ``now_ns`` from ``active`` (its fresh trajectory,
+        :meth:`setpoint_for`), in the arm's joint order.
 
         ``cache``: a dict kept over one cycle, so a trajectory that covers several arms is sampled once.
         """
-        active = self.setpoint_for(arm, now_ns)
-        if active is None:
-            return None
         if cache is None:
             sp = active.trajectory.sample(now_ns)
         else:

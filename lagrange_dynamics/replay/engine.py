@@ -27,6 +27,7 @@ from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import ReplayError, StateError
 from lagrange_dynamics.feedforward import FeedforwardController
 from lagrange_dynamics.feedforward.compensation import CompensationGains, VelocityDifferentiator, compensation_torques
+from lagrange_dynamics.feedforward.controller import RUNTIME_PARAMETERS
 from lagrange_dynamics.feedforward.messages import take_trajectory
 from lagrange_dynamics.feedforward.policy import model_inputs_many
 from lagrange_dynamics.replay.bag import BagSource
@@ -268,9 +269,10 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
                     controller.set_parameters(changes)  # the node's own function: all or nothing
                 except ValueError as exc:
                     counts.reject(PARAMETER_EVENTS_TOPIC, str(exc))
+                else:
+                    counts.parameter_changes += 1
                 if controller.gains.cutoff_hz != cutoff:  # the node restarts its filters then too
                     carry.filters.clear()
-                counts.parameter_changes += 1
             continue
         events.append(event)
         if event[0] == settings.joint_states_topic:
@@ -379,13 +381,13 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
             q_used[idx, part], qd_used[idx, part] = q_in, qd_in
         _add_force_feedback(effort, q_all, stamp, np.nonzero(source >= -1)[0], name, chain, part,
                             wrenches.get(name, []), controller)
-    command, _, _ = controller.policy.commands(effort)
+    command, _, finite = controller.policy.commands(effort)
+    effort[~finite] = 0.0  # rule 4 as the node: ~/torques, and so every replay output, carries no non-finite P
     yield ReplayChunk(stamp, q_used, qd_used, effort, command)
 
 
 def _parameter_changes(raw: bytes, node_name: str) -> dict:
     """The run-time parameters a recorded ParameterEvent of ``node_name`` changed (name → value)."""
-    from lagrange_dynamics.feedforward.controller import RUNTIME_PARAMETERS
     msg = _STORE.deserialize_cdr(raw, PARAMETER_EVENT)
     if msg.node != node_name:
         return {}

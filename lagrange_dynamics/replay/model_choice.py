@@ -8,9 +8,8 @@ for the report's first line.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 from lagrange_dynamics.dynamics.device import Device

@@ -121,7 +121,7 @@ class HandControllerIO:
                               for arm in device.arms}
         self._pose = PoseStamped()
         self.subscriptions: dict = {}
-        self._latest: dict[str, tuple] = {}  # arm → (message, receipt ns): the newest, not yet taken by a cycle
+        self._latest: dict[str, WrenchStamped] = {}  # arm → the newest message, not yet taken by a cycle
         self.received = {arm: 0 for arm in device.arms}
         self.taken = {arm: 0 for arm in device.arms}
 
@@ -141,7 +141,7 @@ class HandControllerIO:
     def _on_wrench(self, arm: str, msg: WrenchStamped) -> None:
         """On the side participant's thread: keep the newest only; then pause, so that a flood
         cannot take more than WRENCH_INTAKE_HZ of the process's time (DDS keeps the newest meanwhile)."""
-        self._latest[arm] = (msg, self.node.get_clock().now().nanoseconds)
+        self._latest[arm] = msg
         self.received[arm] += 1
         time.sleep(1.0 / WRENCH_INTAKE_HZ)
 
@@ -150,10 +150,9 @@ class HandControllerIO:
         ``now_ns`` (refused ones are named and counted) and record it at that time, as replay applies it."""
         node = self.node
         for arm in self.subscriptions:
-            item = self._latest.pop(arm, None)
-            if item is None:
+            msg = self._latest.pop(arm, None)
+            if msg is None:
                 continue
-            msg, _ = item
             self.taken[arm] += 1
             try:
                 f, m = msg.wrench.force, msg.wrench.torque

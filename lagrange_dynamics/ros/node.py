@@ -78,8 +78,8 @@ COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 WARN_THROTTLE_S = 1.0
 MAX_NOTES = 8  # distinct problems listed in one diagnostics message
-WATCHDOG_IDLE_S = 0.05
-PARAMETER_EVENTS_TOPIC = "/parameter_events"  # accepted parameter sets are recorded here (replay applies them)  # the watchdog thread's longest sleep while there is nothing to stop
+WATCHDOG_IDLE_S = 0.05  # the watchdog thread's longest sleep while there is nothing to stop
+PARAMETER_EVENTS_TOPIC = "/parameter_events"  # accepted parameter sets are recorded here (replay applies them)
 # Parameters every rclpy node may be given that this node does not declare itself.
 FOREIGN_PARAMETERS = ("use_sim_time", "start_type_description_service", "qos_overrides.")
 

@@ -121,15 +121,17 @@ class TrajectoryFeedforwardNode(Node):
         self.counts["received"] += 1
         try:
             fields = decode_trajectory(raw, self.max_points)  # the point count first: no message built yet
-            msg = deserialize_message(raw, JointTrajectory)
+            msg = None
             if fields is None:  # an encoding the numpy reader does not take
+                msg = deserialize_message(raw, JointTrajectory)
                 fields = trajectory_fields(msg, self.max_points)
             if fields.count == 0 and not fields.joint_names:  # JTC's stop: forwarded as it is
-                self.publisher.publish(msg)
+                self.publisher.publish(raw)
                 self.counts["forwarded"] += 1
                 return
             with self.lock:
                 efforts = point_efforts(fields, self.device, self.policy, self.store)
+            msg = msg or deserialize_message(raw, JointTrajectory)  # only for a trajectory that is forwarded
         except StateError as exc:
             self._reject(str(exc))
             return
