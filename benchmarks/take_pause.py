@@ -7,8 +7,9 @@ longest pause it sees around each message's arrival is how long the take blocked
 Two ways of taking, in interleaved rounds, on the same messages:
 
 - ``rclpy``: a ``raw`` subscription spun by an rclpy executor on its own thread, heap kept
-  resident (ros/realtime.py ``reserve_heap``), as the node took trajectories before;
-- ``rcl_take``: :mod:`lagrange_dynamics.ros.serialized_take` (rcl through ctypes, GIL released).
+  resident (ros/realtime.py ``reserve_heap``);
+- ``child``: :mod:`lagrange_dynamics.ros.intake_process`, as the node takes trajectories: a child
+  process takes them and this process reads them from a pipe with the GIL released.
 
 And a quiet reference: the longest pause in windows with no message. Prints per round and the
 median over rounds. Nothing is asserted.
@@ -37,7 +38,7 @@ from ros_harness import RELIABLE  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 from lagrange_dynamics.ros.realtime import reserve_heap  # noqa: E402
-from lagrange_dynamics.ros.serialized_take import SerializedTake, TakenElsewhere  # noqa: E402
+from lagrange_dynamics.ros.intake_process import IntakeProcess  # noqa: E402
 from lagrange_dynamics.ros.trajectory_cdr import trajectory_bytes  # noqa: E402
 
 PUBLISHER = """
@@ -92,14 +93,16 @@ def one_round(node, publisher: subprocess.Popen, ticker: Ticker, kind: str, mess
         executor = SingleThreadedExecutor(context=node.context)
         executor.add_node(node)
         thread = threading.Thread(target=lambda: [executor.spin_once(timeout_sec=0.05) for _ in iter(stop.is_set, True)])
+        thread.start()
+        while sub.get_publisher_count() == 0:
+            time.sleep(0.05)
     else:
-        sub = node.create_subscription(JointTrajectory, "/take_pause", lambda raw: None, RELIABLE, raw=True,
-                                       callback_group=TakenElsewhere())
-        take = SerializedTake(sub, node.context.handle.pointer)
-        thread = threading.Thread(target=take.run, args=(on_message, lambda: not stop.is_set()), kwargs={"poll_s": 0.05})
-    thread.start()
-    while sub.get_publisher_count() == 0:
-        time.sleep(0.05)
+        take = IntakeProcess("take_pause_child", "/", "trajectory_msgs/msg/JointTrajectory", "/take_pause",
+                             {"history": 1, "depth": RELIABLE.depth, "reliability": 1, "durability": 2},
+                             on_message, node.get_logger())
+        while node.count_subscribers("/take_pause") < 1:  # the child's subscription on the graph
+            time.sleep(0.05)
+        time.sleep(1.0)  # and matched by the helper's publisher
     time.sleep(0.5)
     pauses, quiet = [], []
     for _ in range(messages):
@@ -116,12 +119,12 @@ def one_round(node, publisher: subprocess.Popen, ticker: Ticker, kind: str, mess
         time.sleep(0.05)
         pauses.append(ticker.longest_pause_ms(sent, arrived[-1] + 20_000_000) if len(arrived) > count else float("nan"))
     stop.set()
-    thread.join()
     if kind == "rclpy":
+        thread.join()
         executor.shutdown()
+        node.destroy_subscription(sub)
     else:
         take.close()
-    node.destroy_subscription(sub)
     return {"pause": float(np.nanmax(pauses)), "median": float(np.nanmedian(pauses)), "quiet": float(max(quiet))}
 
 
@@ -142,7 +145,7 @@ def main() -> int:
     rows = []
     try:
         for k in range(args.rounds):
-            for kind in ("rclpy", "rcl_take"):
+            for kind in ("rclpy", "child"):
                 rows.append((k + 1, kind, one_round(node, publisher, ticker, kind, args.messages)))
     finally:
         publisher.stdin.close()
@@ -155,7 +158,7 @@ def main() -> int:
     print("|---|---|---|---|---|")
     for k, kind, r in rows:
         print(f"| {k} | {kind} | {r['pause']:.2f} | {r['median']:.2f} | {r['quiet']:.2f} |")
-    for kind in ("rclpy", "rcl_take"):
+    for kind in ("rclpy", "child"):
         mine = [r for _, kk, r in rows if kk == kind]
         print(f"{kind}: longest pause per message, median over rounds {np.median([r['median'] for r in mine]):.2f} ms, "
               f"worst {max(r['pause'] for r in mine):.2f} ms; quiet windows worst {max(r['quiet'] for r in mine):.2f} ms")

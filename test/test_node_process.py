@@ -161,7 +161,7 @@ def test_model_from_the_robot_description_topic_as_robot_state_publisher_latches
 
 
 def test_renamed_node_and_remapped_trajectory_topic_keep_their_qos_override(tmp_path):
-    """The trajectory subscription lives on a second participant (ros/side_participant.py); a node
+    """The trajectory subscription lives in the intake child (ros/intake_process.py); a node
     rename, a remap of ~/joint_trajectory and a QoS override of that topic still reach it."""
     import rclpy
     from rclpy.context import Context
@@ -182,7 +182,7 @@ def test_renamed_node_and_remapped_trajectory_topic_keep_their_qos_override(tmp_
                                and peer.node.count_publishers("/arm_ff/torques") > 0, timeout=20)
         subscribers = lambda: peer.node.get_subscriptions_info_by_topic("/planner/trajectory")  # noqa: E731
         assert peer.spin_until(lambda: [(i.node_name, i.node_namespace) for i in subscribers()]
-                               == [("arm_ff_trajectory_intake", "/")], timeout=10), subscribers()
+                               == [("arm_ff_trajectory_intake_take", "/")], timeout=10), subscribers()  # the intake child
         (info,) = subscribers()
         assert info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
         device = load_device(default_model_path())

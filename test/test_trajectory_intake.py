@@ -15,7 +15,6 @@ from trajectory_msgs.msg import JointTrajectory
 
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.messages import trajectory_fields
-from lagrange_dynamics.ros.serialized_take import load_error
 from lagrange_dynamics.ros.side_participant import SideParticipant
 from lagrange_dynamics.ros.trajectory_cdr import decode_trajectory
 
@@ -103,21 +102,20 @@ def publish_and_collect(owner, side, messages, topic="~/joint_trajectory", fail_
     return got, reference
 
 
-@pytest.mark.skipif(load_error() is not None, reason=f"rcl not callable through ctypes here: {load_error()}")
-def test_rcl_take_equals_rclpy_take(graph):
-    """Byte for byte and with the same message info as rclpy's raw take, in order, up to 2 MB; rclpy's
-    executor (which spins the side node) never takes the subscription itself."""
+def test_child_take_equals_rclpy_take(graph):
+    """The intake process delivers byte for byte and with the same message info as rclpy's raw take
+    in this process, in order, up to 2 MB; its node is on the graph under the owner's name."""
     rng = np.random.default_rng(7)
     messages = [serialize_message(random_trajectory(rng, 12, count, True, True, False, "")) for count in
                 (1, 3, 50, 1000, 6000, 2, 2, 2)]
     side = SideParticipant(graph, "intake")
     try:
-        assert side.take_fallback is None
         got, reference = publish_and_collect(graph, side, messages)
+        assert side.intake is not None and side.intake.deaths == 0
         names = [name for name, _ in graph.get_node_names_and_namespaces()]
     finally:
         side.close()
-    assert "intake_owner_intake" in names
+    assert "intake_owner_intake_take" in names
     assert [raw for raw, _ in got] == messages == [raw for raw, _ in reference]
     for (_, info), (_, ref) in zip(got, reference):
         assert info["source_timestamp"] == ref["source_timestamp"]
@@ -126,19 +124,18 @@ def test_rcl_take_equals_rclpy_take(graph):
         assert 0 <= info["received_timestamp"] - info["source_timestamp"] < 5e9
 
 
-def test_side_participant_falls_back_to_rclpy(graph):
+def test_side_participant_can_take_in_this_process(graph):
     messages = [serialize_message(random_trajectory(np.random.default_rng(k), 3, 4, True, False, False, ""))
                 for k in range(3)]
-    side = SideParticipant(graph, "intake", take_through_rcl=False)
+    side = SideParticipant(graph, "intake", take_in_child=False)
     try:
-        assert side.take_fallback == "not asked for"
         got, _ = publish_and_collect(graph, side, messages)
+        assert side.intake is None
     finally:
         side.close()
     assert [raw for raw, _ in got] == messages
 
 
-@pytest.mark.skipif(load_error() is not None, reason=f"rcl not callable through ctypes here: {load_error()}")
 def test_a_failing_callback_does_not_end_the_intake(graph):
     messages = [serialize_message(random_trajectory(np.random.default_rng(k), 2, 2, False, False, False, ""))
                 for k in range(3)]
@@ -160,3 +157,63 @@ def test_close_is_prompt_with_or_without_a_subscription(graph):
         side.close()
         assert time.monotonic() - started < 2.0
         assert not any(t.name.startswith(f"intake_{int(subscribe)}") and t.is_alive() for t in threading.enumerate())
+        if subscribe:
+            assert side.intake._child.poll() is not None  # the child is gone too
+
+
+def test_a_killed_intake_process_is_counted_and_restarted(graph):
+    """Never a silent loss: the child killed mid-run is counted, said (last_death), started again,
+    and takes the messages published after it is back."""
+    import os
+    import signal
+    messages = [serialize_message(random_trajectory(np.random.default_rng(k), 2, 3, False, False, False, ""))
+                for k in range(2)]
+    side = SideParticipant(graph, "intake")
+    try:
+        got, _ = publish_and_collect(graph, side, messages[:1])
+        first = side.intake.pid
+        os.kill(first, signal.SIGKILL)
+        deadline = time.monotonic() + 10
+        while (side.intake.deaths == 0 or side.intake.pid == first) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert side.intake.deaths == 1 and "exit code -9" in side.intake.last_death
+        pub = graph.create_publisher(JointTrajectory, "~/joint_trajectory", RELIABLE)
+        executor = SingleThreadedExecutor(context=graph.context)
+        executor.add_node(graph)
+        deadline = time.monotonic() + 30
+        while len(got) < 2 and time.monotonic() < deadline:  # until the restarted child has matched
+            pub.publish(messages[1])  # (the killed one's reader lingers on the graph until its lease ends)
+            for _ in range(4):
+                executor.spin_once(timeout_sec=0.05)
+        executor.shutdown()
+    finally:
+        side.close()
+    raws = [raw for raw, _ in got]  # the callback kept by the intake, fed by the restarted child
+    assert raws[0] == messages[0] and len(raws) >= 2 and all(raw == messages[1] for raw in raws[1:])
+
+
+def test_the_node_says_error_when_its_intake_dies_and_takes_trajectories_again():
+    """The node's trajectory intake process killed: diagnostics say ERROR naming it (never a silent
+    loss), the child is restarted, and a trajectory sent after that drives the arms."""
+    import os
+    import signal
+    from ros_harness import InProcess, joint_state, make_trajectory, status_values
+    ros = InProcess(diagnostics_period=0.2, setpoint_timeout=30.0, state_timeout=5.0)
+    peer = ros.peer
+    try:
+        os.kill(ros.ff.side.intake.pid, signal.SIGKILL)
+        assert peer.spin_until(lambda: any("trajectory intake process ended (exit code -9)" in d.status[0].message
+                                           and d.status[0].level == b"\x02" for d in peer.diagnostics), timeout=10)
+        assert status_values(peer.diagnostics[-1].status[0])["trajectory_intake_restarts"] == "1"
+        q = np.full(12, 0.1)
+        target = make_trajectory(ros.names, [0.0], [q + 0.2])  # a streaming setpoint
+        deadline = time.monotonic() + 30
+        while ros.ff.controller.setpoint_age(ros.ff._now_ns()) is None and time.monotonic() < deadline:
+            peer.trajectory_pub.publish(target)  # until the restarted child has matched
+            peer.state_pub.publish(joint_state(ros.names, q, np.zeros(12)))
+            peer.spin_for(0.1)
+        assert ros.ff.controller.setpoint_age(ros.ff._now_ns()) is not None
+        _, torques = peer.exchange(ros.names, q, np.zeros(12))
+        np.testing.assert_allclose(torques.position, q + 0.2, rtol=0, atol=1e-12)  # the setpoint drives it
+    finally:
+        ros.close()

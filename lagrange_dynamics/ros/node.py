@@ -14,9 +14,9 @@ The cycle logic lives in :class:`~lagrange_dynamics.feedforward.FeedforwardContr
 converts messages, owns parameters, timers and diagnostics, and never lets a bad message or a
 model error crash a callback. The state watchdog is a thread of its own, in every trigger mode: it
 sleeps until the newest state would go stale and then sends the zero command.
-Trajectories arrive as serialised bytes on a DDS participant of their own (:mod:`.side_participant`:
-a 6.5 MB sample would otherwise hold up the joint states behind it), taken through rcl with the
-GIL released (:mod:`.serialized_take`), and are read with numpy on a
+Trajectories arrive as serialised bytes, taken by a child process of the node's own (:mod:`.intake_process`:
+a 6.5 MB sample would otherwise hold up the joint states behind it, and rclpy's take holds the GIL
+while it copies) and read from its pipe with the GIL released, then read with numpy on a
 worker thread (:mod:`.trajectory_cdr`), so a long one never stalls the cycle; the worker hands them
 to the controller under the same lock the cycle takes. Real-time options (``thread_priority``,
 ``cpu_affinity``, ``lock_memory``) apply to every thread of the process: :mod:`.realtime`.
@@ -188,12 +188,11 @@ class FeedforwardNode(Node):
         self.hand = HandControllerIO(self, COMMAND_QOS)
         self.recorder = self._start_recorder()
         self.state_sub = self.trajectory_sub = None
-        # a long trajectory never holds up the states: its own participant, taken with the GIL released
+        # a long trajectory never holds up the states: taken by a child process, read from its pipe with
+        # the GIL released; wrenches on a participant of their own
         self.side = SideParticipant(self, "trajectory_intake", reserve_bytes=2 * trajectory_bytes(
             self.settings.max_trajectory_points, self.device.n))
-        if self.side.take_fallback:
-            self.get_logger().warning(f"trajectories are taken through rclpy ({self.side.take_fallback}): "
-                                      "a long trajectory holds the cycle up while it is copied (3 ms per 6.5 MB)")
+        self._intake_deaths_reported = 0
         if self.side.reserve_refused:
             self.get_logger().warning(f"cannot keep heap resident for trajectory intake "
                                       f"({self.side.reserve_refused}): a long trajectory may delay the cycle more")
@@ -654,6 +653,14 @@ class FeedforwardNode(Node):
         for arm, age in self.controller.arm_state_ages(now).items():
             values[f"state_age_{arm}_s"] = "never" if age is None else f"{age:.4f}"
         values["stale_arm_cycles"] = c.stale_arm_cycles
+        intake = self.side.intake
+        if intake is not None:
+            values["trajectory_intake_restarts"] = intake.deaths
+            if intake.deaths > self._intake_deaths_reported:  # never a silent loss
+                level = Level.ERROR
+                message = (f"trajectory intake process ended ({intake.last_death}), restarted: trajectories "
+                           "sent meanwhile were lost; " + message)
+                self._intake_deaths_reported = intake.deaths
         if self.recorder is not None:
             rec = self.recorder.stats
             values.update({"record_file": str(self.recorder.paths[-1]), "record_files": rec.files,

@@ -5,12 +5,12 @@ Why: Fast DDS hands all of a participant's incoming user data to the same receiv
 1 kHz joint states queued behind it and the cycle fell 6–9 ms behind the state stream (measured
 on the 2-core development machine, doc/safety.md). Large, rare inputs therefore come in on a
 second participant (an rclpy ``Context`` of its own), beside the states rather than in front
-of them. A ``raw`` subscription is not taken by rclpy's executor but by a thread of its own
-through rcl, with the GIL released (:mod:`.serialized_take`): rclpy's own take copies the sample
-twice while holding the GIL, which held the cycle up 3 ms per 6.5 MB (median 3.6 ms against
-0.5 ms through rcl, ``benchmarks/take_pause.py``). Where rcl cannot be called so
-(:attr:`SideParticipant.take_fallback` says why), the executor takes it as usual, from heap kept
-resident (10 ms → 3 ms; :func:`.realtime.reserve_heap`).
+of them. A ``raw`` subscription is taken in a child process of the node's own
+(:mod:`.intake_process`) and its bytes come through a pipe, read with the GIL released: rclpy's own
+take copies the sample while holding the GIL, which held the cycle up 3 ms per 6.5 MB
+(``benchmarks/take_pause.py``). No C structure is declared by hand in this process. With
+``take_in_child=False`` the side executor takes it as usual, from heap kept resident
+(:func:`.realtime.reserve_heap`).
 
 The side node is named ``<owner>_<suffix>`` in the owner's namespace. It takes no ROS arguments
 but the process's ``--enclave`` (SROS2; so a ``__node:=`` remap cannot give it the owner's name): topics are resolved on the
@@ -18,8 +18,8 @@ owner, with the owner's remaps, and QoS overrides (``qos_overrides.<topic>.subsc
 are declared as parameters of the owner, as if the owner had subscribed itself.
 
 Create it in the owner's constructor, before real-time options are applied (ros/realtime.py
-applies them to the threads that exist then): its DDS threads, its spinning thread and its
-taking thread start here; :meth:`subscribe` only adds the subscription later.
+applies them to the threads that exist then): its DDS threads and its spinning thread start here;
+:meth:`subscribe` adds the subscription (and, for a raw one, the child and its reading thread) later.
 """
 
 from __future__ import annotations
@@ -41,8 +41,8 @@ from rclpy.qos_overriding_options import QoSOverridingOptions, _declare_qos_para
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 
+from lagrange_dynamics.ros.intake_process import IntakeProcess
 from lagrange_dynamics.ros.realtime import reserve_heap
-from lagrange_dynamics.ros.serialized_take import SerializedTake, TakenElsewhere, load_error
 
 __all__ = ["SideParticipant"]
 
@@ -62,22 +62,20 @@ def _enclave_arguments(argv: list[str]) -> list[str]:
 class SideParticipant:
     """A second participant for ``owner``'s large inputs (see the module docstring)."""
 
-    def __init__(self, owner: Node, suffix: str, reserve_bytes: int = 0, take_through_rcl: bool = True) -> None:
+    def __init__(self, owner: Node, suffix: str, reserve_bytes: int = 0, take_in_child: bool = True) -> None:
         """Args:
-            reserve_bytes: heap to keep resident for the large copies of each message
+            reserve_bytes: heap to keep resident for large copies in this process
                 (:func:`.realtime.reserve_heap`); 0 for none.
-            take_through_rcl: take the first ``raw`` subscription through rcl with the GIL released
-                (:mod:`.serialized_take`); False: rclpy's executor takes it.
+            take_in_child: take the first ``raw`` subscription in a child process (:mod:`.intake_process`);
+                False: rclpy's executor takes it here.
         """
         self._owner = owner
+        self._suffix = suffix
         self._reserve_bytes = reserve_bytes
         self.reserve_refused: str | None = None
-        #: None while raw subscriptions are taken through rcl, else why the executor takes them
-        self.take_fallback: str | None = load_error() if take_through_rcl else "not asked for"
-        self._take: SerializedTake | None = None
-        self._take_callback: Callable | None = None
-        self._take_added = threading.Event()
-        self._closing = threading.Event()
+        self._take_in_child = take_in_child
+        #: the child process taking the raw subscription, once :meth:`subscribe` made it
+        self.intake: IntakeProcess | None = None
         self.context = Context()
         rclpy.init(args=_enclave_arguments(sys.argv), context=self.context,
                    signal_handler_options=SignalHandlerOptions.NO)
@@ -89,10 +87,6 @@ class SideParticipant:
         reserved = threading.Event()
         self._thread = threading.Thread(target=self._spin, args=(reserved,), name=f"{suffix}_spin", daemon=True)
         self._thread.start()
-        self._take_thread = None
-        if self.take_fallback is None:
-            self._take_thread = threading.Thread(target=self._take_loop, name=f"{suffix}_take", daemon=True)
-            self._take_thread.start()
         reserved.wait(timeout=10.0)  # so that the owner can report a refusal (reserve_refused)
 
     def _spin(self, reserved: threading.Event) -> None:
@@ -105,53 +99,34 @@ class SideParticipant:
         except (ExternalShutdownException, rclpy.executors.ShutdownException):
             pass
 
-    def _take_loop(self) -> None:
-        self._take_added.wait()
-        if self._take is None:  # closed before anything was subscribed
-            return
-        logger = self._owner.get_logger()
-
-        def deliver(message, info) -> None:
-            try:
-                self._take_callback(message, info)
-            except Exception as exc:  # noqa: BLE001 - one bad delivery must not end the intake
-                logger.error(f"{self.node.get_name()}: callback failed: {type(exc).__name__}: {exc}")
-
-        try:
-            self._take.run(deliver, lambda: not self._closing.is_set() and self.context.ok())
-        except RuntimeError as exc:
-            if not self._closing.is_set():
-                logger.error(f"{self.node.get_name()}: taking messages stopped: {exc}")
-        finally:
-            self._take.close()
-
     def subscribe(self, msg_type, topic: str, callback: Callable, qos: QoSProfile, *, raw: bool = False) -> Subscription:
         """Subscribe to ``topic`` as the owner names it (``~/x`` is the owner's private topic).
 
         The QoS may be overridden by the owner's ``qos_overrides.<topic>.subscription.*`` parameters.
-        The first ``raw`` subscription is taken through rcl (module docstring); its callback, as
-        rclpy's, gets the serialised message (here a ``memoryview``) and, if it takes two
-        arguments, the message info dict."""
+        The first ``raw`` subscription is taken in a child process (module docstring; its
+        :class:`~.intake_process.IntakeProcess` is returned, with ``topic_name`` as a subscription
+        has it); its callback, as rclpy's, gets the serialised message (here a ``memoryview``) and,
+        if it takes two arguments, the message info dict, on the intake's reading thread."""
         resolved = self._owner.resolve_topic_name(topic)
         qos = copy.copy(qos)
         _declare_qos_parameters(Subscription, self._owner, resolved, qos, QoSOverridingOptions.with_default_policies())
-        if not raw or self._take_thread is None or self._take_added.is_set():
+        if not raw or not self._take_in_child or self.intake is not None:
             return self.node.create_subscription(msg_type, resolved, callback, qos, raw=raw)
-        sub = self.node.create_subscription(msg_type, resolved, lambda message: None, qos, raw=True,
-                                            callback_group=TakenElsewhere())
-        self._take = SerializedTake(sub, self.context.handle.pointer)
         with_info = len(inspect.signature(callback).parameters) >= 2
-        self._take_callback = callback if with_info else (lambda message, info: callback(message))
-        self._take_added.set()
-        return sub
+        deliver = callback if with_info else (lambda message, info: callback(message))
+        type_name = f"{msg_type.__module__.split('.')[0]}/msg/{msg_type.__name__}"
+        self.intake = IntakeProcess(f"{self._owner.get_name()}_{self._suffix}_take", self._owner.get_namespace(),
+                                    type_name, resolved, {"history": int(qos.history), "depth": int(qos.depth),
+                                                          "reliability": int(qos.reliability),
+                                                          "durability": int(qos.durability)},
+                                    deliver, self._owner.get_logger(), _enclave_arguments(sys.argv))
+        return self.intake
 
     def close(self) -> None:
         """Stop spinning and leave the DDS graph. Idempotent."""
+        if self.intake is not None:
+            self.intake.close()
         if self._thread.is_alive():
-            self._closing.set()
-            self._take_added.set()
-            if self._take_thread is not None:
-                self._take_thread.join(timeout=2.0)  # before the subscription and context go
             rclpy.try_shutdown(context=self.context)  # ends the spin thread's spin_once
             self._thread.join(timeout=2.0)
             self._executor.shutdown(timeout_sec=1.0)
