@@ -115,6 +115,65 @@ def test_gravity_only_feedforward_holds_the_simulated_device_still():
     np.testing.assert_allclose(peer.commands[-1], gravity, rtol=0, atol=1e-9)  # …and the node sent it
 
 
+def held_rates(start: int, duration: float, rate: float = 499.0, dropped: int = 0) -> list:
+    """The simulator's half-second diagnostics over a run (receipt time, window, states/s, dropped)."""
+    return [(start + int(k * 0.5e9), 0.5, rate, dropped) for k in range(1, int(duration * 2) + 1)]
+
+
+def test_a_run_whose_device_fell_behind_is_degraded_not_a_factor():
+    """The simulator said it published 80 % of its rate (or dropped steps) during the motion: the
+    feedforward was held over late steps, so the run measures the machine (issue 18 point 6)."""
+    from lagrange_dynamics.demo.run import RunRecord, run_health
+    start, duration = 10_000_000_000, 3.0
+    stamps = list(range(start, start + int(duration * 1e9) + 1, 2_000_000))
+    record = RunRecord("feedforward", stamps, [[0.0]] * len(stamps), [[0.0]] * len(stamps),
+                       [(t, [1.0]) for t in stamps], device_rates=held_rates(start, duration))
+    assert run_health(record, start, duration) == ([], [])
+    record.device_rates = held_rates(start, duration, rate=400.0)
+    problems, _ = run_health(record, start, duration)
+    assert len(problems) == 1 and "published 400 states/s of 500 Hz" in problems[0] and "fell behind" in problems[0]
+    record.device_rates = held_rates(start, duration, dropped=3)
+    assert "dropped 18 steps" in run_health(record, start, duration)[0][0]
+    record.device_rates = []
+    assert "reported no rate" in run_health(record, start, duration)[0][0]
+
+
+def test_the_simulated_device_says_when_it_falls_behind():
+    """As a process: at 100 Hz the simulator holds its rate and says OK; at 5 kHz (far more than a
+    Python RK4 integrator holds) its diagnostics say WARN with the rate it achieved."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    context = Context()
+    rclpy.init(context=context)
+    peer = Peer(context)
+    seen: list = []
+    peer.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                  lambda m: seen.extend(s for s in m.status if s.name == "device_sim"), 50)
+    try:
+        for rate, level in ((100.0, b"\x00"), (5000.0, b"\x01")):
+            seen.clear()
+            sim = subprocess.Popen([str(BIN / "lagrange_device_sim"), "--ros-args", "-p", f"rate_hz:={rate}",
+                                    "-p", "diagnostics_period:=0.5"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                   text=True)
+            try:
+                assert peer.spin_until(lambda: len(seen) >= 3, timeout=30), "no device_sim diagnostics"
+            finally:
+                sim.send_signal(signal.SIGINT)
+                out, _ = sim.communicate(timeout=15)
+            last = seen[-1]
+            values = {kv.key: kv.value for kv in last.values}
+            print(f"rate_hz {rate:g}: {last.message}")
+            assert last.level == level, last.message
+            achieved = float(values["publish_rate_hz"])
+            if level == b"\x00":
+                assert achieved >= 0.9 * rate
+            else:
+                assert "fell behind" in last.message and achieved < 0.9 * rate
+            assert f"simulating 12 joints at {rate:g} Hz" in out and "states/s of" in out  # start and end lines
+    finally:
+        peer.destroy()
+        rclpy.try_shutdown(context=context)
+
+
 def test_a_run_whose_node_lacked_setpoints_is_degraded_not_a_factor():
     """The node's "no fresh setpoint" WARN inside the motion (a late-matched trajectory subscription:
     it sent gravity compensation) makes the run degraded; before the motion it is only start-up."""
@@ -122,7 +181,7 @@ def test_a_run_whose_node_lacked_setpoints_is_degraded_not_a_factor():
     start, duration = 10_000_000_000, 3.0
     stamps = list(range(start, start + int(duration * 1e9) + 1, 2_000_000))  # the device at 500 Hz
     record = RunRecord("feedforward", stamps, [[0.0]] * len(stamps), [[0.0]] * len(stamps),
-                       [(t, [1.0]) for t in stamps])
+                       [(t, [1.0]) for t in stamps], device_rates=held_rates(start, duration))
     warn = "left: no fresh setpoint, gravity compensation; right: no fresh setpoint, gravity compensation"
     assert run_health(record, start, duration, [(start - 500_000_000, 1, warn)]) == ([], [])
     problems, notes = run_health(record, start, duration, [(start + 2_000_000_000, 1, warn)])

@@ -146,7 +146,9 @@ def test_implausible_state_is_rejected_not_clamped(tmp_path, peer):
         peer.state_pub.publish(joint_state(NAMES, q, np.zeros(12)))
         assert peer.spin_until(lambda: "left_joint_3 = 1e+308 m is outside" in
                                status_values(latest(peer)).get("last_rejection", ""), timeout=3)
-        assert not peer.commands  # not answered at all
+        # Not answered: no command computed from it. On a loaded machine the diagnostics saying so
+        # may come after state_timeout, and then the watchdog's one zero command is right.
+        assert all(not any(c) for c in peer.commands) and len(peer.commands) <= 1, peer.commands
     assert "outside the model's position_limits" in err[0]
 
 

@@ -7,8 +7,9 @@ analytic motion. Then a report per joint (RMS and max error, both runs, the fact
 summary and a PNG (tracking error and torque per joint).
 
 A factor is only a measurement when both runs were healthy: :func:`run_health` checks each run
-for missing device states, gaps longer than the device's command watchdog, commands the device
-dropped or never got, the node's zero commands and its WARN/ERROR diagnostics during the motion.
+for missing device states, a simulated device that fell behind its rate (its own diagnostics),
+gaps longer than the device's command watchdog, commands the device dropped or never got, the
+node's zero commands and its WARN/ERROR diagnostics during the motion.
 A degraded run is reported as such, with its reasons, and no factor is printed (exit 1).
 """
 
@@ -26,7 +27,7 @@ import numpy as np
 
 from lagrange_dynamics.demo.processes import demo_env, spawn_node
 from lagrange_dynamics.demo.setpoints import SumOfSines
-from lagrange_dynamics.demo.sim_node import HOME
+from lagrange_dynamics.demo.sim_node import HOME, RATE_HELD
 from lagrange_dynamics.dynamics.device import Device
 
 __all__ = ["DemoOptions", "RunRecord", "run_demo"]
@@ -65,12 +66,15 @@ class RunRecord:
     q: list[list[float]] = field(default_factory=list)
     applied: list[list[float]] = field(default_factory=list)
     commands: list[tuple[int, list[float]]] = field(default_factory=list)
+    device_rates: list[tuple[int, float, float, int]] = field(default_factory=list)
+    """The simulator's diagnostics: (receipt time [ns], window [s], states/s published, steps dropped)."""
 
 
 def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict) -> tuple[RunRecord, int, Path | None]:
     import rclpy
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
@@ -84,11 +88,12 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
     raws: list[bytes] = []  # the bytes only: the monitor must keep up with the device (decoded in bulk later)
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     node.create_subscription(JointState, "/joint_states", raws.append, qos, raw=True)
+    node.create_subscription(DiagnosticArray, "/diagnostics", lambda msg: _device_rate(node, record, msg), 50)
     common = {"model_file": options.model_file}
     trajectory_topic = "/feedforward/joint_trajectory"
     processes = [
         spawn_node("lagrange_device_sim", {**common, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
-                              "rate_hz": DEVICE_RATE_HZ},
+                              "rate_hz": DEVICE_RATE_HZ, "diagnostics_period": 0.5},
                {"effort_commands": "/feedforward/effort_commands", "joint_trajectory": trajectory_topic}, env,
                options.out / f"{name}_device_sim.log"),
         spawn_node("lagrange_setpoint_source", {**common, "start_ns": start_ns}, {"joint_trajectory": trajectory_topic}, env,
@@ -138,6 +143,15 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
     return record, start_ns, recording
 
 
+def _device_rate(node, record: RunRecord, msg) -> None:
+    """Keep the simulated device's own account of its rate (sim_node.py's ``device_sim`` status)."""
+    for status in msg.status:
+        if status.name == "device_sim":
+            values = {kv.key: kv.value for kv in status.values}
+            record.device_rates.append((node.get_clock().now().nanoseconds, float(values["window_s"]),
+                                        float(values["publish_rate_hz"]), int(values["steps_dropped"])))
+
+
 def _recorded_commands(path: Path) -> tuple[list[tuple[int, list[float]]], list[tuple[int, int, str]]]:
     """(log time, command) of every ~/effort_commands message in the node's recording, and
     (log time, level, message) of its diagnostics."""
@@ -159,8 +173,10 @@ def _recorded_commands(path: Path) -> tuple[list[tuple[int, list[float]]], list[
 def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()) -> tuple[list[str], list[str]]:
     """(why the run is not a measurement, what else went wrong) over the scored window.
 
-    Degraded: fewer than 30 % of the device's nominal states seen, a device stall longer than its
-    command watchdog, or the device without a fresh
+    Degraded: fewer than 30 % of the device's nominal states seen, the simulated device below 90 %
+    of its rate or dropping steps during the motion (its own diagnostics: a late timer integrates
+    several steps under one held command, and the feedforward then lags the motion), no such
+    diagnostics at all, a device stall longer than its command watchdog, or the device without a fresh
     feedforward command (its ``command_timeout`` dropped it: gaps, the node's zero commands) for
     more than 5 % of the window, or the node without a fresh setpoint during the motion (its
     diagnostics say so: it then sent gravity compensation, and a factor would credit feedforward
@@ -177,6 +193,7 @@ def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()
     if inside.size < 0.3 * expected:
         problems.append(f"{record.name}: {inside.size} device states in the scored window, expected about "
                         f"{expected:.0f}")
+    problems += _device_rate_problems(record, first, last)
     if inside.size > 1 and float(np.diff(inside).max()) * 1e-9 > COMMAND_TIMEOUT_S:
         problems.append(f"{record.name}: the device published nothing for {float(np.diff(inside).max()) * 1e-6:.0f} ms "
                         "(the simulation stalled)")
@@ -196,6 +213,24 @@ def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()
                 problems.append(f"{record.name}: the node had {NO_SETPOINT} during the motion (its diagnostics: "
                                 f"{message[:200]}): it computed gravity compensation, not the motion's feedforward")
     return problems, notes
+
+
+def _device_rate_problems(record: RunRecord, first: int, last: int) -> list[str]:
+    """The simulator's windows that lie within the scored window: below RATE_HELD of its rate, or dropping steps."""
+    within = [(w, rate, dropped) for t, w, rate, dropped in record.device_rates
+              if t - int(w * 1e9) >= first - int(0.5e9) and t <= last + int(0.5e9)]
+    if not within:
+        return [f"{record.name}: the simulated device reported no rate during the motion (its diagnostics did not "
+                "arrive): the run cannot be checked"]
+    span = sum(w for w, _, _ in within)
+    rate = sum(w * r for w, r, _ in within) / span
+    dropped = sum(d for _, _, d in within)
+    if rate < RATE_HELD * DEVICE_RATE_HZ or dropped:
+        lost = f" and dropped {dropped} steps" if dropped else ""
+        return [f"{record.name}: the simulated device published {rate:.0f} states/s of {DEVICE_RATE_HZ:g} Hz during "
+                f"the motion{lost} (it fell behind: this machine was busy; a late step integrates under a command "
+                "older than the model assumes)"]
+    return []
 
 
 def _errors(record: RunRecord, start_ns: int, motion: SumOfSines, duration: float) -> tuple[np.ndarray, np.ndarray]:

@@ -5,6 +5,12 @@ Integrates the plant (:mod:`.simulator`, RK4 at ``rate_hz``) on a timer; publish
 ``effort_commands`` (std_msgs/Float64MultiArray, model joint order, held until the next one) and
 setpoints for its own PD loop on ``joint_trajectory``, sampled each step exactly as the feedforward
 node samples them (the same trajectory code). The plant differs from the model by ``mass_error`` and a ``payload_kg`` on each end link.
+
+Honest about its own rate: every ``diagnostics_period`` it publishes a ``device_sim`` status on
+``/diagnostics`` with the states it published per second and the steps it had to drop; WARN when it
+published fewer than 90 % of ``rate_hz`` (a late timer catches up several steps at once, and the
+feedforward it holds is then older than the model assumes) or dropped steps. It logs its start
+and, at the end, the rate it achieved.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ import sys
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.node import Node
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -31,9 +38,10 @@ from lagrange_dynamics.model import read_device_file
 from lagrange_dynamics.resources import default_model_path
 from lagrange_dynamics.ros.process import run_node
 
-__all__ = ["DeviceSimNode", "HOME", "main"]
+__all__ = ["DeviceSimNode", "HOME", "RATE_HELD", "main"]
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+RATE_HELD = 0.9  # below this fraction of rate_hz published, the simulator says it fell behind
 
 
 def HOME(device: Device) -> np.ndarray:
@@ -66,6 +74,9 @@ class DeviceSimNode(Node):
                                         "watchdog: a stalled controller must not leave an old torque applied)"))
         self.declare_parameter("wait_for_command", False, d(
             read_only=True, description="hold the state frozen until the first effort command arrives"))
+        self.declare_parameter("diagnostics_period", 1.0, d(read_only=True, floating_point_range=[
+            FloatingPointRange(from_value=0.1, to_value=60.0, step=0.0)],
+            description="how often the achieved rate is published on /diagnostics [s]"))
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         spec = read_device_file(p("model_file"))
         model = Device(spec)
@@ -100,6 +111,43 @@ class DeviceSimNode(Node):
         self._msg = JointState()
         self._msg.name = self.names
         self.create_timer(1.0 / p("rate_hz"), self._tick)
+        self._rate_hz = float(p("rate_hz"))
+        self._published = self._dropped = 0  # since the last diagnostics
+        self._published_total = self._dropped_total = 0
+        self._window_start = self._start = self.get_clock().now().nanoseconds
+        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(p("diagnostics_period"), self._publish_diagnostics)
+        self.get_logger().info(f"simulating {model.n} joints at {self._rate_hz:g} Hz "
+                               f"(mass_error {p('mass_error'):g}, payload {p('payload_kg'):g} kg)")
+
+    def _publish_diagnostics(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        span = max((now - self._window_start) * 1e-9, 1e-9)
+        rate = self._published / span
+        behind = rate < RATE_HELD * self._rate_hz or self._dropped > 0
+        status = DiagnosticStatus(name="device_sim", hardware_id=self.get_fully_qualified_name())
+        status.level = DiagnosticStatus.WARN if behind else DiagnosticStatus.OK
+        status.message = (f"fell behind: published {rate:.0f} states/s of {self._rate_hz:g} Hz, dropped "
+                          f"{self._dropped} steps" if behind else f"published {rate:.0f} states/s of {self._rate_hz:g} Hz")
+        status.values = [KeyValue(key="publish_rate_hz", value=f"{rate:.1f}"),
+                         KeyValue(key="rate_hz", value=f"{self._rate_hz:g}"),
+                         KeyValue(key="steps_dropped", value=str(self._dropped)),
+                         KeyValue(key="window_s", value=f"{span:.3f}")]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics.publish(msg)
+        self._published = self._dropped = 0
+        self._window_start = now
+
+    def achieved_rate(self) -> str:
+        """The whole run's publish rate, for the log at the end."""
+        span = max((self.get_clock().now().nanoseconds - self._start) * 1e-9, 1e-9)
+        return (f"published {self._published_total / span:.0f} states/s of {self._rate_hz:g} Hz over {span:.1f} s, "
+                f"dropped {self._dropped_total} steps")
+
+    def destroy_node(self) -> None:
+        self.get_logger().info(self.achieved_rate())
+        super().destroy_node()
 
     def _on_command(self, msg: Float64MultiArray) -> None:
         if len(msg.data) == len(self.names) and all(map(math.isfinite, msg.data)):
@@ -144,6 +192,9 @@ class DeviceSimNode(Node):
             fresh = self._sim_ns - self._command_ns <= self._command_timeout_ns
             self.sim.step(self.feedforward if fresh else self._no_command, q_d, qd_d)
         if now - self._sim_ns > 20 * self._dt_ns:
+            dropped = (now - self._sim_ns) // self._dt_ns
+            self._dropped += dropped
+            self._dropped_total += dropped
             self._sim_ns = now  # more than 20 steps behind: drop the rest rather than spiral
         msg = self._msg
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -151,6 +202,8 @@ class DeviceSimNode(Node):
         msg.velocity = array.array("d", self.sim.qd.tolist())
         msg.effort = array.array("d", self.sim.applied.tolist())
         self.pub.publish(msg)
+        self._published += 1
+        self._published_total += 1
 
 
 def main(argv: list[str] | None = None) -> int:
