@@ -69,7 +69,7 @@ def echo_main(priority: int = 0) -> int:
 def realtime(priority: int) -> None:
     """SCHED_FIFO at ``priority`` for every thread of this process (0: leave it), or say why not."""
     if priority:
-        from lagrange_dynamics.ros.realtime import apply_realtime
+        from lagrange_dynamics.realtime import apply_realtime
         _, refused = apply_realtime(priority, [], False)
         if refused:
             print("; ".join(refused), file=sys.stderr)

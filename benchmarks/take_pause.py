@@ -37,7 +37,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from ros_harness import RELIABLE  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
-from lagrange_dynamics.ros.realtime import reserve_heap  # noqa: E402
+from lagrange_dynamics.realtime import reserve_heap  # noqa: E402
 from lagrange_dynamics.ros.intake_process import IntakeProcess  # noqa: E402
 from lagrange_dynamics.ros.trajectory_cdr import trajectory_bytes  # noqa: E402
 

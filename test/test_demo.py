@@ -121,8 +121,9 @@ def held_rates(start: int, duration: float, rate: float = 499.0, dropped: int = 
 
 
 def test_a_run_whose_device_fell_behind_is_degraded_not_a_factor():
-    """The simulator said it published 80 % of its rate (or dropped steps) during the motion: the
-    feedforward was held over late steps, so the run measures the machine (issue 18 point 6)."""
+    """The simulator said it published 80 % of its rate (or dropped steps) during the motion, or
+    stalled as it started: the feedforward was held over late steps, or simulated time jumped and
+    left a transient, so the run measures the machine (issue 18 point 6; a CI run printed 1.3x)."""
     from lagrange_dynamics.demo.run import RunRecord, run_health
     start, duration = 10_000_000_000, 3.0
     stamps = list(range(start, start + int(duration * 1e9) + 1, 2_000_000))
@@ -134,6 +135,10 @@ def test_a_run_whose_device_fell_behind_is_degraded_not_a_factor():
     assert len(problems) == 1 and "published 400 states/s of 500 Hz" in problems[0] and "fell behind" in problems[0]
     record.device_rates = held_rates(start, duration, dropped=3)
     assert "dropped 18 steps" in run_health(record, start, duration)[0][0]
+    record.device_rates = [(start - 200_000_000, 0.5, 499.0, 147)] + held_rates(start, duration)
+    assert "dropped 147 steps" in run_health(record, start, duration)[0][0]  # a stall as the motion starts
+    record.device_rates = [(start - 2_000_000_000, 0.5, 100.0, 500)] + held_rates(start, duration)
+    assert run_health(record, start, duration) == ([], [])  # start-up, long before the motion
     record.device_rates = []
     assert "reported no rate" in run_health(record, start, duration)[0][0]
 

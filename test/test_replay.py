@@ -67,11 +67,12 @@ def test_replaying_the_nodes_recording_gives_the_torques_it_published(tmp_path, 
     out = tmp_path / "replayed.mcap"
     assert replay_main([str(recording), "--state-source", state_source, "--setpoint-timeout", "0.15",
                         "--mcap", str(out), "--no-progress"]) == 0
-    # Every cycle's torques; not the state watchdog's zero commands (sent on its timer between the
-    # states, where the peer paused longer than state_timeout), which replay does not reconstruct.
+    # Every cycle's torques; the state watchdog's zero commands (sent between the states, where the
+    # peer paused longer than state_timeout) have a test of their own, below.
     recorded = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(recording, "/feedforward/torques")
                 if np.any(m.effort)}
-    replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(out, "/feedforward/torques")}
+    replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(out, "/feedforward/torques")
+                if np.any(m.effort)}
     assert len(live) >= 23 and set(recorded) == set(replayed)
     for key, node_msg in recorded.items():
         again = replayed[key]
@@ -120,7 +121,8 @@ def test_replay_of_one_joint_state_per_arm_matches_the_node(tmp_path):
     state_times = {t for t, _ in read(recording, "/joint_states")}
     recorded = {(m.header.stamp.sec, m.header.stamp.nanosec): m for t, m in read(recording, "/feedforward/torques")
                 if t in state_times}
-    replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(out, "/feedforward/torques")}
+    replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for t, m in read(out, "/feedforward/torques")
+                if t in state_times}
     assert len(recorded) >= 18 and set(recorded) == set(replayed)
     assert any(not np.any(np.asarray(m.effort)[:6]) for m in recorded.values())  # the silent left arm, replayed too
     for key, node_msg in recorded.items():
@@ -477,3 +479,47 @@ def test_replay_zeroes_a_non_finite_torque_as_the_node_did(tmp_path):
     assert any(not np.any(m.effort) for m in replayed.values())
     text = csv.read_text()
     assert "nan" not in text.lower() and "inf" not in text.lower()
+
+
+def test_replay_reconstructs_the_watchdogs_zero_commands_and_writes_the_commands(tmp_path):
+    """Issue 17 point 9: where the states paused longer than state_timeout, the node's watchdog sent
+    one zero command between two states; replay puts one there too (at the deadline, which the
+    node's thread reached a little later), counts it, and its MCAP carries ~/effort_commands: every
+    command for a state equal to the node's to 1e-9, every watchdog zero a zero."""
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray
+    from mcap.reader import make_reader
+    recording = tmp_path / "pauses.mcap"
+    ros = InProcess(record_path=str(recording), state_timeout=0.05, setpoint_timeout=30.0)
+    peer = ros.peer
+    rng = np.random.default_rng(4)
+    q, qd, qdd = rng.uniform(-0.4, 0.4, (3, 12))
+    peer.trajectory_pub.publish(make_trajectory(NAMES, [0.0], [q], [qd], [qdd]))
+    peer.spin_for(0.1)
+    pauses = 3
+    for _ in range(pauses):
+        for _ in range(5):
+            peer.exchange(NAMES, q + rng.uniform(-0.01, 0.01, 12), rng.uniform(-0.1, 0.1, 12))
+        peer.spin_for(0.25)  # longer than state_timeout: the watchdog's zero
+    peer.exchange(NAMES, q, np.zeros(12))
+    peer.spin_for(0.02)  # the recording ends before this last state's deadline: no zero after it
+    ros.close()
+    sent = {}
+    with recording.open("rb") as stream:
+        for _, channel, message in make_reader(stream).iter_messages(topics=["/feedforward/effort_commands"]):
+            sent[message.log_time] = list(deserialize_message(message.data, Float64MultiArray).data)
+    state_times = sorted(t for t, _ in read(recording, "/joint_states"))
+    watchdog = sorted(t for t in sent if t not in set(state_times))
+    assert len(watchdog) >= pauses and all(not any(sent[t]) for t in watchdog)  # + the harness's warm-up state
+    out = tmp_path / "replayed.mcap"
+    assert replay_main([str(recording), "--mcap", str(out), "--no-progress"]) == 0
+    replayed = {t: list(m.data) for t, m in read(out, "/feedforward/effort_commands")}
+    zeros = sorted(t for t in replayed if t not in set(state_times))
+    assert len(zeros) == len(watchdog) and all(not any(replayed[t]) for t in zeros)
+    for node_t, replay_t in zip(watchdog, zeros):
+        before = max(t for t in state_times if t < node_t)
+        assert before + 50_000_000 < replay_t <= node_t, (before, replay_t, node_t)  # the deadline, then the node
+        print(f"watchdog zero: node {(node_t - before) * 1e-6:.2f} ms after the last state, replay at the deadline "
+              f"{(replay_t - before) * 1e-6:.2f} ms")
+    for t in state_times:
+        np.testing.assert_allclose(replayed[t], sent[t], rtol=0, atol=1e-9)

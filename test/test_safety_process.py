@@ -364,3 +364,36 @@ def test_one_joint_state_per_arm_at_different_rates(tmp_path, peer):
         assert latest(peer).level == b"\x02"
         ages = status_values(latest(peer))
         assert float(ages["state_age_left_s"]) > 0.25 and float(ages["state_age_right_s"]) < 0.2, ages
+
+
+def test_real_time_priority_only_where_the_cycle_is(tmp_path, peer):
+    """Issue 17 point 11: with thread_priority the executor thread (the cycle) and the watchdog run
+    SCHED_FIFO at that priority; the trajectory worker, the intake's reading thread, the recorder's
+    threads and the second participant's spinner stay at normal scheduling (and so below them)."""
+    process = start(tmp_path, f"thread_priority: 10\nrecord_path: {tmp_path / 'rt.mcap'}\nstate_timeout: 1.0")
+    try:
+        peer.wait_connected(timeout=20)
+        answered(peer)
+        policies, main = {}, None
+        for task in Path(f"/proc/{process.pid}/task").iterdir():
+            try:
+                tid = int(task.name)
+                policy = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+                policies.setdefault((task / "comm").read_text().strip(), []).append(policy)
+                if tid == process.pid:
+                    main = policy
+            except (OSError, ProcessLookupError):
+                continue  # a thread that ended meanwhile
+    finally:
+        err = stop(process)
+    if "real-time options refused" in err:
+        pytest.skip(f"this machine refuses SCHED_FIFO: {err[-300:]}")
+    print({name: sorted(set(p)) for name, p in policies.items()})
+    fifo = (os.SCHED_FIFO, 10)
+    assert "SCHED_FIFO priority 10 on" in err and "auxiliary threads at normal scheduling" in err, err[-600:]
+    assert main == fifo, policies  # the executor thread: states, the cycle, its publication
+    assert policies["state_watchdog"] == [fifo]
+    # Fast DDS names its threads by participant (dds.ev.0 the node's, dds.ev.1 the second one's)
+    assert policies["dds.ev.0"] == [fifo] and policies["dds.ev.1"] == [(os.SCHED_OTHER, 0)], policies
+    for name in ("traj_worker", "traj_intake_rd", "mcap_sender", "mcap_reports", "trajectory_spin"):
+        assert policies.get(name) == [(os.SCHED_OTHER, 0)], (name, policies.get(name))

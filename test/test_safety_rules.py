@@ -93,6 +93,26 @@ def test_watchdog_zero_once_after_state_timeout_then_silence_until_a_fresh_state
     assert c.counters.zero_commands == 1
 
 
+@pytest.mark.parametrize("check_stamps", [True, False])
+def test_freshness_rule_list_and_array_forms_agree_and_match_the_controller(check_stamps):
+    """One rule for when a state goes stale (the node's arm freshness and watchdog, replay's
+    per-arm zero and reconstructed watchdog zero): scalar and array forms equal on random inputs,
+    and the controller's arm_is_fresh flips exactly there."""
+    rng = np.random.default_rng(11)
+    c = controller(state_timeout=0.05, check_stamps=check_stamps)
+    received = T0 + rng.integers(0, 100 * MS, 400)
+    stamp = np.where(rng.random(400) < 0.2, 0, received - rng.integers(-20 * MS, 60 * MS, 400))
+    until = c.policy.fresh_until_many(received, stamp, check_stamps)
+    assert until.tolist() == [c.policy.fresh_until_ns(int(r), int(s), check_stamps) for r, s in zip(received, stamp)]
+    for r, s, u in zip(received[:60].tolist(), stamp[:60].tolist(), until[:60].tolist()):
+        if check_stamps and 0 < s and r - s > 50 * MS:
+            continue  # refused at receipt (stale by its stamp): never taken
+        c.set_measured([0.1] * 12, [0.0] * 12, r, s)
+        c.cycle(r)  # commanded: now the watchdog watches it
+        assert c.arm_is_fresh("left", u) and not c.arm_is_fresh("left", u + 1)
+        assert c.watchdog_deadline_ns() == u
+
+
 def test_rejected_states_do_not_feed_the_watchdog():
     c = controller(state_timeout=0.05)
     c.set_measured([0.1] * 12, None, T0)

@@ -80,23 +80,28 @@ def test_no_error_note_is_lost_while_diagnostics_take_the_period(tmp_path):
         ros.close()
 
 
-def test_the_intake_starts_from_a_copy_of_the_measured_state():
-    """The trajectory worker validates against the measured state without the lock held; it must get a
-    copy, which per-arm states arriving meanwhile do not change."""
+def test_the_intake_reads_the_measured_state_only_under_the_lock():
+    """Per-arm states edit the measured vectors in place on the executor thread: the trajectory
+    worker reads them (a trajectory's start state) only at activation, with the cycle's lock held,
+    and validates the points (the long part) without it."""
     from ros_harness import InProcess
     ros = InProcess()
     try:
         node = ros.ff
         names = list(node.device.joint_names)
         seen: list = []
-        original = node.controller.setpoints.start_state
+        original_start, original_check = node.controller.setpoints.start_state, node.controller.policy.check_setpoints
 
-        def spy(indices, now_ns, measured):
-            seen.append(measured)
-            node.controller.set_measured([0.01] * 12, [0.0] * 12, now_ns, arms=("left",))  # edits in place
-            return original(indices, now_ns, measured)
+        def spy_start(indices, now_ns, measured):
+            seen.append(("start_state", node.lock.locked(), list(measured[0])))
+            return original_start(indices, now_ns, measured)
 
-        node.controller.setpoints.start_state = spy
+        def spy_check(*args):
+            seen.append(("check_setpoints", node.lock.locked(), None))
+            return original_check(*args)
+
+        node.controller.setpoints.start_state = spy_start
+        node.controller.policy.check_setpoints = spy_check
         from lagrange_dynamics.ros.trajectory_cdr import decode_trajectory
         from rclpy.serialization import serialize_message
         from ros_harness import make_trajectory
@@ -104,7 +109,8 @@ def test_the_intake_starts_from_a_copy_of_the_measured_state():
         node.controller.set_measured(q.tolist(), [0.0] * 12, node._now_ns())
         raw = serialize_message(make_trajectory(names, [0.5], [q + 0.01]))
         assert decode_trajectory(raw) is not None
-        node._take_trajectory(raw, node._now_ns())
-        assert seen and seen[0][0] == q.tolist() and seen[0][0] is not node.controller.measured[0]
+        activated = node._take_trajectory(raw)
+        assert seen == [("check_setpoints", False, None), ("start_state", True, q.tolist())]
+        assert node.controller.setpoints.active_trajectories()["left"].trajectory.start_ns == activated
     finally:
         ros.close()

@@ -174,7 +174,7 @@ def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()
     """(why the run is not a measurement, what else went wrong) over the scored window.
 
     Degraded: fewer than 30 % of the device's nominal states seen, the simulated device below 90 %
-    of its rate or dropping steps during the motion (its own diagnostics: a late timer integrates
+    of its rate or dropping steps from a second before the motion to its end (its own diagnostics: a late timer integrates
     several steps under one held command, and the feedforward then lags the motion), no such
     diagnostics at all, a device stall longer than its command watchdog, or the device without a fresh
     feedforward command (its ``command_timeout`` dropped it: gaps, the node's zero commands) for
@@ -216,9 +216,12 @@ def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()
 
 
 def _device_rate_problems(record: RunRecord, first: int, last: int) -> list[str]:
-    """The simulator's windows that lie within the scored window: below RATE_HELD of its rate, or dropping steps."""
+    """The simulator's windows that overlap the motion, from a second before it starts (a stall
+    leaves a transient the PD loop needs about that long to settle) to the end of the scored
+    window: below RATE_HELD of its rate, or dropping steps (simulated time jumped)."""
+    lo = first - int((SETTLE_S + 1.0) * 1e9)
     within = [(w, rate, dropped) for t, w, rate, dropped in record.device_rates
-              if t - int(w * 1e9) >= first - int(0.5e9) and t <= last + int(0.5e9)]
+              if t >= lo and t - int(w * 1e9) <= last]
     if not within:
         return [f"{record.name}: the simulated device reported no rate during the motion (its diagnostics did not "
                 "arrive): the run cannot be checked"]

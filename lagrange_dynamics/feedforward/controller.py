@@ -406,9 +406,8 @@ class FeedforwardController:
         """Whether the arm's measured state is younger than ``state_timeout`` at ``now_ns`` (by its
         receipt, and by its stamp where that is on the node's clock)."""
         received = self._state_ns[arm]
-        if received is None or now_ns - received > self._state_timeout_ns:
-            return False
-        return not (self.check_stamps and self.policy.is_stale(self._stamp_ns[arm], now_ns))
+        return received is not None and now_ns <= self.policy.fresh_until_ns(received, self._stamp_ns[arm],
+                                                                               self.check_stamps)
 
     def state_is_fresh(self, now_ns: int) -> bool:
         """Whether some arm has a fresh measured state at ``now_ns``."""
@@ -422,11 +421,7 @@ class FeedforwardController:
             received = self._state_ns[arm]
             if zeroed or received is None:
                 continue
-            deadline = received + self._state_timeout_ns
-            stamp = self._stamp_ns[arm]
-            if self.check_stamps and 0 < stamp <= received:
-                deadline = min(deadline, stamp + self._state_timeout_ns)
-            deadlines.append(deadline)
+            deadlines.append(self.policy.fresh_until_ns(received, self._stamp_ns[arm], self.check_stamps))
         return min(deadlines) if deadlines else None
 
     def watchdog(self, now_ns: int) -> CycleOutput | None:

@@ -18,10 +18,11 @@ from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.controller import FeedforwardController
 from lagrange_dynamics.feedforward.policy import CyclePolicy
 from lagrange_dynamics.feedforward.setpoints import SetpointStore
-from lagrange_dynamics.feedforward.trajectory import Trajectory
+from lagrange_dynamics.feedforward.trajectory import Trajectory, TrajectoryPoints
 
-__all__ = ["JointIndex", "TrajectoryFields", "TrajectoryIntake", "apply_intake", "check_points", "joint_state_to_lists",
-           "stamp_to_ns", "take_fields", "take_trajectory", "trajectory_fields", "trajectory_intake"]
+__all__ = ["JointIndex", "PreparedTrajectory", "TrajectoryFields", "TrajectoryIntake", "activate_trajectory",
+           "apply_intake", "check_points", "joint_state_to_lists", "prepare_trajectory", "stamp_to_ns", "take_fields",
+           "take_trajectory", "trajectory_fields", "trajectory_intake"]
 
 
 def stamp_to_ns(stamp: Any) -> int:
@@ -196,22 +197,30 @@ def check_points(fields: TrajectoryFields) -> tuple[bool, bool]:
     return has_vel, has_acc
 
 
-def trajectory_intake(fields: TrajectoryFields, store: SetpointStore, now_ns: int, policy: CyclePolicy | None = None,
-                      measured: tuple[list[float], list[float] | None] | None = None) -> TrajectoryIntake:
-    """Validate a trajectory as joint_trajectory_controller would and build its sampler.
+@dataclass
+class PreparedTrajectory:
+    """A trajectory message validated on its own (no time, no state yet): its joints and arms, the
+    joint indices, and its points with their segment polynomials (None: an empty trajectory).
+    :func:`activate_trajectory` turns it into a :class:`TrajectoryIntake` at the moment it is taken."""
 
-    Start: ``header.stamp``, zero = now. Rules: whole arms; every point the fields of points[0];
-    accelerations only with velocities; increasing times; finite values inside the model's
-    limits (``policy``, where given); no points = stop those arms (no joint names = every arm); a
-    trajectory with a non-zero stamp that ends before now is refused, naming the stamp. A first
-    point later than 0 is reached from the current setpoint, else from ``measured`` (q, q̇).
+    joints: list[str]
+    arms: tuple[str, ...]
+    indices: list[int]
+    stamp_ns: int
+    points: TrajectoryPoints | None
+
+
+def prepare_trajectory(fields: TrajectoryFields, store: SetpointStore,
+                       policy: CyclePolicy | None = None) -> PreparedTrajectory:
+    """Every rule of :func:`trajectory_intake` that needs neither the time nor the measured state,
+    and the costly part (the segment polynomials): the node runs this off the cycle.
 
     Raises:
         StateError: naming the field, point and joint.
     """
     joints = list(fields.joint_names)
     if fields.count == 0:
-        return TrajectoryIntake(joints, store.arms_of_joint_names(joints), None)
+        return PreparedTrajectory(joints, store.arms_of_joint_names(joints), [], fields.stamp_ns, None)
     if not joints:
         raise StateError("joint_names: empty")
     arms = store.arms_of(joints)  # unknown, duplicate or partial-arm joint names
@@ -220,16 +229,48 @@ def trajectory_intake(fields: TrajectoryFields, store: SetpointStore, now_ns: in
     if policy is not None:
         policy.check_setpoints(indices, fields.positions, fields.velocities if has_vel else None,
                                fields.accelerations if has_acc else None)
-    start_ns = fields.stamp_ns or now_ns
-    end_ns = start_ns + int(round(float(fields.times[-1]) * 1e9))
-    if fields.stamp_ns and end_ns < now_ns:
-        raise StateError(f"header.stamp: {fields.stamp_ns * 1e-9:.9f} s + last time_from_start "
-                         f"{float(fields.times[-1]):.9g} s ends {(now_ns - end_ns) * 1e-9:.3f} s in the past "
+    points = TrajectoryPoints(fields.times, fields.positions, fields.velocities if has_vel else None,
+                              fields.accelerations if has_acc else None)
+    return PreparedTrajectory(joints, arms, indices, fields.stamp_ns, points)
+
+
+def activate_trajectory(prepared: PreparedTrajectory, store: SetpointStore, now_ns: int,
+                        measured: tuple[list[float], list[float] | None] | None = None) -> TrajectoryIntake:
+    """The rules of :func:`trajectory_intake` that need the time and the state: the start (stamp, zero
+    = ``now_ns``), the refusal of a trajectory that ended before ``now_ns``, and the start state (the
+    current setpoint, else ``measured``). Microseconds: the node runs it where the cycle waits.
+
+    Raises:
+        StateError: the trajectory ended in the past (naming its stamp).
+    """
+    points = prepared.points
+    if points is None:
+        return TrajectoryIntake(prepared.joints, prepared.arms, None)
+    start_ns = prepared.stamp_ns or now_ns
+    end_ns = start_ns + int(round(float(points.times[-1]) * 1e9))
+    if prepared.stamp_ns and end_ns < now_ns:
+        raise StateError(f"header.stamp: {prepared.stamp_ns * 1e-9:.9f} s + last time_from_start "
+                         f"{float(points.times[-1]):.9g} s ends {(now_ns - end_ns) * 1e-9:.3f} s in the past "
                          "(as joint_trajectory_controller, a trajectory that ends in the past is refused)")
-    start_state = store.start_state(indices, now_ns, measured)
-    trajectory = Trajectory(start_ns, fields.times, fields.positions, fields.velocities if has_vel else None,
-                            fields.accelerations if has_acc else None, start_state=start_state)
-    return TrajectoryIntake(joints, arms, trajectory)
+    start_state = store.start_state(prepared.indices, now_ns, measured)
+    return TrajectoryIntake(prepared.joints, prepared.arms, Trajectory.from_points(start_ns, points, start_state))
+
+
+def trajectory_intake(fields: TrajectoryFields, store: SetpointStore, now_ns: int, policy: CyclePolicy | None = None,
+                      measured: tuple[list[float], list[float] | None] | None = None) -> TrajectoryIntake:
+    """Validate a trajectory as joint_trajectory_controller would and build its sampler, taken at ``now_ns``.
+
+    Start: ``header.stamp``, zero = now. Rules: whole arms; every point the fields of points[0];
+    accelerations only with velocities; increasing times; finite values inside the model's
+    limits (``policy``, where given); no points = stop those arms (no joint names = every arm); a
+    trajectory with a non-zero stamp that ends before now is refused, naming the stamp. A first
+    point later than 0 is reached from the current setpoint, else from ``measured`` (q, q̇).
+    :func:`prepare_trajectory` then :func:`activate_trajectory`, in one step.
+
+    Raises:
+        StateError: naming the field, point and joint.
+    """
+    return activate_trajectory(prepare_trajectory(fields, store, policy), store, now_ns, measured)
 
 
 def apply_intake(intake: TrajectoryIntake, store: SetpointStore, q_measured: list[float] | None, now_ns: int) -> None:

@@ -240,6 +240,26 @@ class CyclePolicy:
         age = self.stamp_age_ns(stamp_ns, now_ns)
         return age is not None and age > self.state_timeout_ns
 
+    def fresh_until_ns(self, received_ns: int, stamp_ns: int, check_stamps: bool) -> int:
+        """The watchdog's rule for one arm, scalars: the last node time [ns] at which its state,
+        received at ``received_ns`` with ``header.stamp`` ``stamp_ns``, is fresh — ``state_timeout``
+        after its receipt, or after its stamp where that is on the node's clock (non-zero, not after
+        its receipt) and ``check_stamps``. Stale after it: that arm gets zero, and when no arm is
+        fresh the node sends its one zero command."""
+        until = received_ns + self.state_timeout_ns
+        if check_stamps and 0 < stamp_ns <= received_ns:
+            until = min(until, stamp_ns + self.state_timeout_ns)
+        return until
+
+    def fresh_until_many(self, received_ns: np.ndarray, stamp_ns: np.ndarray, check_stamps: bool) -> np.ndarray:
+        """:meth:`fresh_until_ns`, arrays of any one shape [ns] (replay's (N, A) per arm)."""
+        received, stamp = np.asarray(received_ns, np.int64), np.asarray(stamp_ns, np.int64)
+        until = received + self.state_timeout_ns
+        if check_stamps:
+            on_clock = (stamp > 0) & (stamp <= received)
+            until = np.where(on_clock, np.minimum(until, stamp + self.state_timeout_ns), until)
+        return until
+
     def stale_mask(self, stamp_ns: np.ndarray, now_ns: np.ndarray) -> np.ndarray:
         """Rule 2, arrays: stamps and compute times (N,) [ns] → stale (N,) bool."""
         stamp_ns, now_ns = np.asarray(stamp_ns, np.int64), np.asarray(now_ns, np.int64)

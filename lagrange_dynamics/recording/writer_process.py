@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Callable
 
 from lagrange_dynamics.errors import RecordingError
+from lagrange_dynamics.realtime import mark_auxiliary
 from lagrange_dynamics.recording.recorder import RecorderStats
 from lagrange_dynamics.recording.schemas import ros2msg_schema
 
@@ -184,6 +185,7 @@ class RecorderProcess:
 
     # --- pumping and reports ----------------------------------------------------------------------------
     def _pump_loop(self) -> None:
+        mark_auxiliary("mcap_sender")  # below the cycle under thread_priority (lagrange_dynamics.realtime)
         while not self._stop.wait(self._batch_period):
             self._pump()
 
@@ -242,6 +244,7 @@ class RecorderProcess:
         return json.loads(result[0])
 
     def _read_loop(self) -> None:
+        mark_auxiliary("mcap_reports")
         for line in self._child.stdout:
             try:
                 report = json.loads(line)

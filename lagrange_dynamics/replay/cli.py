@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from rosbags.typesys import Stores, get_typestore
 
 from lagrange_dynamics.errors import LagrangeError, RecordingError, ReplayError
 from lagrange_dynamics.feedforward import STATE_SOURCES, FeedforwardController
@@ -40,7 +41,11 @@ the URDF the bag carries on /robot_description, else the default device. Exit st
 
   lagrange-replay BAG.mcap --recover FIXED.mcap   copies the readable part of a killed recording"""
 
-# The node publishes ~/torques reliable, keep-last 10 (rosbag2's spelling of that QoS).
+_STORE = get_typestore(Stores.ROS2_JAZZY)
+_COMMAND = _STORE.types["std_msgs/msg/Float64MultiArray"]
+_LAYOUT = _STORE.types["std_msgs/msg/MultiArrayLayout"]
+
+# The node publishes ~/torques and ~/effort_commands reliable, keep-last 10 (rosbag2's spelling of that QoS).
 TORQUES_QOS = """- history: keep_last
   depth: 10
   reliability: reliable
@@ -120,6 +125,9 @@ class _Outputs:
                 raise ReplayError(str(exc)) from None
             self.mcap.add_topic(args.output_topic, "sensor_msgs/msg/JointState", TORQUES_QOS)
             self.topic, self.encoder = args.output_topic, JointStateEncoder(names)
+            # what the robot received, as the node sends it: ~/effort_commands beside ~/torques
+            self.command_topic = f"{args.output_topic.rsplit('/', 1)[0]}/effort_commands"
+            self.mcap.add_topic(self.command_topic, "std_msgs/msg/Float64MultiArray", TORQUES_QOS)
             self.written.append(args.mcap)
         if args.csv is not None:
             self.csv = _new_file(args.csv, "csv")
@@ -133,6 +141,10 @@ class _Outputs:
             for stamp, data in zip(chunk.stamp_ns.tolist(), self.encoder.encode(chunk.stamp_ns, chunk.q, chunk.qd,
                                                                                   chunk.effort)):
                 self.mcap.write(self.topic, data, stamp, stamp)
+            for stamp, row in zip(chunk.stamp_ns.tolist(), chunk.command):
+                message = _COMMAND(layout=_LAYOUT(dim=[], data_offset=0), data=row)
+                self.mcap.write(self.command_topic, bytes(_STORE.serialize_cdr(message, _COMMAND.__msgtype__)), stamp,
+                                stamp)
         if self.csv is not None:
             table = np.column_stack([(chunk.stamp_ns - t0) * 1e-9, chunk.effort, chunk.q, chunk.qd, chunk.command])
             np.savetxt(self.csv, table, delimiter=",", fmt="%.17g")  # round-trip exact
@@ -242,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     if failure is not None:
         print(f"lagrange-replay: {failure}", file=sys.stderr)
         if stats.count:
-            print(f"lagrange-replay: replayed {stats.count} joint states before that "
+            print(f"lagrange-replay: replayed {counts.states} joint states before that "
                   f"({(stats.last_ns - stats.first_ns) * 1e-9:.3f} s); outputs hold them", file=sys.stderr)
             return 1
         return 2
@@ -255,8 +267,9 @@ def _report(args, source: BagSource, counts: ReplayCounts, stats: TorqueStatisti
     span = (stats.last_ns - stats.first_ns) * 1e-9
     rejected = ", ".join(f"{t}: {c}" for t, c in counts.rejected.items()) or "none"
     changes = f", {counts.parameter_changes} recorded parameter changes applied" if counts.parameter_changes else ""
-    print(f"{source.path}: {stats.count} joint states over {span:.3f} s, {counts.trajectories} trajectories{changes}, "
-          f"state_source {args.state_source} at the start; rejected: {rejected}")
+    zeros = f", {counts.watchdog_zeros} state-watchdog zero commands" if counts.watchdog_zeros else ""
+    print(f"{source.path}: {counts.states} joint states over {span:.3f} s{zeros}, {counts.trajectories} "
+          f"trajectories{changes}, state_source {args.state_source} at the start; rejected: {rejected}")
     for reason in counts.reasons:
         print(f"  rejected {reason}")
     print(stats.table())

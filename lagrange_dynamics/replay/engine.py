@@ -95,6 +95,7 @@ class ReplayCounts:
 
     states: int = 0
     trajectories: int = 0
+    watchdog_zeros: int = 0  # the state watchdog's zero commands reconstructed
     parameter_changes: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
     reasons: list[str] = field(default_factory=list)
@@ -129,6 +130,8 @@ class _ArmCarry:
     qd: np.ndarray
     has_qd: np.ndarray
     t_ns: np.ndarray
+    stamp_ns: np.ndarray = None  # (A,) each arm's newest state's header.stamp (0: none)
+    watch: tuple | None = None  # the newest state, for the watchdog: (arms fresh then (A,), t_ns, stamp_ns (A,), q, qd (n,))
     filters: dict = field(default_factory=dict)  # arm → (velocity, acceleration) VelocityDifferentiator
     qd_estimate: dict = field(default_factory=dict)  # arm → (n_arm,) the last q̇ used / q̈̂
     qdd_estimate: dict = field(default_factory=dict)
@@ -201,11 +204,13 @@ def _decode_states(device: Device, raws: list[bytes], log_ns: np.ndarray, contro
 
 def _merge_arms(device: Device, states: _States, times: np.ndarray, carry: _ArmCarry):
     """Each valid sample's full state: every arm's newest accepted state up to it (the node keeps
-    one per arm). Returns q, qd (V, n), has_qd (V, A), t_last (V, A) [ns, −1 = never]; updates carry."""
+    one per arm). Returns q, qd (V, n), has_qd (V, A), t_last, s_last (V, A) [ns; t −1 = never;
+    s: that state's header.stamp]; updates carry."""
     valid = np.nonzero(states.valid)[0]
     arms = list(device.arms)
     q, qd = np.empty((valid.size, device.n)), np.empty((valid.size, device.n))
     has_qd, t_last = np.empty((valid.size, len(arms)), dtype=bool), np.empty((valid.size, len(arms)), dtype=np.int64)
+    s_last = np.empty_like(t_last)
     positions = np.arange(valid.size)
     for a, arm in enumerate(arms):
         part = device.slices[arm]
@@ -217,10 +222,11 @@ def _merge_arms(device: Device, states: _States, times: np.ndarray, carry: _ArmC
         qd[:, part] = np.where(known[:, None], states.qd[source, part], carry.qd[part])
         has_qd[:, a] = np.where(known, states.has_qd[source], carry.has_qd[a])
         t_last[:, a] = np.where(known, times[source], carry.t_ns[a])
+        s_last[:, a] = np.where(known, states.stamp_ns[source], carry.stamp_ns[a])
         if valid.size:
             carry.q[part], carry.qd[part] = q[-1, part], qd[-1, part]
-            carry.has_qd[a], carry.t_ns[a] = has_qd[-1, a], t_last[-1, a]
-    return q, qd, has_qd, t_last
+            carry.has_qd[a], carry.t_ns[a], carry.stamp_ns[a] = has_qd[-1, a], t_last[-1, a], s_last[-1, a]
+    return q, qd, has_qd, t_last, s_last
 
 
 def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
@@ -256,7 +262,8 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
     pending_states = 0
     arm_count = len(device.arms)
     carry = _ArmCarry(np.clip(np.zeros(device.n), controller.policy.lower, controller.policy.upper),
-                      np.zeros(device.n), np.zeros(arm_count, dtype=bool), np.full(arm_count, -1, dtype=np.int64))
+                      np.zeros(device.n), np.zeros(arm_count, dtype=bool), np.full(arm_count, -1, dtype=np.int64),
+                      np.zeros(arm_count, dtype=np.int64))
     for event in source.messages(topics):
         if event[0] == PARAMETER_EVENTS_TOPIC:  # the node changed its cycle here: so does replay
             changes = _parameter_changes(event[2], settings.node_name)
@@ -282,6 +289,9 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
                 events, pending_states = [], 0
     if events:
         yield from _compute(events, device, controller, settings, counts, carry)
+    last = _watchdog_zero(device, controller, carry, source.end_ns, counts)  # after the last state, if the node ran on
+    if last is not None:
+        yield last
     if counts.states == 0:
         why = "; ".join(counts.reasons) or "the topic has no messages"
         hint = ""
@@ -301,7 +311,7 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
     states = _decode_states(device, [raw for (_, _, raw), s in zip(events, is_state) if s], times_all,
                             controller, settings.joint_states_topic, counts)
     valid = np.nonzero(states.valid)[0]
-    q_all, qd_all, has_qd, t_last = _merge_arms(device, states, times_all, carry)
+    q_all, qd_all, has_qd, t_last, s_last = _merge_arms(device, states, times_all, carry)
     arms = list(device.arms)
 
     def measure(k: int) -> None:  # the node's measured state at valid sample k (a trajectory's start state)
@@ -328,6 +338,9 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
         segments.append((seen, controller.active_trajectories()))
     if not valid.size:
         return
+    zero = _watchdog_zero(device, controller, carry, int(times_all[valid[0]]), counts)  # after the last chunk's last
+    if zero is not None:
+        yield zero
     measure(valid.size - 1)
     counts.states += int(valid.size)
     stamp = times_all[valid]
@@ -338,9 +351,11 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
     compensating = controller.mode == "compensation"
     if compensating:
         qd_estimate, qdd_estimate = _estimate_derivatives(device, states, valid, times_all, controller, carry)
+    until = controller.policy.fresh_until_many(t_last, s_last, controller.check_stamps)  # (V, A) the node's rule
+    fresh_all = (t_last >= 0) & (stamp[:, None] <= until)
     for a, (name, chain) in enumerate(device.arms.items()):
         part = device.slices[name]
-        fresh_arm = (t_last[:, a] >= 0) & (stamp - t_last[:, a] <= timeout_ns)  # else: zero for this arm
+        fresh_arm = fresh_all[:, a]  # else: zero for this arm
         if compensating:  # from the measured state alone; no setpoints
             idx = np.nonzero(fresh_arm)[0]
             if idx.size:
@@ -383,7 +398,44 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
                             wrenches.get(name, []), controller)
     command, _, finite = controller.policy.commands(effort)
     effort[~finite] = 0.0  # rule 4 as the node: ~/torques, and so every replay output, carries no non-finite P
+    # The watchdog: after a state, once every arm fresh then has gone stale with no state since, the
+    # node sent one zero command (its watchdog thread, at the deadline; trigger joint_states).
+    zeros_at = []
+    if valid.size > 1:
+        watched = fresh_all[:-1]
+        deadline = np.where(watched, until[:-1], np.iinfo(np.int64).min).max(axis=1)  # the last arm to go stale
+        zeros_at = np.nonzero(watched.any(axis=1) & (deadline < stamp[1:]))[0]
+    measured_qd = np.where(np.repeat(has_qd, [chain.n for chain in device.arms.values()], axis=1), qd_all, 0.0)
+    carry.watch = (fresh_all[-1].copy(), t_last[-1].copy(), s_last[-1].copy(), q_all[-1].copy(), measured_qd[-1].copy())
+    if len(zeros_at):
+        counts.watchdog_zeros += len(zeros_at)
+        rows = np.concatenate([np.arange(valid.size), zeros_at])
+        order = np.argsort(np.concatenate([stamp, deadline[zeros_at] + 1]), kind="stable")
+        is_zero = np.concatenate([np.zeros(valid.size, bool), np.ones(len(zeros_at), bool)])[order]
+        stamp = np.concatenate([stamp, deadline[zeros_at] + 1])[order]
+        q_used = np.where(is_zero[:, None], q_all[rows[order]], q_used[rows[order]])
+        qd_used = np.where(is_zero[:, None], measured_qd[rows[order]], qd_used[rows[order]])
+        effort = np.where(is_zero[:, None], 0.0, effort[rows[order]])
+        command = np.where(is_zero[:, None], 0.0, command[rows[order]])
     yield ReplayChunk(stamp, q_used, qd_used, effort, command)
+
+
+def _watchdog_zero(device: Device, controller: FeedforwardController, carry: _ArmCarry, next_ns: int,
+                   counts: ReplayCounts) -> ReplayChunk | None:
+    """The watchdog's zero command after the newest state (``carry.watch``), if every arm fresh then
+    went stale before ``next_ns`` (the next state, or the end of the bag); judged with the policy
+    of now (a parameter set in between moves the node's deadline too)."""
+    watch, carry.watch = carry.watch, None
+    if watch is None or not watch[0].any():
+        return None
+    fresh, t_ns, stamp_ns, q, qd = watch
+    until = controller.policy.fresh_until_many(t_ns, stamp_ns, controller.check_stamps)
+    deadline = int(until[fresh].max())
+    if deadline >= next_ns:
+        return None
+    counts.watchdog_zeros += 1
+    zeros = np.zeros((1, device.n))
+    return ReplayChunk(np.asarray([deadline + 1], dtype=np.int64), q[None].copy(), qd[None].copy(), zeros, zeros.copy())
 
 
 def _parameter_changes(raw: bytes, node_name: str) -> dict:

@@ -36,6 +36,8 @@ from typing import Callable
 
 import numpy as np
 
+from lagrange_dynamics.realtime import mark_auxiliary
+
 __all__ = ["IntakeProcess"]
 
 HEADER = struct.Struct("<5q")
@@ -97,6 +99,7 @@ class IntakeProcess:
         return True
 
     def _read_loop(self) -> None:
+        mark_auxiliary("traj_intake_rd")  # below the cycle under thread_priority (lagrange_dynamics.realtime)
         header = bytearray(HEADER.size)
         while not self._closing.is_set():
             child = self._child

@@ -17,9 +17,19 @@ sleeps until the newest state would go stale and then sends the zero command.
 Trajectories arrive as serialised bytes, taken by a child process of the node's own (:mod:`.intake_process`:
 a 6.5 MB sample would otherwise hold up the joint states behind it, and rclpy's take holds the GIL
 while it copies) and read from its pipe with the GIL released, then read with numpy on a
-worker thread (:mod:`.trajectory_cdr`), so a long one never stalls the cycle; the worker hands them
-to the controller under the same lock the cycle takes. Real-time options (``thread_priority``,
-``cpu_affinity``, ``lock_memory``) apply to every thread of the process: :mod:`.realtime`.
+worker thread (:mod:`.trajectory_cdr`), so a long one never stalls the cycle; the worker validates
+them and builds their polynomials (:func:`~lagrange_dynamics.feedforward.messages.prepare_trajectory`)
+off the lock, then activates them under the lock the cycle takes (microseconds).
+
+One order for replay: every event that changes what the cycle computes — a state and its cycle, a
+trajectory's activation, a parameter set, a wrench taken — reads the node's clock inside that
+lock, and is recorded with that time as its log time. A trajectory is therefore recorded when it
+became active (or was refused), not when it arrived, and replay, taking the recording in log-time
+order, takes every input between the same two cycles as the node did. A trajectory the node
+dropped unread (its queue full) is recorded on ``~/joint_trajectory/dropped``: kept in the log, not
+applied by replay, as not by the node. Real-time options (``thread_priority``,
+``cpu_affinity``, ``lock_memory``): the cycle, the watchdog and the middleware that delivers the
+states are raised, the auxiliary threads stay below (:mod:`lagrange_dynamics.realtime`).
 """
 
 from __future__ import annotations
@@ -43,7 +53,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_parameter_events
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
@@ -53,10 +63,10 @@ from trajectory_msgs.msg import JointTrajectory
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import LagrangeError, RecordingError, StateError
 from lagrange_dynamics.feedforward import STATE_SOURCES, CycleOutput, CycleTimes, FeedforwardController, Level
-from lagrange_dynamics.feedforward.messages import JointIndex, apply_intake, joint_state_to_lists, stamp_to_ns, \
-    trajectory_fields, trajectory_intake
+from lagrange_dynamics.feedforward.messages import JointIndex, activate_trajectory, apply_intake, \
+    joint_state_to_lists, prepare_trajectory, stamp_to_ns, trajectory_fields
 from lagrange_dynamics.feedforward.rates import InputRate, rate_problems
-from lagrange_dynamics.ros import realtime
+from lagrange_dynamics import realtime
 from lagrange_dynamics.ros.model_source import ModelSourceError, array_parameter, declare_model_parameters, \
     load_model
 from lagrange_dynamics.feedforward.controller import FEEDBACK_PARAMETERS, RUNTIME_PARAMETERS
@@ -79,6 +89,8 @@ DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 WARN_THROTTLE_S = 1.0
 MAX_NOTES = 8  # distinct problems listed in one diagnostics message
 WATCHDOG_IDLE_S = 0.05  # the watchdog thread's longest sleep while there is nothing to stop
+SMALL_TRAJECTORY_BYTES = 2048  # up to here rclpy's decoder is faster than the numpy one (1–3 points of 12 joints)
+DROPPED_SUFFIX = "/dropped"  # ~/joint_trajectory/dropped: trajectories dropped unread (queue full), recorded
 PARAMETER_EVENTS_TOPIC = "/parameter_events"  # accepted parameter sets are recorded here (replay applies them)
 # Parameters every rclpy node may be given that this node does not declare itself.
 FOREIGN_PARAMETERS = ("use_sim_time", "start_type_description_service", "qos_overrides.")
@@ -219,10 +231,10 @@ class FeedforwardNode(Node):
         overridable = QoSOverridingOptions.with_default_policies()
         if not self._message_info:  # recorded publish time = receive time; losses from stamps only
             on_state = lambda msg: self._on_joint_state(msg, {})  # noqa: E731
-            on_trajectory = lambda raw: self._on_trajectory(raw, {})  # noqa: E731
         else:  # with the DDS message info, for the publish time of what is recorded
             on_state = lambda msg, info: self._on_joint_state(msg, info)  # noqa: E731
-            on_trajectory = lambda raw, info: self._on_trajectory(raw, info)  # noqa: E731
+        # the intake child always gives the message info (its own executor): the source timestamp
+        on_trajectory = lambda raw, info: self._on_trajectory(raw, info)  # noqa: E731
         if self.recorder is not None:  # the run-time parameters the cycle starts with: replay starts with them too
             self._record_parameter_set([self.get_parameter(name) for name in RUNTIME_PARAMETERS], self._now_ns())
         if self.settings.trigger == "timer":
@@ -380,9 +392,10 @@ class FeedforwardNode(Node):
             self.get_logger().info(f"recording to {recorder.path}")
         return recorder
 
-    def _record_input(self, subscription, type_name: str, msg, info: dict, now: int) -> None:
-        """Record an input: a message, or its serialised bytes as received (trajectories)."""
-        topic = subscription.topic_name
+    def _record_input(self, subscription, type_name: str, msg, info: dict, now: int, suffix: str = "") -> None:
+        """Record an input: a message, or its serialised bytes as received (trajectories), on the
+        subscription's topic (+ ``suffix``: trajectories dropped unread)."""
+        topic = subscription.topic_name + suffix
         if not self.recorder.has_topic(topic):  # the publishers' offered QoS, as rosbag2 records it
             offered = [endpoint.qos_profile for endpoint in self.get_publishers_info_by_topic(topic)]
             self.recorder.add_topic(topic, type_name, qos_profiles_yaml(offered))
@@ -442,74 +455,98 @@ class FeedforwardNode(Node):
 
     def _on_joint_state(self, msg: JointState, info: dict | None = None) -> None:
         started = time.perf_counter_ns()
-        now = self._now_ns()
         stamp = stamp_to_ns(msg.header.stamp)
         self.state_rate.add(stamp, info.get("publication_sequence_number") if info else None)
+        out = failure = None
         try:
             arms, q, qd = joint_state_to_lists(msg, self._state_index)
-            with self.lock:
-                self.controller.set_measured(q, qd, now, stamp, arms)
         except StateError as exc:
+            now = self._now_ns()
             self._reject("joint_states", str(exc))
         else:
-            age = self.controller.policy.stamp_age_ns(stamp, now)
-            if age is not None:
-                self._state_ages_ns.append(age)
-            if self.settings.trigger == "joint_states":
-                self._run_cycle(now, started)
+            with self.lock:  # the state's time, its taking and its cycle: one step in the order replay sees
+                now = self._now_ns()
+                try:
+                    self.controller.set_measured(q, qd, now, stamp, arms)
+                except StateError as exc:
+                    failure = exc
+                else:
+                    if self.settings.trigger == "joint_states":
+                        out = self._cycle_locked(now)
+            if failure is not None:
+                self._reject("joint_states", str(failure))
+            else:
+                age = self.controller.policy.stamp_age_ns(stamp, now)
+                if age is not None:
+                    self._state_ages_ns.append(age)
+                if self.settings.trigger == "joint_states":
+                    self._after_cycle(out, started)
         if self.recorder is not None:
             self._record_input(self.state_sub, "sensor_msgs/msg/JointState", msg, info or {}, now)
 
     def _on_trajectory(self, raw: bytes | memoryview, info: dict | None = None) -> None:
         """Hand the serialised trajectory to the worker thread (the cycle never waits for intake)."""
-        now = self._now_ns()
         try:
-            self._trajectories.put_nowait((raw, now))
+            self._trajectories.put_nowait((raw, info or {}))
         except queue.Full:
             self._reject("joint_trajectory", f"{self._trajectories.maxsize} trajectories already waiting: dropped")
-        if self.recorder is not None:
-            self._record_input(self.trajectory_sub, "trajectory_msgs/msg/JointTrajectory", raw, info or {}, now)
+            if self.recorder is not None:  # kept in the log; not applied, by the node nor by replay
+                self._record_input(self.trajectory_sub, "trajectory_msgs/msg/JointTrajectory", raw, info or {},
+                                   self._now_ns(), suffix=DROPPED_SUFFIX)
 
     def _trajectory_worker(self) -> None:
+        realtime.mark_auxiliary("traj_worker")  # its validations never take a real-time priority
         while True:
             item = self._trajectories.get()
             if item is None:
                 return
-            raw, received = item
+            raw, info = item
+            decided = None
             try:
-                self._take_trajectory(raw, received)
+                decided = self._take_trajectory(raw)
             except StateError as exc:
                 self._reject("joint_trajectory", str(exc))
             except Exception as exc:  # noqa: BLE001 - the worker must live on
                 self.internal_errors += 1
                 self._reject("joint_trajectory", f"cannot decode: {type(exc).__name__}: {exc}")
+            if self.recorder is not None:  # when it became active or was refused: where replay takes it
+                self._record_input(self.trajectory_sub, "trajectory_msgs/msg/JointTrajectory", raw, info,
+                                   decided if decided is not None else self._now_ns())
 
-    def _take_trajectory(self, raw: bytes | memoryview, received_ns: int) -> None:
+    def _take_trajectory(self, raw: bytes | memoryview) -> int:
+        """Decode, validate and activate one serialised trajectory; returns the node time it became
+        active. Raises StateError (naming what is wrong) when it is refused."""
         limit = self.settings.max_trajectory_points
-        fields = decode_trajectory(raw, limit)
-        if fields is None:  # not for the fast path: rclpy's decoder (slow for long trajectories, rare)
-            from rclpy.serialization import deserialize_message
+        fields = None if len(raw) <= SMALL_TRAJECTORY_BYTES else decode_trajectory(raw, limit)
+        if fields is None:  # small (a streaming setpoint: 46 µs against 171 µs with numpy), or not for numpy
             fields = trajectory_fields(deserialize_message(bytes(raw), JointTrajectory), limit)
-        # Validate and build the sampler without the lock (60 ms for 20,000 points here): this thread is
-        # the only one that changes setpoints, so reading them meanwhile is safe; the cycle waits only
-        # for the activation itself.
+        # Validate and build the polynomials without the lock (60 ms for 20,000 points here): the rules
+        # they need (model, arms, limits) change only by a parameter set, checked below; the cycle
+        # waits only for the activation itself, which reads the time and the measured state.
         controller = self.controller
-        with self.lock:  # a copy: per-arm states edit the measured vectors in place on the executor thread
-            measured = controller.measured
-            measured = None if measured is None else (list(measured[0]), None if measured[1] is None
-                                                      else list(measured[1]))
-        intake = trajectory_intake(fields, controller.setpoints, received_ns, controller.policy, measured)
-        with self.lock:
-            apply_intake(intake, controller.setpoints, measured[0] if measured else None, received_ns)
+        while True:
+            margin = controller.policy.limit_margin
+            prepared = prepare_trajectory(fields, controller.setpoints, controller.policy)
+            with self.lock:
+                if controller.policy.limit_margin != margin:
+                    continue  # the limits changed meanwhile: validate again against the new ones
+                now = self._now_ns()
+                intake = activate_trajectory(prepared, controller.setpoints, now, controller.measured)  # may refuse
+                measured = controller.measured
+                apply_intake(intake, controller.setpoints, measured[0] if measured else None, now)
+                return now
 
     def _on_timer(self) -> None:
         started = time.perf_counter_ns()
         self.times.tick(time.monotonic_ns())
-        self._run_cycle(self._now_ns(), started)
+        with self.lock:
+            out = self._cycle_locked(self._now_ns())
+        self._after_cycle(out, started)
 
     def _watchdog_loop(self) -> None:
         """The state watchdog, in every trigger mode and independent of any input: a thread that sleeps
         until the current state would go stale, then sends the zero command once (as the cycle would)."""
+        realtime.name_thread("state_watchdog")  # real-time with the cycle under thread_priority
         while not self._closing:
             with self.lock:
                 deadline = self.controller.watchdog_deadline_ns()
@@ -533,17 +570,24 @@ class FeedforwardNode(Node):
             if out is not None:
                 self._note(out.level, out.message)
 
-    def _run_cycle(self, now_ns: int, started_ns: int) -> None:
+    def _cycle_locked(self, now_ns: int) -> CycleOutput | Exception | None:
+        """One cycle at ``now_ns`` and its publication, with ``self.lock`` held (so that the watchdog's
+        zero cannot slip in between); returns its output, or the exception it failed with."""
         try:
-            with self.lock:  # cycle and publish as one step: the watchdog's zero cannot slip in between
-                self.hand.take_wrenches(now_ns)
-                out = self.controller.cycle(now_ns)
-                if out is not None:
-                    self._publish(out)
+            self.hand.take_wrenches(now_ns)
+            out = self.controller.cycle(now_ns)
+            if out is not None:
+                self._publish(out)
         except Exception as exc:  # noqa: BLE001 - a control callback must never die; report instead
+            return exc
+        return out
+
+    def _after_cycle(self, out: CycleOutput | Exception | None, started_ns: int) -> None:
+        """What follows a cycle outside the lock: failures and levels reported, the time measured."""
+        if isinstance(out, Exception):
             self.internal_errors += 1
-            self._note(Level.ERROR, f"cycle failed: {type(exc).__name__}: {exc}")
-            self._warn("cycle", f"cycle failed, nothing published: {type(exc).__name__}: {exc}")
+            self._note(Level.ERROR, f"cycle failed: {type(out).__name__}: {out}")
+            self._warn("cycle", f"cycle failed, nothing published: {type(out).__name__}: {out}")
             return
         if out is None:
             return

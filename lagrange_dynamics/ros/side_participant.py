@@ -10,15 +10,16 @@ of them. A ``raw`` subscription is taken in a child process of the node's own
 take copies the sample while holding the GIL, which held the cycle up 3 ms per 6.5 MB
 (``benchmarks/take_pause.py``). No C structure is declared by hand in this process. With
 ``take_in_child=False`` the side executor takes it as usual, from heap kept resident
-(:func:`.realtime.reserve_heap`).
+(:func:`lagrange_dynamics.realtime.reserve_heap`).
 
 The side node is named ``<owner>_<suffix>`` in the owner's namespace. It takes no ROS arguments
 but the process's ``--enclave`` (SROS2; so a ``__node:=`` remap cannot give it the owner's name): topics are resolved on the
 owner, with the owner's remaps, and QoS overrides (``qos_overrides.<topic>.subscription.*``)
 are declared as parameters of the owner, as if the owner had subscribed itself.
 
-Create it in the owner's constructor, before real-time options are applied (ros/realtime.py
-applies them to the threads that exist then): its DDS threads and its spinning thread start here;
+Create it in the owner's constructor, before real-time options are applied: its DDS threads and
+its spinning thread start here, and are registered as auxiliary (:mod:`lagrange_dynamics.realtime`
+keeps them at normal scheduling, below the cycle);
 :meth:`subscribe` adds the subscription (and, for a raw one, the child and its reading thread) later.
 """
 
@@ -42,7 +43,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 
 from lagrange_dynamics.ros.intake_process import IntakeProcess
-from lagrange_dynamics.ros.realtime import reserve_heap
+from lagrange_dynamics.realtime import mark_auxiliary, register_auxiliary, reserve_heap, thread_ids
 
 __all__ = ["SideParticipant"]
 
@@ -65,7 +66,7 @@ class SideParticipant:
     def __init__(self, owner: Node, suffix: str, reserve_bytes: int = 0, take_in_child: bool = True) -> None:
         """Args:
             reserve_bytes: heap to keep resident for large copies in this process
-                (:func:`.realtime.reserve_heap`); 0 for none.
+                (:func:`lagrange_dynamics.realtime.reserve_heap`); 0 for none.
             take_in_child: take the first ``raw`` subscription in a child process (:mod:`.intake_process`);
                 False: rclpy's executor takes it here.
         """
@@ -76,6 +77,7 @@ class SideParticipant:
         self._take_in_child = take_in_child
         #: the child process taking the raw subscription, once :meth:`subscribe` made it
         self.intake: IntakeProcess | None = None
+        before = thread_ids()
         self.context = Context()
         rclpy.init(args=_enclave_arguments(sys.argv), context=self.context,
                    signal_handler_options=SignalHandlerOptions.NO)
@@ -88,8 +90,10 @@ class SideParticipant:
         self._thread = threading.Thread(target=self._spin, args=(reserved,), name=f"{suffix}_spin", daemon=True)
         self._thread.start()
         reserved.wait(timeout=10.0)  # so that the owner can report a refusal (reserve_refused)
+        register_auxiliary(thread_ids() - before)  # this participant's middleware threads and the spinner
 
     def _spin(self, reserved: threading.Event) -> None:
+        mark_auxiliary(f"{self._suffix[:10]}_spin")
         if self._reserve_bytes:  # the thread that makes the large allocations (the take's, else this one)
             self.reserve_refused = reserve_heap(self._reserve_bytes)
         reserved.set()
