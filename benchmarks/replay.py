@@ -27,9 +27,9 @@ from reference import pinocchio_model  # noqa: E402
 
 from lagrange_dynamics import default_model_path, load_device  # noqa: E402
 from lagrange_dynamics.recording import Ros2McapFile  # noqa: E402
-from lagrange_dynamics.replay.bag import BagSource  # noqa: E402
-from lagrange_dynamics.replay.joint_state_codec import JointStateEncoder, decode_joint_states  # noqa: E402
-from lagrange_dynamics.ros.canonical_cdr import canonical_cdr  # noqa: E402
+from lagrange_dynamics.codecs.bag import BagSource  # noqa: E402
+from lagrange_dynamics.codecs.joint_state_cdr import JointStateEncoder, decode_joint_states  # noqa: E402
+from lagrange_dynamics.codecs.canonical_cdr import canonical_cdr  # noqa: E402
 
 BLOCK = 100_000
 

@@ -39,7 +39,7 @@ from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 from lagrange_dynamics.realtime import reserve_heap  # noqa: E402
 from lagrange_dynamics.ros.intake_process import IntakeProcess  # noqa: E402
-from lagrange_dynamics.ros.trajectory_cdr import trajectory_bytes  # noqa: E402
+from lagrange_dynamics.codecs.trajectory_cdr import trajectory_bytes  # noqa: E402
 
 PUBLISHER = """
 import sys, time

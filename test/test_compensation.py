@@ -164,10 +164,14 @@ def test_node_in_compensation_mode_takes_wrenches_and_publishes_tool_poses(tmp_p
         wrench_pub = ros.peer.node.create_publisher(WrenchStamped, "/feedforward/left/wrench", RELIABLE)
         assert ros.peer.spin_until(lambda: wrench_pub.get_subscription_count() > 0)
         q = np.linspace(-0.3, 0.3, 12)
+        ros.peer.diagnostics.clear()
         _, torques = ros.peer.exchange(ros.names, q, np.zeros(12))
         np.testing.assert_allclose(torques.effort, DEVICE.gravity_forces(q), rtol=0, atol=1e-9)
-        assert ros.peer.spin_until(lambda: ros.peer.diagnostics)
-        assert ros.peer.latest_status().level == b"\x00", ros.peer.latest_status().message  # no setpoint: normal
+        # the period with that cycle (the periods around it, with no state, say ERROR "no cycle ran")
+        with_cycle = lambda: [d.status[0] for d in ros.peer.diagnostics  # noqa: E731
+                              if status_values(d.status[0]).get("cycles_in_period", "0") != "0"]
+        assert ros.peer.spin_until(with_cycle)
+        assert with_cycle()[0].level == b"\x00", with_cycle()[0].message  # no setpoint in compensation: normal
         msg = WrenchStamped()
         msg.header.frame_id = "left_tool"
         msg.wrench.force.x, msg.wrench.force.z = 2.0, -4.0

@@ -21,7 +21,8 @@ from lagrange_dynamics.demo.plant import perturbed_spec, with_point_mass
 from lagrange_dynamics.demo.setpoints import SumOfSines
 from lagrange_dynamics.demo.sim_node import HOME
 from lagrange_dynamics.demo.simulator import DeviceSimulator
-from lagrange_dynamics.model import device_from_dict, read_device_file
+from lagrange_dynamics.model import device_from_dict
+from lagrange_dynamics.model_files import read_device_file
 
 BIN = Path(sys.executable).parent
 
@@ -251,7 +252,7 @@ def test_hand_scenario_with_gravity_calibration_renders_the_wall_within_five_per
     """--calibrate: the model's gravity identified on the plant from static holds; the node runs on the
     written calibrated_model.yaml and the wall is felt within the issue's 5 % (uncalibrated: ~8 %)."""
     from lagrange_dynamics.demo.hand_run import HandOptions, hand_report, run_hand_demo
-    from lagrange_dynamics.model import read_device_file
+    from lagrange_dynamics.model_files import read_device_file
 
     summary = run_hand_demo(HandOptions(str(default_model_path()), tmp_path, duration=6.0, calibrate=True))
     print(hand_report(summary))

@@ -22,7 +22,7 @@ from lagrange_dynamics.dynamics.chain import Chain
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import ModelError
 from lagrange_dynamics.feedforward.policy import CyclePolicy
-from lagrange_dynamics.model import read_device_file
+from lagrange_dynamics.model_files import read_device_file
 from lagrange_dynamics.model_text import MAX_MODEL_BYTES, read_text_file, urdf_text
 from lagrange_dynamics.urdf import device_from_urdf, spec_to_urdf
 

@@ -11,7 +11,8 @@ from lagrange_dynamics.dynamics.chain import Chain
 from lagrange_dynamics.errors import ModelError
 from lagrange_dynamics.identification import (first_moments, fit_device_gravity, fit_gravity, gravity_regressor,
                                               with_first_moments)
-from lagrange_dynamics.model import arm_from_dict, read_device_file
+from lagrange_dynamics.model import arm_from_dict
+from lagrange_dynamics.model_files import read_device_file
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -118,7 +119,7 @@ def _recorded_holds(path, plant, model, poses, noise: float, rng, with_effort: b
     the plant's gravity (+ noise) as the drives' effort."""
     from ros_harness import joint_state
     from lagrange_dynamics.recording import TorqueRecorder
-    from lagrange_dynamics.ros.canonical_cdr import canonical_cdr
+    from lagrange_dynamics.codecs.canonical_cdr import canonical_cdr
     recorder = TorqueRecorder(path)
     recorder.add_topic("/joint_states", "sensor_msgs/msg/JointState", "")
     t, previous = 1.0, poses[0] + 0.2  # it arrives at the first pose moving, as at the others
@@ -191,7 +192,7 @@ def test_lagrange_calibrate_on_a_public_bag_without_torques(tmp_path, capsys):
     are all zero (bags README): refused, saying so. Its URDF comes from the effort-controlled bag."""
     from conftest import need_shared_bags
     from lagrange_dynamics.cli.calibrate import main
-    from lagrange_dynamics.replay.bag import BagSource
+    from lagrange_dynamics.codecs.bag import BagSource
     bags = need_shared_bags()
     source = BagSource(bags / "iiwa14_sim_effort_jointspace")
     urdf = [source.deserialize(raw, "std_msgs/msg/String").data for _, _, raw in source.messages(["/robot_description"])]

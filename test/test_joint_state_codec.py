@@ -6,8 +6,8 @@ from rclpy.serialization import serialize_message
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
-from lagrange_dynamics.replay.joint_state_codec import JointStateEncoder, decode_joint_states
-from lagrange_dynamics.ros.canonical_cdr import canonical_cdr, rosbags_cdr
+from lagrange_dynamics.codecs.joint_state_cdr import JointStateEncoder, decode_joint_states
+from lagrange_dynamics.codecs.canonical_cdr import canonical_cdr, rosbags_cdr
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 

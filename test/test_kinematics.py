@@ -10,7 +10,8 @@ import pytest
 from reference import assert_close, pinocchio_model, random_arm, random_gravity
 
 from lagrange_dynamics import Chain, default_model_path, load_device
-from lagrange_dynamics.model import read_device_file, rpy_to_matrix
+from lagrange_dynamics.model import rpy_to_matrix
+from lagrange_dynamics.model_files import read_device_file
 from lagrange_dynamics.urdf import spec_to_urdf
 
 DATA = Path(__file__).resolve().parent / "data"

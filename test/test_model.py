@@ -171,7 +171,8 @@ def test_device_to_yaml_and_back_gives_the_same_device(tmp_path, seed):
     device: written as YAML and read again, the same dynamics and tool poses."""
     from reference import random_arm
     from lagrange_dynamics.dynamics.device import Device
-    from lagrange_dynamics.model import device_from_dict, read_device_file
+    from lagrange_dynamics.model import device_from_dict
+    from lagrange_dynamics.model_files import read_device_file
     from lagrange_dynamics.model_export import write_device_yaml
     rng = np.random.default_rng(seed)
     if seed == 0:
@@ -197,7 +198,7 @@ def test_device_to_yaml_and_back_gives_the_same_device(tmp_path, seed):
 
 
 def test_device_to_yaml_refuses_what_yaml_cannot_say():
-    from lagrange_dynamics.model import read_device_file
+    from lagrange_dynamics.model_files import read_device_file
     from lagrange_dynamics.model_export import device_to_dict
     urdf = read_device_file(Path(__file__).parent / "data" / "ur5e.urdf")
     with pytest.raises(ModelError, match="cannot describe its frame names"):

@@ -313,7 +313,7 @@ def test_runtime_parameter_changes_are_vetted(ros):
 
 
 def _seed_urdf_params():
-    from lagrange_dynamics.model import read_device_file
+    from lagrange_dynamics.model_files import read_device_file
     from lagrange_dynamics.urdf import spec_to_urdf
     return {"robot_description": spec_to_urdf(read_device_file(default_model_path())),
             "arm_names": ["left", "right"], "arm_base_links": ["world", "world"],

@@ -133,7 +133,7 @@ def test_model_from_the_robot_description_topic_as_robot_state_publisher_latches
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from lagrange_dynamics.model import read_device_file
+    from lagrange_dynamics.model_files import read_device_file
     from lagrange_dynamics.urdf import spec_to_urdf
 
     spec = read_device_file(default_model_path())

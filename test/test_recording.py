@@ -19,7 +19,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from lagrange_dynamics.recording import TorqueRecorder, recover_mcap, ros2msg_schema
-from lagrange_dynamics.ros.canonical_cdr import canonical_cdr
+from lagrange_dynamics.codecs.canonical_cdr import canonical_cdr
 
 TOPICS = {"/joint_states", "/feedforward/joint_trajectory", "/feedforward/torques", "/feedforward/effort_commands",
           "/diagnostics"}

@@ -402,7 +402,7 @@ def test_replay_applies_the_recorded_parameter_changes_at_the_cycle_the_node_did
     state_source and a mode change mid-run — and every command the node sent for a state is
     reproduced to 1e-9 (the replay engine's commands against the recorded ~/effort_commands)."""
     from rclpy.parameter import Parameter
-    from lagrange_dynamics.replay.bag import BagSource
+    from lagrange_dynamics.codecs.bag import BagSource
     from lagrange_dynamics.replay.engine import ReplayCounts, ReplaySettings, replay_chunks
 
     recording = tmp_path / "changes.mcap"

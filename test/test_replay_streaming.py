@@ -15,7 +15,7 @@ from std_msgs.msg import Float64MultiArray
 from test_safety_process import NAMES, running_node
 
 from lagrange_dynamics import default_model_path, load_device
-from lagrange_dynamics.replay.bag import BagSource
+from lagrange_dynamics.codecs.bag import BagSource
 from lagrange_dynamics.replay.engine import ReplayCounts, ReplaySettings, replay_chunks
 
 

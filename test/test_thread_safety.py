@@ -9,7 +9,7 @@ from mcap.reader import make_reader
 from ros_harness import joint_state
 
 from lagrange_dynamics.feedforward import Level
-from lagrange_dynamics.ros.canonical_cdr import canonical_cdr
+from lagrange_dynamics.codecs.canonical_cdr import canonical_cdr
 
 
 def test_writer_process_topics_declared_from_many_threads_keep_their_own_messages(tmp_path):
@@ -102,7 +102,7 @@ def test_the_intake_reads_the_measured_state_only_under_the_lock():
 
         node.controller.setpoints.start_state = spy_start
         node.controller.policy.check_setpoints = spy_check
-        from lagrange_dynamics.ros.trajectory_cdr import decode_trajectory
+        from lagrange_dynamics.codecs.trajectory_cdr import decode_trajectory
         from rclpy.serialization import serialize_message
         from ros_harness import make_trajectory
         q = np.full(12, 0.05)

@@ -24,7 +24,7 @@ from lagrange_dynamics.feedforward.effort_trajectory import point_efforts, point
 from lagrange_dynamics.feedforward.messages import trajectory_fields
 from lagrange_dynamics.feedforward.policy import CyclePolicy
 from lagrange_dynamics.feedforward.trajectory import Trajectory
-from lagrange_dynamics.model import read_device_file
+from lagrange_dynamics.model_files import read_device_file
 from lagrange_dynamics.urdf import spec_to_urdf
 
 EXECUTABLE = Path(sys.executable).parent / "lagrange_trajectory_feedforward"

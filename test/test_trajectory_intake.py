@@ -16,7 +16,7 @@ from trajectory_msgs.msg import JointTrajectory
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.messages import trajectory_fields
 from lagrange_dynamics.ros.side_participant import SideParticipant
-from lagrange_dynamics.ros.trajectory_cdr import decode_trajectory
+from lagrange_dynamics.codecs.trajectory_cdr import decode_trajectory
 
 
 def random_trajectory(rng, m: int, count: int, velocities: bool, accelerations: bool, effort: bool, frame: str):

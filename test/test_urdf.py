@@ -12,7 +12,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from lagrange_dynamics import Chain, Device, ModelError, default_model_path, load_device
-from lagrange_dynamics.model import read_device_file
+from lagrange_dynamics.model_files import read_device_file
 from lagrange_dynamics.urdf import arm_from_urdf, device_from_urdf, spec_to_urdf
 
 DATA = Path(__file__).resolve().parent / "data"

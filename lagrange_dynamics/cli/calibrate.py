@@ -79,8 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.settle < 0:
         return fail(f"--settle must be ≥ 0, got {args.settle}")
     from lagrange_dynamics.model_export import write_device_yaml
-    from lagrange_dynamics.replay.bag import BagSource
-    from lagrange_dynamics.replay.joint_state_codec import decode_joint_states
+    from lagrange_dynamics.codecs.bag import BagSource
+    from lagrange_dynamics.codecs.joint_state_cdr import decode_joint_states
     from lagrange_dynamics.replay.model_choice import choose_model
     try:
         source = BagSource(args.bag)

@@ -12,7 +12,7 @@ import argparse
 import sys
 
 from lagrange_dynamics.errors import LagrangeError
-from lagrange_dynamics.model import read_device_file
+from lagrange_dynamics.model_files import read_device_file
 from lagrange_dynamics.resources import default_model_path
 from lagrange_dynamics.urdf import spec_to_urdf
 

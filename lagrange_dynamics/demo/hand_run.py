@@ -40,7 +40,7 @@ from lagrange_dynamics.demo.plant import perturbed_spec
 from lagrange_dynamics.demo.processes import demo_env, spawn_node
 from lagrange_dynamics.demo.sim_node import HOME
 from lagrange_dynamics.dynamics.device import Device
-from lagrange_dynamics.model import read_device_file
+from lagrange_dynamics.model_files import read_device_file
 from lagrange_dynamics.model_export import write_device_yaml
 
 __all__ = ["HandOptions", "RUNS", "hand_report", "run_hand_demo"]

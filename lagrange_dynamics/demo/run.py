@@ -134,7 +134,7 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
     if failed:
         raise RuntimeError(f"{len(failed)} demo process(es) stopped early (exit {[p.returncode for p in failed]}); "
                            f"see {options.out}/{name}_*.log")
-    from lagrange_dynamics.replay.joint_state_codec import decode_joint_states
+    from lagrange_dynamics.codecs.joint_state_cdr import decode_joint_states
     decoded = decode_joint_states(raws)
     rows = sorted((int(k), g, j) for g in decoded.groups for j, k in enumerate(g.rows))
     record.stamp_ns = [int(g.stamp_ns[j]) for _, g, j in rows]

@@ -34,7 +34,7 @@ from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.messages import apply_intake, trajectory_fields, trajectory_intake
 from lagrange_dynamics.feedforward.setpoints import SetpointStore
-from lagrange_dynamics.model import read_device_file
+from lagrange_dynamics.model_files import read_device_file
 from lagrange_dynamics.resources import default_model_path
 from lagrange_dynamics.ros.process import run_node
 

@@ -8,7 +8,8 @@ from typing import Any
 import numpy as np
 
 from lagrange_dynamics.dynamics.chain import Chain, _single_list, as_states
-from lagrange_dynamics.model import DeviceSpec, read_device_file
+from lagrange_dynamics.model import DeviceSpec
+from lagrange_dynamics.model_files import read_device_file
 
 __all__ = ["Device", "load_device"]
 

@@ -22,9 +22,9 @@ from lagrange_dynamics.errors import LagrangeError, RecordingError, ReplayError
 from lagrange_dynamics.feedforward import STATE_SOURCES, FeedforwardController
 from lagrange_dynamics.feedforward.compensation import CompensationGains
 from lagrange_dynamics.recording import Ros2McapFile, recover_mcap
-from lagrange_dynamics.replay.bag import BagSource
+from lagrange_dynamics.codecs.bag import BagSource
 from lagrange_dynamics.replay.engine import ReplayCounts, ReplaySettings, replay_chunks
-from lagrange_dynamics.replay.joint_state_codec import JointStateEncoder
+from lagrange_dynamics.codecs.joint_state_cdr import JointStateEncoder
 from lagrange_dynamics.replay.model_choice import choose_model
 from lagrange_dynamics.replay.plot import TorquePlot
 from lagrange_dynamics.replay.report import TorqueStatistics

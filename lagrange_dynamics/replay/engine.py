@@ -30,8 +30,8 @@ from lagrange_dynamics.feedforward.compensation import CompensationGains, Veloci
 from lagrange_dynamics.feedforward.controller import RUNTIME_PARAMETERS
 from lagrange_dynamics.feedforward.messages import take_trajectory
 from lagrange_dynamics.feedforward.policy import model_inputs_many
-from lagrange_dynamics.replay.bag import BagSource
-from lagrange_dynamics.replay.joint_state_codec import decode_joint_states
+from lagrange_dynamics.codecs.bag import BagSource
+from lagrange_dynamics.codecs.joint_state_cdr import decode_joint_states
 
 __all__ = ["ReplayChunk", "ReplayCounts", "ReplaySettings", "replay_chunks"]
 
@@ -347,7 +347,6 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
     segment_of = np.searchsorted([first for first, _ in segments], valid, side="right") - 1
     q_used, effort = q_all.copy(), np.zeros_like(q_all)
     qd_used = np.where(np.repeat(has_qd, [chain.n for chain in device.arms.values()], axis=1), qd_all, 0.0)
-    timeout_ns = int(controller.state_timeout * 1e9)
     compensating = controller.mode == "compensation"
     if compensating:
         qd_estimate, qdd_estimate = _estimate_derivatives(device, states, valid, times_all, controller, carry)

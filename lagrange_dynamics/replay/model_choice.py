@@ -14,8 +14,9 @@ from typing import Sequence
 
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import LagrangeError, ReplayError
-from lagrange_dynamics.model import read_device_file, with_gravity
-from lagrange_dynamics.replay.bag import BagSource
+from lagrange_dynamics.model import with_gravity
+from lagrange_dynamics.model_files import read_device_file
+from lagrange_dynamics.codecs.bag import BagSource
 from lagrange_dynamics.resources import default_model_path
 
 __all__ = ["ModelChoice", "ROBOT_DESCRIPTION_TOPIC", "choose_model"]

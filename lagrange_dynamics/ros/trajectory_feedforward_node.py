@@ -15,7 +15,7 @@ A trajectory that the feedforward node would refuse (unknown or partial arms, no
 outside the model's limits, too many points) is not forwarded: the log and diagnostics say why,
 and JTC keeps what it had. An empty trajectory (JTC: stop), with or without joint names, is
 forwarded as it is. The trajectory is taken as serialised bytes and its point count read from them
-first (:mod:`.trajectory_cdr`): one over ``max_trajectory_points`` is refused before any message
+first (:mod:`lagrange_dynamics.codecs.trajectory_cdr`): one over ``max_trajectory_points`` is refused before any message
 object is built, so a huge one costs milliseconds, and a stop sent after it is not held up.
 """
 
@@ -42,7 +42,7 @@ from lagrange_dynamics.feedforward.setpoints import SetpointStore
 from lagrange_dynamics.ros.model_source import ModelSourceError, declare_model_parameters, load_model
 from lagrange_dynamics.ros.process import run_node
 from lagrange_dynamics.ros.ros_io import ns_to_time
-from lagrange_dynamics.ros.trajectory_cdr import decode_trajectory
+from lagrange_dynamics.codecs.trajectory_cdr import decode_trajectory
 
 __all__ = ["TrajectoryFeedforwardNode", "main"]
 

@@ -8,7 +8,7 @@ accelerations, has one. The recorder stores those inputs re-encoded by rosbags' 
 conversion runs in the recorder's sender thread, not in the control callback.
 
 JointStates (one per cycle) take a fast path: replay's
-:class:`~lagrange_dynamics.replay.joint_state_codec.JointStateEncoder`, one per layout (frame_id,
+:class:`~lagrange_dynamics.codecs.joint_state_cdr.JointStateEncoder`, one per layout (frame_id,
 names, array lengths), writes stamp and float64 arrays into a template rosbags serialised once:
 about 4 µs against 16 µs through rosbags' objects, GIL time that raised the node's p99
 latency with recording on (doc/safety.md, rule 13). Equal byte for byte (tested).
@@ -22,7 +22,7 @@ import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
 from lagrange_dynamics.errors import ReplayError
-from lagrange_dynamics.replay.joint_state_codec import JointStateEncoder  # numpy + rosbags only
+from lagrange_dynamics.codecs.joint_state_cdr import JointStateEncoder  # numpy + rosbags only
 
 __all__ = ["canonical_cdr", "needs_canonical_cdr", "rosbags_cdr"]
 

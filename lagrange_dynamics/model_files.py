@@ -1,0 +1,68 @@
+"""Model files: a device model from a YAML file (the seed's form, or ``urdf:`` + arms) or a URDF.
+
+The one place that reads model files, above both forms: :mod:`lagrange_dynamics.model` (the
+specs and the YAML/dict form) and :mod:`lagrange_dynamics.urdf` (URDF text) do not import each
+other's loading; this module chooses between them by the file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from lagrange_dynamics.errors import ModelError
+from lagrange_dynamics.model import DeviceSpec, _URDF_ARM_KEYS, _URDF_DEVICE_KEYS, _Where, _check_keys, _number, \
+    _vector, device_from_dict
+from lagrange_dynamics.model_text import read_text_file
+from lagrange_dynamics.urdf import device_from_urdf
+
+__all__ = ["read_device_file"]
+
+
+def read_device_file(path: str | Path) -> DeviceSpec:
+    """Read and validate a device model: a YAML file (the seed's form, or ``urdf:`` + arms) or a ``.urdf``.
+
+    A YAML with ``urdf: file.urdf`` (relative to the YAML) takes its chains from the URDF:
+    ``arms: [{name, base_link, tip_link}, …]`` (without arms: the URDF's single chain), and
+    ``locked_joints: {joint: position}`` for movable joints off the chains (others are locked at 0).
+
+    Raises:
+        ModelError: the file is missing, not YAML/URDF, or invalid (the message names the file).
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".urdf":
+        return device_from_urdf(path)
+    text = read_text_file(path, "model file")  # a regular file of bounded size: never a device or a FIFO
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ModelError(f"{path}: not valid YAML: {exc}") from None
+    if isinstance(data, Mapping) and "urdf" in data:
+        return _device_from_urdf_yaml(data, path)
+    return device_from_dict(data, source=str(path))
+
+
+def _device_from_urdf_yaml(data: Mapping[str, Any], path: Path) -> DeviceSpec:
+    where = _Where(str(path))
+    _check_keys(data, _URDF_DEVICE_KEYS, where, "device")
+    urdf = data["urdf"]
+    if not isinstance(urdf, str) or not urdf:
+        raise where.error("urdf", f"expected a URDF file name, got {urdf!r}")
+    gravity = _vector(data.get("gravity", [0.0, 0.0, -9.81]), where, "gravity")
+    arms = []
+    for k, arm in enumerate(data.get("arms") or []):
+        label = arm.get("name", f"#{k + 1}") if isinstance(arm, Mapping) else f"#{k + 1}"
+        arm_where = where.at(arm=str(label))
+        _check_keys(arm, _URDF_ARM_KEYS, arm_where, "arm")
+        for key in ("base_link", "tip_link"):
+            if not isinstance(arm.get(key), str):
+                raise arm_where.error(key, "missing (the URDF link where the chain starts / ends)")
+        arms.append((str(arm.get("name", arm["tip_link"])), arm["base_link"], arm["tip_link"]))
+    locked = data.get("locked_joints") or {}
+    if not isinstance(locked, Mapping):
+        raise where.error("locked_joints", f"expected a mapping joint: position, got {locked!r}")
+    locked = {str(k): _number(v, where.at(link=str(k)), "locked_joints") for k, v in locked.items()}
+    return device_from_urdf((path.parent / urdf).resolve(), arms or None, gravity,
+                            name=data.get("name") if isinstance(data.get("name"), str) else None, locked_joints=locked)
