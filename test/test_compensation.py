@@ -278,3 +278,23 @@ def test_batched_estimate_check_equals_the_cycle_form():
     mask = policy.estimate_violations(LEFT, qd, qdd)
     single = [policy.estimate_violation(range(6), qd[k].tolist(), qdd[k].tolist()) is not None for k in range(50)]
     assert mask.tolist() == single and any(single) and not all(single)
+
+
+@pytest.mark.parametrize("frame", ["base", "tool"])
+def test_force_feedback_one_home_single_and_batched_forms_agree(frame):
+    """Issue 17 point 9: the node's cycle (one state) and replay (a batch) call the same
+    force_feedback and wrench_is_fresh; on random inputs the forms agree, and equal s · J(q)ᵀ w."""
+    from lagrange_dynamics.feedforward.compensation import force_feedback, wrench_is_fresh
+    rng = np.random.default_rng(8)
+    chain = DEVICE.arms["left"]
+    q = rng.uniform(-0.5, 0.5, (40, 6)) * np.where(np.arange(6) == 2, 0.1, 1.0)
+    w = rng.uniform(-3, 3, 6)
+    batch = force_feedback(chain, q, w, frame, 0.7)
+    for k in range(len(q)):
+        np.testing.assert_allclose(force_feedback(chain, q[k], w, frame, 0.7), batch[k], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(batch[k], 0.7 * chain.jacobian(q[k], frame).T @ w, rtol=0, atol=1e-12)
+    received = rng.integers(0, 10**9, 50)
+    now = received + rng.integers(-10, 2 * 10**8, 50)
+    fresh = wrench_is_fresh(received, now, 10**8)
+    assert fresh.tolist() == [bool(wrench_is_fresh(int(r), int(t), 10**8)) for r, t in zip(received, now)]
+    assert wrench_is_fresh(0, 10**8, 10**8) and not wrench_is_fresh(0, 10**8 + 1, 10**8)

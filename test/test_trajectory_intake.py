@@ -217,3 +217,33 @@ def test_the_node_says_error_when_its_intake_dies_and_takes_trajectories_again()
         np.testing.assert_allclose(torques.position, q + 0.2, rtol=0, atol=1e-12)  # the setpoint drives it
     finally:
         ros.close()
+
+
+def test_setpoints_replaced_before_any_cycle_used_them_are_counted():
+    """Issue 17 point 1: a setpoint is never dropped unless a newer one replaced it before the next
+    cycle; then it is counted (setpoints_superseded in diagnostics). A one-arm setpoint replaces only
+    what covered that arm."""
+    import numpy as np
+    from rclpy.serialization import serialize_message
+    from ros_harness import InProcess, make_trajectory, status_values
+    ros = InProcess(diagnostics_period=0.2, setpoint_timeout=30.0, state_timeout=5.0)
+    try:
+        node, names = ros.ff, ros.names
+        q = np.full(12, 0.05)
+        take = lambda joints, value: node._take_trajectory(serialize_message(  # noqa: E731
+            make_trajectory(joints, [0.0], [np.full(len(joints), value)])))
+        ros.peer.exchange(names, q, np.zeros(12))
+        take(names, 0.01)
+        assert node.setpoints_superseded == 0
+        take(names, 0.02)  # no cycle between: the first was never used
+        assert node.setpoints_superseded == 1
+        ros.peer.exchange(names, q, np.zeros(12))  # a cycle uses the second
+        take(names[:6], 0.03)
+        take(names[6:], 0.04)  # the left one stays: it covers the other arm
+        assert node.setpoints_superseded == 1
+        take(names, 0.05)  # replaces both one-arm setpoints, neither used
+        assert node.setpoints_superseded == 3
+        assert ros.peer.spin_until(lambda: ros.peer.diagnostics and status_values(
+            ros.peer.latest_status()).get("setpoints_superseded") == "3", timeout=5)
+    finally:
+        ros.close()

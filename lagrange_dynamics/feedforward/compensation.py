@@ -37,7 +37,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["CompensationGains", "VelocityDifferentiator", "compensation_torque", "compensation_torques",
-           "smooth_friction"]
+           "force_feedback", "smooth_friction", "wrench_is_fresh"]
 
 
 @dataclass(frozen=True)
@@ -145,3 +145,24 @@ def compensation_torques(chain, q: np.ndarray, qd: np.ndarray, qdd_hat: np.ndarr
     if gains.inertia:
         tau = tau + gains.inertia * (chain.inverse_dynamics(q, zeros, qdd_hat) - gravity)
     return tau
+
+
+def wrench_is_fresh(received_ns, now_ns, timeout_ns: int):
+    """The force feedback's freshness rule (node and replay): a wrench taken at ``received_ns`` is
+    used at ``now_ns`` while ``now_ns − received_ns ≤ timeout_ns`` [ns]; ints or arrays."""
+    return np.asarray(now_ns) - np.asarray(received_ns) <= timeout_ns
+
+
+def force_feedback(chain, q: np.ndarray, wrench: np.ndarray, frame: str, scale: float) -> np.ndarray:
+    """s · J(q)ᵀ w, the joint torques that render wrench ``w`` (6,) [N, N m] at the tool point.
+
+    Args:
+        chain: the arm (:class:`~lagrange_dynamics.dynamics.chain.Chain`).
+        q: (n,) or (N, n) joint positions. frame: ``base`` or ``tool``, the axes of ``w``.
+        scale: ``force_feedback_scale``.
+
+    Returns:
+        (n,) or (N, n) [N m | N], the node's cycle (one state) and replay (a batch) alike.
+    """
+    jacobian = chain.jacobian(np.asarray(q, float), frame)  # (6, n) or (N, 6, n)
+    return scale * np.einsum("...rn,r->...n", jacobian, np.asarray(wrench, float))

@@ -43,7 +43,8 @@ import numpy as np
 
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import StateError
-from lagrange_dynamics.feedforward.compensation import CompensationGains, VelocityDifferentiator, compensation_torque
+from lagrange_dynamics.feedforward.compensation import CompensationGains, VelocityDifferentiator, compensation_torque, \
+    force_feedback, wrench_is_fresh
 from lagrange_dynamics.feedforward.policy import STATE_SOURCES, CyclePolicy, model_inputs
 from lagrange_dynamics.feedforward.setpoints import ActiveTrajectory, SetpointStore
 
@@ -517,15 +518,15 @@ class FeedforwardController:
         if held is None:
             return tau
         wrench, frame, received = held
-        if now_ns - received > self._wrench_timeout_ns:
+        if not wrench_is_fresh(received, now_ns, self._wrench_timeout_ns):
             del self._wrench[arm]
             self.counters.stale_wrenches += 1
             notes.append(f"{arm}: wrench {(now_ns - received) * 1e-9:.3f} s old, older than wrench_timeout: "
                          "force feedback dropped")
             return tau
         self.counters.wrench_cycles += 1
-        feedback = self._chains[arm].jacobian(np.asarray(q_arm), frame).T @ wrench
-        return [t + self.force_feedback_scale * float(f) for t, f in zip(tau, feedback)]
+        feedback = force_feedback(self._chains[arm], q_arm, wrench, frame, self.force_feedback_scale)
+        return [t + float(f) for t, f in zip(tau, feedback)]
 
     def _finish(self, now_ns: int, q_used, qd_used, effort, level: Level, notes: list[str]) -> CycleOutput:
         result = self.policy.command(effort)

@@ -30,7 +30,7 @@ class ActiveTrajectory:
         indices: device index of each trajectory joint. arms: the arms it covers.
         picks: per arm, the trajectory positions of that arm's joints in device order (a slice
             when they are contiguous and in order, the usual case).
-        received_ns: when it arrived [ns, node clock].
+        received_ns: when it became active [ns, node clock] (its freshness counts from there).
     """
 
     trajectory: Trajectory

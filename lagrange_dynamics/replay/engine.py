@@ -26,7 +26,8 @@ from rosbags.typesys import Stores, get_typestore
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import ReplayError, StateError
 from lagrange_dynamics.feedforward import FeedforwardController
-from lagrange_dynamics.feedforward.compensation import CompensationGains, VelocityDifferentiator, compensation_torques
+from lagrange_dynamics.feedforward.compensation import CompensationGains, VelocityDifferentiator, compensation_torques, \
+    force_feedback, wrench_is_fresh
 from lagrange_dynamics.feedforward.controller import RUNTIME_PARAMETERS
 from lagrange_dynamics.feedforward.messages import take_trajectory
 from lagrange_dynamics.feedforward.policy import model_inputs_many
@@ -483,10 +484,9 @@ def _add_force_feedback(effort: np.ndarray, q_all: np.ndarray, stamp: np.ndarray
     timeout_ns = controller.wrench_timeout_ns
     for k in np.unique(newest[newest >= 0]):
         t, wrench, frame = wrenches[k]
-        idx = rows[(newest == k) & (stamp[rows] - t <= timeout_ns)]
+        idx = rows[(newest == k) & wrench_is_fresh(t, stamp[rows], timeout_ns)]
         if idx.size:
-            jac = chain.jacobian(q_all[idx, part], frame)  # (N, 6, n)
-            effort[idx, part] += controller.force_feedback_scale * np.einsum("krn,r->kn", jac, wrench)
+            effort[idx, part] += force_feedback(chain, q_all[idx, part], wrench, frame, controller.force_feedback_scale)
 
 
 def _estimate_derivatives(device: Device, states: _States, valid: np.ndarray, times_all: np.ndarray,

@@ -143,6 +143,8 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         self._compute_ns: list[int] = []
         self._recording_error_logged = False
         self._trajectories: queue.Queue = queue.Queue(maxsize=16)
+        self.setpoints_superseded = 0  # active, then replaced before any cycle used them
+        self._last_cycle_ns = 0  # the node time of the newest cycle
         self._closing = False
         self._record_dropped_reported = 0
         self._last_rejection = ""
@@ -311,6 +313,7 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
             self.hand.take_wrenches(now_ns)
             out = self.controller.cycle(now_ns)
             if out is not None:
+                self._last_cycle_ns = now_ns  # its setpoints were used
                 self._publish(out)
         except Exception as exc:  # noqa: BLE001 - a control callback must never die; report instead
             return exc

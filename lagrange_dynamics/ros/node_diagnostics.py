@@ -106,6 +106,7 @@ class NodeDiagnostics:
             "saturations": c.saturations, "gravity_only_arm_cycles": c.gravity_only, "zero_commands": c.zero_commands,
             "non_finite_outputs": c.non_finite, "rejected_joint_states": self.rejected["joint_states"],
             "rejected_trajectories": self.rejected["joint_trajectory"], "last_rejection": self._last_rejection,
+            "setpoints_superseded": self.setpoints_superseded,
             "mode": self.controller.mode, "wrench_cycles": c.wrench_cycles, "stale_wrenches": c.stale_wrenches,
             "implausible_estimates": c.implausible_estimates,
             "rejected_wrenches": self.rejected["wrench"], "wrenches_superseded": self.hand.superseded,

@@ -75,6 +75,9 @@ class TrajectoryIntake:
                     continue  # the limits changed meanwhile: validate again against the new ones
                 now = self._now_ns()
                 intake = activate_trajectory(prepared, controller.setpoints, now, controller.measured)  # may refuse
+                replaced = {id(a): a for arm, a in controller.setpoints.active_trajectories().items()
+                            if arm in intake.arms}.values()
+                self.setpoints_superseded += sum(a.received_ns > self._last_cycle_ns for a in replaced)
                 measured = controller.measured
                 apply_intake(intake, controller.setpoints, measured[0] if measured else None, now)
                 return now
