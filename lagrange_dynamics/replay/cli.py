@@ -91,7 +91,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--trajectory-topic", default="/feedforward/joint_trajectory",
                    help="setpoints; a bag without it replays as gravity compensation")
     p.add_argument("--output-topic", default="/feedforward/torques", help="topic name in the --mcap output")
-    p.add_argument("--mcap", type=Path, help="write the torques as sensor_msgs/JointState (the node's ~/torques)")
+    p.add_argument("--mcap", type=Path, help="write the torques as sensor_msgs/JointState (the node's ~/torques) and the commands "
+                        "as std_msgs/Float64MultiArray (its ~/effort_commands), the watchdog's zeros included")
     p.add_argument("--csv", type=Path, help="write time, torques, positions and velocities per joint")
     p.add_argument("--plot", type=Path, help="write a PNG of torque over time per joint, extremes marked")
     p.add_argument("--chunk", type=int, default=50_000, help="joint states per batch (memory bound)")
