@@ -116,9 +116,11 @@ def test_gravity_only_feedforward_holds_the_simulated_device_still():
     np.testing.assert_allclose(peer.commands[-1], gravity, rtol=0, atol=1e-9)  # …and the node sent it
 
 
-def held_rates(start: int, duration: float, rate: float = 499.0, dropped: int = 0) -> list:
+def held_rates(start: int, duration: float, rate: float = 0.998, dropped: int = 0) -> list:
     """The simulator's half-second diagnostics over a run (receipt time, window, states/s, dropped)."""
-    return [(start + int(k * 0.5e9), 0.5, rate, dropped) for k in range(1, int(duration * 2) + 1)]
+    """``rate``: the fraction of the demo's device rate published."""
+    from lagrange_dynamics.demo.run import DEVICE_RATE_HZ
+    return [(start + int(k * 0.5e9), 0.5, rate * DEVICE_RATE_HZ, dropped) for k in range(1, int(duration * 2) + 1)]
 
 
 def test_a_run_whose_device_fell_behind_is_degraded_not_a_factor():
@@ -131,12 +133,18 @@ def test_a_run_whose_device_fell_behind_is_degraded_not_a_factor():
     record = RunRecord("feedforward", stamps, [[0.0]] * len(stamps), [[0.0]] * len(stamps),
                        [(t, [1.0]) for t in stamps], device_rates=held_rates(start, duration))
     assert run_health(record, start, duration) == ([], [])
-    record.device_rates = held_rates(start, duration, rate=400.0)
+    from lagrange_dynamics.demo.run import DEVICE_RATE_HZ
+    record.device_rates = held_rates(start, duration, rate=0.8)
     problems, _ = run_health(record, start, duration)
-    assert len(problems) == 1 and "published 400 states/s of 500 Hz" in problems[0] and "fell behind" in problems[0]
-    record.device_rates = held_rates(start, duration, dropped=3)
-    assert "dropped 18 steps" in run_health(record, start, duration)[0][0]
-    record.device_rates = [(start - 200_000_000, 0.5, 499.0, 147)] + held_rates(start, duration)
+    assert len(problems) == 1 and f"published {0.8 * DEVICE_RATE_HZ:.0f} states/s of {DEVICE_RATE_HZ:g} Hz" in \
+        problems[0] and "fell behind" in problems[0]
+    # skipped simulated time: within 5 % of the 2.5 s scored window it is only noise, beyond it degraded
+    few = int(0.04 * 2.5 * DEVICE_RATE_HZ / 6)
+    record.device_rates = held_rates(start, duration, dropped=few)
+    assert run_health(record, start, duration) == ([], [])
+    record.device_rates = held_rates(start, duration, dropped=3 * few)
+    assert f"dropped {18 * few} steps" in run_health(record, start, duration)[0][0]
+    record.device_rates = [(start - 200_000_000, 0.5, 0.998 * DEVICE_RATE_HZ, 147)] + held_rates(start, duration)
     assert "dropped 147 steps" in run_health(record, start, duration)[0][0]  # a stall as the motion starts
     record.device_rates = [(start - 2_000_000_000, 0.5, 100.0, 500)] + held_rates(start, duration)
     assert run_health(record, start, duration) == ([], [])  # start-up, long before the motion

@@ -35,10 +35,12 @@ __all__ = ["DemoOptions", "RunRecord", "run_demo"]
 LEAD_S = 4.0  # discovery and start-up before the motion starts (a late DDS participant: up to 3 s)
 SETTLE_S = 0.5  # the first half second of motion is not scored (fade-in)
 NO_SETPOINT = "no fresh setpoint"  # the node's diagnostics (feedforward/controller.py): it lacked the motion
-# The simulated device runs at 500 Hz in the demo: at its default 1 kHz the Python RK4 simulator alone
+# The simulated device runs at 250 Hz in the demo (plenty for its 4 Hz PD loop). At 500 Hz, inside a full
+# test-suite run on 2 cores, it published 356–409 states/s beside the node (2026-12-17): every run degraded.
+# At its default 1 kHz the Python RK4 simulator alone
 # took 88-99 % of a core on this project's 2-core machine and, with the node beside it, fell to 300-600
 # states a second (measured): the demo then measured the machine, not feedforward.
-DEVICE_RATE_HZ = 500.0
+DEVICE_RATE_HZ = 250.0
 COMMAND_TIMEOUT_S = 0.05  # lagrange_device_sim's default command_timeout: older feedforward is dropped
 # No thread_priority for the node here: measured on the 2-core machine, a SCHED_FIFO node starved the
 # simulated device beside it (870 instead of ~2000 device states in 2.5 s): the demo's load is its own.
@@ -218,7 +220,8 @@ def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()
 def _device_rate_problems(record: RunRecord, first: int, last: int) -> list[str]:
     """The simulator's windows that overlap the motion, from a second before it starts (a stall
     leaves a transient the PD loop needs about that long to settle) to the end of the scored
-    window: below RATE_HELD of its rate, or dropping steps (simulated time jumped)."""
+    window: below RATE_HELD of its rate, or its simulated time jumped (dropped steps) by more than 5 %
+    of the scored window in all (the budget the feedforward's gaps get too)."""
     lo = first - int((SETTLE_S + 1.0) * 1e9)
     within = [(w, rate, dropped) for t, w, rate, dropped in record.device_rates
               if t >= lo and t - int(w * 1e9) <= last]
@@ -228,8 +231,9 @@ def _device_rate_problems(record: RunRecord, first: int, last: int) -> list[str]
     span = sum(w for w, _, _ in within)
     rate = sum(w * r for w, r, _ in within) / span
     dropped = sum(d for _, _, d in within)
-    if rate < RATE_HELD * DEVICE_RATE_HZ or dropped:
-        lost = f" and dropped {dropped} steps" if dropped else ""
+    jump_s = dropped / DEVICE_RATE_HZ
+    if rate < RATE_HELD * DEVICE_RATE_HZ or jump_s > 0.05 * (last - first) * 1e-9:
+        lost = f" and dropped {dropped} steps ({jump_s * 1e3:.0f} ms of simulated time skipped)" if dropped else ""
         return [f"{record.name}: the simulated device published {rate:.0f} states/s of {DEVICE_RATE_HZ:g} Hz during "
                 f"the motion{lost} (it fell behind: this machine was busy; a late step integrates under a command "
                 "older than the model assumes)"]
