@@ -274,3 +274,23 @@ def test_hand_scenario_with_gravity_calibration_renders_the_wall_within_five_per
         assert contact["commanded_n"] > 5.0 and contact["error_percent"] < 5.0, contact
     command = (tmp_path / "hand_gravity_node.log").read_text().splitlines()[0]
     assert f"model_file:={calibration['model_file']}" in command  # the node ran on the calibrated model
+
+
+def test_the_monitor_ignores_a_malformed_device_status():
+    """A device_sim status missing a key, with a non-number or a NaN rate is ignored, not a crash."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from lagrange_dynamics.demo.run import RunRecord, _device_rate
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("monitor_probe", context=context)
+    try:
+        record = RunRecord("probe")
+        good = {"window_s": "0.5", "publish_rate_hz": "250.0", "steps_dropped": "0"}
+        for values in ({"window_s": "0.5"}, {**good, "publish_rate_hz": "fast"}, {**good, "publish_rate_hz": "nan"},
+                       good):
+            status = DiagnosticStatus(name="device_sim", values=[KeyValue(key=k, value=v) for k, v in values.items()])
+            _device_rate(node, record, DiagnosticArray(status=[status]))
+        assert [r[1:] for r in record.device_rates] == [(0.5, 250.0, 0)]
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

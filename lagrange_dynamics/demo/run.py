@@ -16,6 +16,7 @@ A degraded run is reported as such, with its reasons, and no factor is printed (
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -150,8 +151,13 @@ def _device_rate(node, record: RunRecord, msg) -> None:
     for status in msg.status:
         if status.name == "device_sim":
             values = {kv.key: kv.value for kv in status.values}
-            record.device_rates.append((node.get_clock().now().nanoseconds, float(values["window_s"]),
-                                        float(values["publish_rate_hz"]), int(values["steps_dropped"])))
+            try:
+                entry = (node.get_clock().now().nanoseconds, float(values["window_s"]),
+                         float(values["publish_rate_hz"]), int(values["steps_dropped"]))
+            except (KeyError, ValueError):
+                continue  # not our simulator's status (a foreign or malformed one): no crash, not counted
+            if all(math.isfinite(v) for v in entry[1:3]):
+                record.device_rates.append(entry)
 
 
 def _recorded_commands(path: Path) -> tuple[list[tuple[int, list[float]]], list[tuple[int, int, str]]]:

@@ -405,9 +405,11 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
         watched = fresh_all[:-1]
         deadline = np.where(watched, until[:-1], np.iinfo(np.int64).min).max(axis=1)  # the last arm to go stale
         zeros_at = np.nonzero(watched.any(axis=1) & (deadline < stamp[1:]))[0]
-    measured_qd = np.where(np.repeat(has_qd, [chain.n for chain in device.arms.values()], axis=1), qd_all, 0.0)
-    carry.watch = (fresh_all[-1].copy(), t_last[-1].copy(), s_last[-1].copy(), q_all[-1].copy(), measured_qd[-1].copy())
+    sizes = [chain.n for chain in device.arms.values()]
+    carry.watch = (fresh_all[-1].copy(), t_last[-1].copy(), s_last[-1].copy(), q_all[-1].copy(),
+                   np.where(np.repeat(has_qd[-1], sizes), qd_all[-1], 0.0))
     if len(zeros_at):
+        measured_qd = np.where(np.repeat(has_qd, sizes, axis=1), qd_all, 0.0)  # the zero rows carry the measured q̇
         counts.watchdog_zeros += len(zeros_at)
         rows = np.concatenate([np.arange(valid.size), zeros_at])
         order = np.argsort(np.concatenate([stamp, deadline[zeros_at] + 1]), kind="stable")
