@@ -87,6 +87,7 @@ class SideParticipant:
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)
         reserved = threading.Event()
+        self._stopping = threading.Event()  # close(): the spinner stops before the node and context go
         self._thread = threading.Thread(target=self._spin, args=(reserved,), name=f"{suffix}_spin", daemon=True)
         self._thread.start()
         reserved.wait(timeout=10.0)  # so that the owner can report a refusal (reserve_refused)
@@ -98,8 +99,8 @@ class SideParticipant:
             self.reserve_refused = reserve_heap(self._reserve_bytes)
         reserved.set()
         try:
-            while self.context.ok():
-                self._executor.spin_once(timeout_sec=0.1)
+            while self.context.ok() and not self._stopping.is_set():
+                self._executor.spin_once(timeout_sec=0.05)
         except (ExternalShutdownException, rclpy.executors.ShutdownException):
             pass
 
@@ -131,7 +132,10 @@ class SideParticipant:
         if self.intake is not None:
             self.intake.close()
         if self._thread.is_alive():
-            rclpy.try_shutdown(context=self.context)  # ends the spin thread's spin_once
+            # rclpy's order: no thread spinning the node, then the node, then its context (destroying a
+            # node after its context's shutdown crashed rcl's node teardown, 3 times in 11 suite runs)
+            self._stopping.set()
             self._thread.join(timeout=2.0)
             self._executor.shutdown(timeout_sec=1.0)
             self.node.destroy_node()
+            rclpy.try_shutdown(context=self.context)
