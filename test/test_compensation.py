@@ -90,6 +90,31 @@ def test_differentiator_is_causal_first_order_with_its_cutoff():
     assert d.derivative == [0.0]
 
 
+def test_the_estimator_uses_stamps_holds_its_estimate_and_restarts_on_a_new_cutoff():
+    """One home for the q̇, q̈̂ estimate (the controller and replay step DerivativeEstimator through
+    derivative_estimator): the stamp times it, else the receipt; a new cut-off restarts the filters
+    at the next state, and the controller's cycle uses the estimate held until then."""
+    from lagrange_dynamics.feedforward.compensation import DerivativeEstimator, derivative_estimator
+    ramp = [(0.001 * k, T0 + k * MS) for k in range(20)]  # q = t: q̇ → 1 rad/s, q̈̂ → 0
+    by_stamp, by_receipt = DerivativeEstimator(1, 20.0), DerivativeEstimator(1, 20.0)
+    for q, t in ramp:
+        stamped = by_stamp.update([q], None, t, t + 7 * MS * (t % 3 == 0))  # receipt jitter ignored
+        received = by_receipt.update([q], None, 0, t)
+    assert stamped == received and 0.9 < stamped[0][0] < 1.0
+    c = compensating(CompensationGains(coriolis=1.0))
+    q = np.full(12, 0.1)
+    for k in range(10):
+        c.set_measured((q + 0.002 * k).tolist(), None, T0 + k * MS)
+    held = list(c.derivatives["left"].qd)
+    assert held[0] > 1.0 and derivative_estimator(c.derivatives, "left", 6, 20.0) is c.derivatives["left"]
+    c.set_parameters({"acceleration_cutoff_hz": 5.0})
+    before = c.cycle(T0 + 10 * MS)
+    assert c.derivatives["left"].qd == held  # held: no state since the change
+    c.set_measured((q + 0.02).tolist(), None, T0 + 11 * MS)
+    assert c.derivatives["left"].cutoff_hz == 5.0 and c.derivatives["left"].qd == [0.0] * 6  # restarted
+    assert not np.allclose(c.cycle(T0 + 11 * MS).command, before.command)
+
+
 def test_watchdog_and_limits_apply_in_compensation_mode():
     c = compensating()
     c.set_measured([0.1] * 12, [0.0] * 12, T0)

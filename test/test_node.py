@@ -258,7 +258,7 @@ def _bad_joint_states(names):
     yield "effort: 5 values for 12 names", bad
     yield "position: non-finite value for left_joint_3", joint_state(names, q[:2] + [float("nan")] + q[3:])
     yield "velocity: non-finite value for right_joint_1", joint_state(names, q, [0.0] * 6 + [float("inf")] + [0.0] * 5)
-    yield "missing required joints ['right_joint_6'] (a message covers whole arms)", joint_state(names[6:11], q[6:11])
+    yield "missing required joints ['right_joint_6'] (the message names", joint_state(names[6:11], q[6:11])
     yield "appears twice", joint_state(names[:11] + [names[0]], q)
 
 

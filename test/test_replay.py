@@ -117,7 +117,7 @@ def test_replay_of_one_joint_state_per_arm_matches_the_node(tmp_path):
     out = tmp_path / "replayed.mcap"
     assert replay_main([str(recording), "--state-source", "measured", "--setpoint-timeout", "30",
                         "--mcap", str(out), "--no-progress"]) == 0
-    # every cycle a state started (the watchdog's own outputs, between states, are not reconstructed)
+    # every cycle a state started, and the watchdog's outputs between states (the silent arm stopped)
     state_times = {t for t, _ in read(recording, "/joint_states")}
     recorded = {(m.header.stamp.sec, m.header.stamp.nanosec): m for t, m in read(recording, "/feedforward/torques")
                 if t in state_times}
@@ -128,6 +128,21 @@ def test_replay_of_one_joint_state_per_arm_matches_the_node(tmp_path):
     for key, node_msg in recorded.items():
         np.testing.assert_allclose(replayed[key].effort, node_msg.effort, rtol=0, atol=1e-9)
         np.testing.assert_allclose(replayed[key].position, node_msg.position, rtol=0, atol=1e-12)
+    # the watchdog's: replay puts each at its deadline, the node's thread sent it a little later
+    node_stops = [(t, m) for t, m in read(recording, "/feedforward/torques") if t not in state_times]
+    replay_stops = [(t, m) for t, m in read(out, "/feedforward/torques") if t not in state_times]
+    assert len(node_stops) == len(replay_stops) >= 1
+    assert any(not np.any(np.asarray(m.effort)[:6]) and np.any(np.asarray(m.effort)[6:]) for _, m in node_stops)
+    for (node_t, node_msg), (replay_t, replay_msg) in zip(node_stops, replay_stops):
+        before = max(t for t in state_times if t < node_t)
+        assert before < replay_t <= node_t
+        np.testing.assert_allclose(replay_msg.effort, node_msg.effort, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(replay_msg.position, node_msg.position, rtol=0, atol=1e-12)
+    sent = [(t, list(m.data)) for t, m in read(recording, "/feedforward/effort_commands")]
+    again = [(t, list(m.data)) for t, m in read(out, "/feedforward/effort_commands")]
+    assert len(sent) == len(again)
+    for (_, node_command), (_, replay_command) in zip(sent, again):
+        np.testing.assert_allclose(replay_command, node_command, rtol=0, atol=1e-9)
 
 
 def test_replay_of_a_hand_controller_recording_matches_the_node(tmp_path):
@@ -399,7 +414,7 @@ def test_replay_commands_follow_torque_scale_and_clamp(tmp_path):
 def test_replay_applies_the_recorded_parameter_changes_at_the_cycle_the_node_did(tmp_path):
     """Issue 17 point 1: the node records its run-time parameters at start and every accepted set
     on /parameter_events; replay with no options applies them where the node did — a scale, a
-    state_source and a mode change mid-run — and every command the node sent for a state is
+    state_source, a mode change, a new filter cut-off (the estimator restarts) mid-run — and every command the node sent for a state is
     reproduced to 1e-9 (the replay engine's commands against the recorded ~/effort_commands)."""
     from rclpy.parameter import Parameter
     from lagrange_dynamics.codecs.bag import BagSource
@@ -422,6 +437,7 @@ def test_replay_applies_the_recorded_parameter_changes_at_the_cycle_the_node_did
     states(5)
     for change in ([Parameter("torque_scale", value=0.5)], [Parameter("state_source", value="measured")],
                    [Parameter("mode", value="compensation"), Parameter("compensation_gravity", value=0.7)],
+                   [Parameter("compensation_inertia", value=0.5), Parameter("acceleration_cutoff_hz", value=5.0)],
                    [Parameter("mode", value="bogus")]):  # refused: not recorded, not applied
         ros.ff.set_parameters_atomically(change)
         states(5)
@@ -429,7 +445,7 @@ def test_replay_applies_the_recorded_parameter_changes_at_the_cycle_the_node_did
     counts = ReplayCounts()
     with BagSource(recording) as source:
         chunks = list(replay_chunks(source, ros.device, ReplaySettings(), counts))
-    assert counts.parameter_changes == 4  # the start values and three accepted sets
+    assert counts.parameter_changes == 5  # the start values and four accepted sets
     replayed = {int(t): c for chunk in chunks for t, c in zip(chunk.stamp_ns, chunk.command)}
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64MultiArray

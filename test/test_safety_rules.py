@@ -149,8 +149,73 @@ def test_plausibility_limits_with_margin_name_the_joint():
     accel[0, 8] = 60.0
     with pytest.raises(StateError, match=r"points\[0\].accelerations: right_joint_3 = 60 m/s² .*acceleration_limit 50"):
         take_fields(fields(NAMES, [0.0], [[0.1] * 12], np.zeros((1, 12)), accel), c, T0)
-    array_bad, reasons = c.policy.state_violations(np.array([[0.1] * 12, [4.0] + [0.1] * 11]), np.zeros((2, 12)))
-    assert array_bad.tolist() == [False, True] and "left_joint_1 = 4 rad" in reasons[0]
+    array_bad = c.policy.state_violations(np.array([[0.1] * 12, [4.0] + [0.1] * 11]), np.zeros((2, 12)))
+    assert array_bad.tolist() == [False, True]
+
+
+def test_joint_state_checks_list_and_array_forms_agree_on_random_states():
+    """One home for the JointState rules (issue 17 point 9): the node's joint_state_to_lists +
+    set_measured and replay's chunk decoder refuse the same messages with the same reasons, on
+    random layouts (missing, repeated, extra names; short arrays), non-finite and out-of-limit
+    values, stale stamps; and accept the others with the same values."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    from lagrange_dynamics.feedforward.messages import JointIndex, joint_state_to_lists
+    from lagrange_dynamics.replay.engine import ReplayCounts, _decode_states
+
+    rng = np.random.default_rng(7)
+    c = controller(state_timeout=0.05)
+    index = JointIndex.of_device(DEVICE)
+    messages, node_reasons, node_values = [], [], []
+    for k in range(400):
+        names = list(NAMES)
+        fault = rng.integers(0, 9)
+        if fault == 1:
+            names = names[:6]  # one arm only: accepted
+        elif fault == 2:
+            names = names[:5] + names[6:]  # an arm incomplete
+        elif fault == 3:
+            names = names + [names[3]]
+        elif fault == 4:
+            names = names + ["gripper"]  # an extra joint: ignored
+        q = rng.uniform(-0.4, 0.4, len(names))
+        qd = rng.uniform(-1.0, 1.0, len(names)) if rng.random() < 0.7 else np.zeros(0)
+        if fault == 5:
+            q[rng.integers(len(q))] = rng.choice([np.nan, np.inf, 4.0, 1e308])
+        elif fault == 6 and qd.size:
+            qd[rng.integers(len(qd))] = rng.choice([np.nan, -np.inf, 40.0])
+        elif fault == 7:
+            q = q[:-1]
+        msg = JointState(name=names, position=q.tolist(), velocity=qd.tolist())
+        stamp = T0 + k * MS - (int(rng.integers(0, 100)) * MS if rng.random() < 0.3 else 0)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        if fault == 8:
+            msg.effort = [0.0]
+        messages.append(serialize_message(msg))
+        try:
+            arms, q_list, qd_list = joint_state_to_lists(msg, index)
+            c.set_measured(q_list, qd_list, T0 + k * MS, stamp, arms)
+        except StateError as exc:
+            node_reasons.append(str(exc))
+        else:
+            node_values.append((k, q_list, qd_list))
+    replay_reasons = []
+
+    class EveryReason(ReplayCounts):  # the report keeps five; here every refusal is compared
+        def reject(self, topic, reason):
+            replay_reasons.append(reason)
+            super().reject(topic, reason)
+
+    replay_check = controller(state_timeout=0.05)
+    states = _decode_states(DEVICE, messages, T0 + np.arange(400) * MS, replay_check, "/joint_states", EveryReason())
+    assert len(node_reasons) > 60 and len({r.split(":")[0] for r in node_reasons}) >= 5, node_reasons
+    assert sorted(replay_reasons) == sorted(node_reasons)
+    assert states.valid.sum() == len(node_values)
+    for k, q_list, qd_list in node_values:
+        columns = states.updated[k].repeat(6)
+        np.testing.assert_array_equal(states.q[k][columns], np.asarray(q_list)[columns])
+        if qd_list is not None:
+            np.testing.assert_array_equal(states.qd[k][columns], np.asarray(qd_list)[columns])
 
 
 def test_stale_stamp_is_refused_naming_the_offset_and_the_parameter():

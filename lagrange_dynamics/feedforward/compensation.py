@@ -36,8 +36,8 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["CompensationGains", "VelocityDifferentiator", "compensation_torque", "compensation_torques",
-           "force_feedback", "smooth_friction", "wrench_is_fresh"]
+__all__ = ["CompensationGains", "DerivativeEstimator", "VelocityDifferentiator", "compensation_torque",
+           "compensation_torques", "derivative_estimator", "force_feedback", "smooth_friction", "wrench_is_fresh"]
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,41 @@ class VelocityDifferentiator:
             self.derivative = [a * d + b * (v - p) for d, v, p in zip(self.derivative, values, self._last)]
         self._last, self._last_ns = values, t_ns
         return self.derivative
+
+
+class DerivativeEstimator:
+    """One arm's q̇ (measured, else filtered from q) and q̈̂ (the module docstring's filter), stepped
+    by each accepted state: the node's controller and replay step the same class, state by state.
+
+    Args:
+        n: the arm's joints. cutoff_hz: f_c [Hz].
+    """
+
+    def __init__(self, n: int, cutoff_hz: float) -> None:
+        self.cutoff_hz = float(cutoff_hz)
+        self._velocity = VelocityDifferentiator(n, cutoff_hz)
+        self._acceleration = VelocityDifferentiator(n, cutoff_hz)
+        #: the estimates after the newest state, (n,) [rad/s | m/s] and [rad/s² | m/s²]
+        self.qd, self.qdd = [0.0] * n, [0.0] * n
+
+    def update(self, q: Sequence[float], qd: Sequence[float] | None, stamp_ns: int,
+               received_ns: int) -> tuple[list[float], list[float]]:
+        """Take one accepted state of the arm: q (n,), qd (n,) or None (not measured); its header
+        stamp (0: none) and receipt time [ns]. Returns (q̇, q̈̂), each (n,)."""
+        t_ns = stamp_ns or received_ns  # the states' stamps; their receipt time where unstamped
+        velocity = list(qd) if qd is not None else list(self._velocity.update(q, t_ns))
+        self.qd, self.qdd = velocity, list(self._acceleration.update(velocity, t_ns))
+        return self.qd, self.qdd
+
+
+def derivative_estimator(estimators: dict, arm: str, n: int, cutoff_hz: float) -> DerivativeEstimator:
+    """The arm's estimator in ``estimators`` (arm → :class:`DerivativeEstimator`), made anew when
+    there is none or its cut-off is not ``cutoff_hz``: a changed cut-off restarts the filters (the
+    estimate held until then stays the newest)."""
+    estimator = estimators.get(arm)
+    if estimator is None or estimator.cutoff_hz != float(cutoff_hz):
+        estimator = estimators[arm] = DerivativeEstimator(n, cutoff_hz)
+    return estimator
 
 
 def smooth_friction(qd: Sequence[float], viscous: Sequence[float], coulomb: Sequence[float],

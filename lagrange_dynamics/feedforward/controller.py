@@ -43,8 +43,8 @@ import numpy as np
 
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import StateError
-from lagrange_dynamics.feedforward.compensation import CompensationGains, VelocityDifferentiator, compensation_torque, \
-    force_feedback, wrench_is_fresh
+from lagrange_dynamics.feedforward.compensation import CompensationGains, DerivativeEstimator, compensation_torque, \
+    derivative_estimator, force_feedback, wrench_is_fresh
 from lagrange_dynamics.feedforward.policy import STATE_SOURCES, CyclePolicy, model_inputs
 from lagrange_dynamics.feedforward.setpoints import ActiveTrajectory, SetpointStore
 
@@ -144,13 +144,11 @@ class FeedforwardController:
         # Per arm: its last command was zero (nothing to stop). Nothing commanded yet: no zero before
         # the first command.
         self._zeroed = {name: True for name in device.arms}
+        self._last_output: CycleOutput | None = None  # the newest cycle's (the watchdog stops arms from it)
         self.mode = "feedforward"
         self.gains = gains or CompensationGains()
         self._chains = dict(device.arms)
-        self._velocity_filter: dict[str, VelocityDifferentiator] = {}
-        self._acceleration_filter: dict[str, VelocityDifferentiator] = {}
-        self._qd_estimate = {name: [0.0] * chain.n for name, chain in device.arms.items()}
-        self._qdd_estimate = {name: [0.0] * chain.n for name, chain in device.arms.items()}
+        self.derivatives: dict[str, DerivativeEstimator] = {}  # arm → its q̇, q̈̂ estimator (compensation)
         self._wrench: dict[str, tuple[np.ndarray, str, int]] = {}  # arm → ((6,) f, m; frame; receipt ns)
         self.configure_force_feedback(wrench_timeout=wrench_timeout, force_feedback_scale=force_feedback_scale,
                                       max_wrench_force=max_wrench_force, max_wrench_torque=max_wrench_torque)
@@ -190,9 +188,7 @@ class FeedforwardController:
         if mode not in MODES:
             raise ValueError(f"mode: {mode!r} is not one of {', '.join(MODES)}")
         self.mode = mode
-        if gains is not None:
-            if gains.cutoff_hz != self.gains.cutoff_hz:
-                self._velocity_filter, self._acceleration_filter = {}, {}
+        if gains is not None:  # a new cut-off restarts the filters at the next state (derivative_estimator)
             self.gains = gains
 
     def configure_force_feedback(self, *, wrench_timeout: float | None = None, force_feedback_scale: float | None = None,
@@ -320,10 +316,7 @@ class FeedforwardController:
             age = self.policy.stamp_age_ns(stamp_ns, now_ns)
             if age is not None and age > self._state_timeout_ns:
                 self.counters.stale_states += 1
-                raise StateError(
-                    f"header.stamp: {age * 1e-9:.4f} s old at receipt, more than state_timeout "
-                    f"{self.state_timeout:g} s (a backlog, or a driver clock {age * 1e-9:.4f} s behind the "
-                    "node's: set check_state_stamps false if the driver's clock is not the node's)")
+                raise StateError(self.policy.stale_reason(age))
         if indices is None:
             self._q = list(q)
             if qd is not None:
@@ -338,22 +331,15 @@ class FeedforwardController:
         for arm in arms:
             self._state_ns[arm], self._stamp_ns[arm], self._qd_known[arm] = now_ns, stamp_ns, qd is not None
         if self.mode == "compensation":
-            self._estimate_derivatives(arms, q, qd, stamp_ns or now_ns)
+            self._estimate_derivatives(arms, q, qd, stamp_ns, now_ns)
 
-    def _estimate_derivatives(self, arms: tuple[str, ...], q: list[float], qd: list[float] | None, t_ns: int) -> None:
-        """q̇ (where not measured) and q̈̂ of these arms, by the causal filtered derivative."""
+    def _estimate_derivatives(self, arms: tuple[str, ...], q: list[float], qd: list[float] | None,
+                              stamp_ns: int, now_ns: int) -> None:
+        """Step these arms' q̇, q̈̂ estimators with the state just taken (replay steps the same ones)."""
         for arm in arms:
             idx = self._arm_indices[arm]
-            n = len(idx)
-            if arm not in self._acceleration_filter:
-                self._acceleration_filter[arm] = VelocityDifferentiator(n, self.gains.cutoff_hz)
-                self._velocity_filter[arm] = VelocityDifferentiator(n, self.gains.cutoff_hz)
-            if qd is None:
-                velocity = self._velocity_filter[arm].update([q[k] for k in idx], t_ns)
-            else:
-                velocity = [qd[k] for k in idx]
-            self._qd_estimate[arm] = list(velocity)
-            self._qdd_estimate[arm] = list(self._acceleration_filter[arm].update(velocity, t_ns))
+            estimator = derivative_estimator(self.derivatives, arm, len(idx), self.gains.cutoff_hz)
+            estimator.update([q[k] for k in idx], None if qd is None else [qd[k] for k in idx], stamp_ns, now_ns)
 
     @property
     def measured(self) -> tuple[list[float], list[float] | None] | None:
@@ -427,13 +413,27 @@ class FeedforwardController:
 
     def watchdog(self, now_ns: int) -> CycleOutput | None:
         """The state watchdog alone: when an arm still commanded has no fresh state, the command that
-        stops it (zero for that arm; a cycle for the arms still fresh), once; else None."""
+        stops it, once; else None. Every arm stale: the zero command. Some arm still fresh: the last
+        cycle's output with the expired arms zeroed (no new state came, so nothing else changes;
+        replay rebuilds it from the recorded inputs, :mod:`lagrange_dynamics.replay.engine`)."""
         expired = [arm for arm, zeroed in self._zeroed.items() if not zeroed and not self.arm_is_fresh(arm, now_ns)]
         if not expired:
             return None
         if self.state_is_fresh(now_ns):
-            return self.cycle(now_ns)
+            return self._stop_arms(expired, now_ns)
         return self._zero_output(now_ns)
+
+    def _stop_arms(self, arms: list[str], now_ns: int) -> CycleOutput:
+        last = self._last_output  # an arm still commanded: there was a cycle
+        effort, command = list(last.effort), list(last.command)
+        notes = []
+        for arm in arms:
+            self._zeroed[arm] = True
+            self.counters.stale_arm_cycles += 1
+            for k in self._arm_indices[arm]:
+                effort[k] = command[k] = 0.0
+            notes.append(f"{arm}: no fresh joint_states ({(now_ns - self._state_ns[arm]) * 1e-9:.3f} s old): zero torque")
+        return CycleOutput(now_ns, list(last.q), list(last.qd), effort, command, Level.ERROR, "; ".join(notes))
 
     def _zero_output(self, now_ns: int) -> CycleOutput:
         self._zeroed = dict.fromkeys(self._zeroed, True)
@@ -475,7 +475,8 @@ class FeedforwardController:
                 continue
             self._zeroed[name] = False
             if self.mode == "compensation":
-                qd_arm, qdd_arm = self._qd_estimate[name], self._qdd_estimate[name]
+                held = self.derivatives.get(name)
+                qd_arm, qdd_arm = (held.qd, held.qdd) if held is not None else ([0.0] * len(q_arm),) * 2
                 implausible = self.policy.estimate_violation(self._arm_indices[name], qd_arm, qdd_arm)
                 if implausible is not None:  # an estimate is an input: never turned into torque
                     qd_arm, qdd_arm = [0.0] * len(q_arm), [0.0] * len(q_arm)
@@ -540,5 +541,6 @@ class FeedforwardController:
             self.counters.saturations += len(result.saturated)
             level = max(level, Level.WARN)
             notes.append(f"clamped to effort_limit: {', '.join(result.saturated)}")
-        return CycleOutput(now_ns, q_used, qd_used, effort, result.command, level, "; ".join(notes) or "ok",
-                           result.saturated, non_finite=not result.finite)
+        self._last_output = CycleOutput(now_ns, q_used, qd_used, effort, result.command, level,
+                                        "; ".join(notes) or "ok", result.saturated, non_finite=not result.finite)
+        return self._last_output

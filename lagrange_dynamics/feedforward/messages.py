@@ -21,7 +21,7 @@ from lagrange_dynamics.feedforward.setpoints import SetpointStore
 from lagrange_dynamics.feedforward.trajectory import Trajectory, TrajectoryPoints
 
 __all__ = ["JointIndex", "PreparedTrajectory", "TrajectoryFields", "TrajectoryIntake", "activate_trajectory",
-           "apply_intake", "check_points", "joint_state_to_lists", "prepare_trajectory", "stamp_to_ns", "take_fields",
+           "apply_intake", "check_layout", "check_points", "joint_state_to_lists", "non_finite_reason", "prepare_trajectory", "stamp_to_ns", "take_fields",
            "take_trajectory", "trajectory_fields", "trajectory_intake"]
 
 
@@ -48,6 +48,11 @@ class JointIndex:
         self._names: list[str] | None = None
         self._found: tuple[tuple[str, ...], list[int], list[int]] = ((), [], [])
 
+    @classmethod
+    def of_device(cls, device: Any) -> "JointIndex":
+        """The device's joints, one group per arm: what the node and replay read JointStates by."""
+        return cls(list(device.joint_names), {name: chain.joint_names for name, chain in device.arms.items()})
+
     def lookup(self, names: list[str]) -> tuple[tuple[str, ...], list[int], list[int]]:
         """(arms the message covers, their joints' positions in ``joints``, and in ``names``).
 
@@ -66,12 +71,39 @@ class JointIndex:
             partial = [j for joints in self.arms.values() if any(j in position for j in joints)
                        for j in joints if j not in position]
             missing = partial or [j for joints in self.arms.values() for j in joints]
-            raise StateError(f"name: missing required joints {missing}"
-                             + (" (a message covers whole arms)" if len(self.arms) > 1 else ""))
+            raise StateError(f"name: missing required joints {missing} (the message names {list(names)}"
+                             + ("; a message covers whole arms)" if len(self.arms) > 1 else ")"))
         joints = [j for arm in covered for j in self.arms[arm]]
         self._names = list(names)
         self._found = (covered, [self._position[j] for j in joints], [position[j] for j in joints])
         return self._found
+
+
+def check_layout(index: JointIndex, names: Sequence[str], positions: int, velocities: int,
+                 efforts: int) -> tuple[tuple[str, ...], list[int], list[int]]:
+    """A JointState's layout, the node's and replay's one check: ``names`` and how many position,
+    velocity and effort values it carries. Returns :meth:`JointIndex.lookup` of the names.
+
+    Raises:
+        StateError: the first fault, named (a count that does not match the names, a name twice,
+            no arm covered whole).
+    """
+    count = len(names)
+    if positions != count:
+        raise StateError(f"position: {positions} values for {count} names")
+    if velocities not in (0, count):
+        raise StateError(f"velocity: {velocities} values for {count} names")
+    if efforts not in (0, count):
+        raise StateError(f"effort: {efforts} values for {count} names")
+    return index.lookup(list(names))
+
+
+def non_finite_reason(field: str, values: Sequence[float], joints: Sequence[str]) -> str | None:
+    """``"<field>: non-finite value for <joint>"`` for the first non-finite value, None if all are finite."""
+    for value, joint in zip(values, joints):
+        if not math.isfinite(value):
+            return f"{field}: non-finite value for {joint}"
+    return None
 
 
 def joint_state_to_lists(msg: Any, index: JointIndex
@@ -79,27 +111,18 @@ def joint_state_to_lists(msg: Any, index: JointIndex
     """(arms covered, q, q̇) with q, q̇ in the index's joint order — only the covered arms' entries
     are set, the others are 0.0; q̇ is None when the message carries no velocities."""
     names, position, velocity = msg.name, msg.position, msg.velocity
-    count = len(names)
-    if len(position) != count:
-        raise StateError(f"position: {len(position)} values for {count} names")
-    if len(velocity) not in (0, count):
-        raise StateError(f"velocity: {len(velocity)} values for {count} names")
-    if len(msg.effort) not in (0, count):
-        raise StateError(f"effort: {len(msg.effort)} values for {count} names")
-    arms, targets, sources = index.lookup(names)
+    arms, targets, sources = check_layout(index, names, len(position), len(velocity), len(msg.effort))
     full = len(targets) == len(index.joints)
     q = [float(position[i]) for i in sources]
     if not all(map(math.isfinite, q)):
-        bad = next(index.joints[targets[k]] for k, v in enumerate(q) if not math.isfinite(v))
-        raise StateError(f"position: non-finite value for {bad}")
+        raise StateError(non_finite_reason("position", q, [index.joints[t] for t in targets]))
     if not full:
         q = _scatter(q, targets, len(index.joints))
     if not velocity:
         return arms, q, None
     qd = [float(velocity[i]) for i in sources]
     if not all(map(math.isfinite, qd)):
-        bad = next(index.joints[targets[k]] for k, v in enumerate(qd) if not math.isfinite(v))
-        raise StateError(f"velocity: non-finite value for {bad}")
+        raise StateError(non_finite_reason("velocity", qd, [index.joints[t] for t in targets]))
     return arms, q, (qd if full else _scatter(qd, targets, len(index.joints)))
 
 

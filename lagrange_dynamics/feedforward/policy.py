@@ -161,37 +161,40 @@ class CyclePolicy:
         return (f"{what}: {j} = {value:.6g} {unit} is outside the model's {bound} {unit} "
                 f"(+ limit_margin {self.limit_margin:g})")
 
-    def check_state(self, q: Sequence[float], qd: Sequence[float] | None,
-                    indices: Sequence[int] | None = None) -> None:
-        """Rule 1, lists: q, q̇ (n,) in device order (q̇ None: not measured); raise StateError naming
-        the first joint outside its limits. ``indices``: check only these joints (None: all)."""
+    def state_violation(self, q: Sequence[float], qd: Sequence[float] | None,
+                        indices: Sequence[int] | None = None) -> str | None:
+        """Rule 1, lists: q, q̇ (n,) in device order (q̇ None: not measured) → the reason naming the
+        first joint outside its limits, or None. ``indices``: check only these joints (None: all)."""
         joints = range(len(q)) if indices is None else indices
         if self._has_position:
             lower, upper = self._lower, self._upper
             for k in joints:
                 if not lower[k] <= q[k] <= upper[k]:
-                    raise StateError(self._describe("position", 0, k, q[k]))
+                    return self._describe("position", 0, k, q[k])
         if qd is not None and self._has_velocity:
             bound = self._vel
             for k in joints:
                 if abs(qd[k]) > bound[k]:
-                    raise StateError(self._describe("velocity", 1, k, qd[k]))
+                    return self._describe("velocity", 1, k, qd[k])
+        return None
 
-    def state_violations(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, list[str]]:
-        """Rule 1, arrays: q, qd (N, n) → bad (N,) bool and the reason of the first bad row (or none)."""
-        bad_q = (q < self.lower) | (q > self.upper)
-        bad_qd = np.abs(qd) > self.velocity_bound
-        bad = bad_q.any(axis=1) | bad_qd.any(axis=1)
-        reasons = []
-        if bad.any():
-            r = int(np.argmax(bad))
-            if bad_q[r].any():
-                k = int(np.argmax(bad_q[r]))
-                reasons.append(self._describe("position", 0, k, float(q[r, k])))
-            else:
-                k = int(np.argmax(bad_qd[r]))
-                reasons.append(self._describe("velocity", 1, k, float(qd[r, k])))
-        return bad, reasons
+    def check_state(self, q: Sequence[float], qd: Sequence[float] | None,
+                    indices: Sequence[int] | None = None) -> None:
+        """:meth:`state_violation`, raised as a StateError (the node's cycle)."""
+        reason = self.state_violation(q, qd, indices)
+        if reason is not None:
+            raise StateError(reason)
+
+    def state_violations(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Rule 1, arrays: q, qd (N, n) → bad (N,) bool (each bad row's reason: :meth:`state_violation`)."""
+        return ((q < self.lower) | (q > self.upper)).any(axis=1) | (np.abs(qd) > self.velocity_bound).any(axis=1)
+
+    def stale_reason(self, age_ns: int) -> str:
+        """Why a state whose stamp is ``age_ns`` old at receipt is refused (rule 2; node and replay)."""
+        age = age_ns * 1e-9
+        return (f"header.stamp: {age:.4f} s old at receipt, more than state_timeout {self.state_timeout_ns * 1e-9:g} s "
+                f"(a backlog, or a driver clock {age:.4f} s behind the node's: set check_state_stamps false "
+                "if the driver's clock is not the node's)")
 
     def estimate_violation(self, indices: Sequence[int], qd: Sequence[float], qdd: Sequence[float]) -> str | None:
         """Rule 1 for estimates, lists: q̇ (estimated from positions, or measured) and q̈̂ (estimated)

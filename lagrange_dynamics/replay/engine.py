@@ -26,10 +26,10 @@ from rosbags.typesys import Stores, get_typestore
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import ReplayError, StateError
 from lagrange_dynamics.feedforward import FeedforwardController
-from lagrange_dynamics.feedforward.compensation import CompensationGains, VelocityDifferentiator, compensation_torques, \
+from lagrange_dynamics.feedforward.compensation import CompensationGains, compensation_torques, derivative_estimator, \
     force_feedback, wrench_is_fresh
 from lagrange_dynamics.feedforward.controller import RUNTIME_PARAMETERS
-from lagrange_dynamics.feedforward.messages import take_trajectory
+from lagrange_dynamics.feedforward.messages import JointIndex, check_layout, non_finite_reason, take_trajectory
 from lagrange_dynamics.feedforward.policy import model_inputs_many
 from lagrange_dynamics.codecs.bag import BagSource
 from lagrange_dynamics.codecs.joint_state_cdr import decode_joint_states
@@ -97,6 +97,7 @@ class ReplayCounts:
     states: int = 0
     trajectories: int = 0
     watchdog_zeros: int = 0  # the state watchdog's zero commands reconstructed
+    watchdog_arm_stops: int = 0  # its commands that stopped one arm while another ran on (one state per arm)
     parameter_changes: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
     reasons: list[str] = field(default_factory=list)
@@ -132,17 +133,16 @@ class _ArmCarry:
     has_qd: np.ndarray
     t_ns: np.ndarray
     stamp_ns: np.ndarray = None  # (A,) each arm's newest state's header.stamp (0: none)
-    watch: tuple | None = None  # the newest state, for the watchdog: (arms fresh then (A,), t_ns, stamp_ns (A,), q, qd (n,))
-    filters: dict = field(default_factory=dict)  # arm → (velocity, acceleration) VelocityDifferentiator
-    qd_estimate: dict = field(default_factory=dict)  # arm → (n_arm,) the last q̇ used / q̈̂
-    qdd_estimate: dict = field(default_factory=dict)
+    watch: tuple | None = None  # the newest cycle, for the watchdog: arms fresh then, t_ns, stamp_ns (A,); q, q̇ measured; its q, q̇, P, command (n,)
+    derivatives: dict = field(default_factory=dict)  # arm → its DerivativeEstimator (compensation), as the node's
     wrench: dict = field(default_factory=dict)  # arm → (log time, (6,) wrench, frame)
 
 
 def _decode_states(device: Device, raws: list[bytes], log_ns: np.ndarray, controller: FeedforwardController,
                    topic: str, counts: ReplayCounts) -> _States:
-    """Decode and check a chunk of JointStates like the node (by name; lengths; finite values; the
-    policy's limits and stamp age at log time ``log_ns`` (N,)), per layout group."""
+    """Decode and check a chunk of JointStates with the node's rules and reasons (layout, finite
+    values, the policy's limits, stamp age at log time ``log_ns`` (N,)): once per layout group, the
+    reasons per refused row."""
     count, n = len(raws), device.n
     arms = list(device.arms)
     out = _States(np.zeros(count, dtype=bool), np.zeros((count, n)), np.zeros((count, n)), np.zeros(count, dtype=bool),
@@ -151,54 +151,42 @@ def _decode_states(device: Device, raws: list[bytes], log_ns: np.ndarray, contro
     for reason in decoded.errors.values():
         counts.reject(topic, reason)
     joints = list(device.joint_names)
-    placeholder = np.clip(np.zeros(n), controller.policy.lower, controller.policy.upper)  # inside every limit
+    index = JointIndex.of_device(device)
+    policy = controller.policy
+    placeholder = np.clip(np.zeros(n), policy.lower, policy.upper)  # inside every limit
     for group in decoded.groups:
-        names, rows = group.names, group.rows
-        position = {name: i for i, name in enumerate(names)}
-        covered = [a for a, arm in enumerate(arms) if all(j in position for j in device.arms[arm].joint_names)]
-        columns = [k for a in covered for k in range(n)[device.slices[arms[a]]]]
-        width = len(names)
-        reason = None
-        if not covered:
-            partial = [j for arm in arms if any(j in position for j in device.arms[arm].joint_names)
-                       for j in device.arms[arm].joint_names if j not in position]
-            missing = partial or joints
-            reason = f"name: missing required joints {missing} (the message names {list(names)})"
-        elif len(position) != width:
-            reason = "name: duplicate joint names"
-        elif group.position.shape[1] != width:
-            reason = f"position: {group.position.shape[1]} values for {width} names"
-        elif group.velocity.shape[1] not in (0, width):
-            reason = f"velocity: {group.velocity.shape[1]} values for {width} names"
-        elif group.effort.shape[1] not in (0, width):
-            reason = f"effort: {group.effort.shape[1]} values for {width} names"
-        if reason is not None:
+        rows = group.rows
+        try:
+            covered, columns, sources = check_layout(index, group.names, group.position.shape[1],
+                                                     group.velocity.shape[1], group.effort.shape[1])
+        except StateError as exc:
             for _ in rows:
-                counts.reject(topic, reason)
+                counts.reject(topic, str(exc))
             continue
+        names = [joints[k] for k in columns]
         q = np.tile(placeholder, (len(rows), 1))
         qd = np.zeros_like(q)
-        q[:, columns] = group.position[:, [position[joints[k]] for k in columns]]
+        q[:, columns] = group.position[:, sources]
         has_qd = group.velocity.shape[1] > 0
         if has_qd:
-            qd[:, columns] = group.velocity[:, [position[joints[k]] for k in columns]]
+            qd[:, columns] = group.velocity[:, sources]
         finite = np.isfinite(q).all(axis=1) & np.isfinite(qd).all(axis=1)
-        for _ in range(int((~finite).sum())):
-            counts.reject(topic, "non-finite position or velocity")
-        outside, reasons = controller.policy.state_violations(np.where(finite[:, None], q, 0.0),
-                                                             np.where(finite[:, None], qd, 0.0))
-        for _ in range(int((outside & finite).sum())):
-            counts.reject(topic, reasons[0])
+        for r in np.nonzero(~finite)[0]:
+            counts.reject(topic, non_finite_reason("position", q[r, columns], names)
+                          or non_finite_reason("velocity", qd[r, columns], names))
+        outside = policy.state_violations(np.where(finite[:, None], q, 0.0), np.where(finite[:, None], qd, 0.0))
+        for r in np.nonzero(outside & finite)[0]:
+            counts.reject(topic, policy.state_violation(q[r].tolist(), qd[r].tolist() if has_qd else None, columns))
         ok = finite & ~outside
         if controller.check_stamps:
-            stale = controller.policy.stale_mask(group.stamp_ns, log_ns[rows]) & ok
-            for _ in range(int(stale.sum())):
-                counts.reject(topic, f"header.stamp: older than state_timeout {controller.state_timeout:g} s at receipt")
+            stale = policy.stale_mask(group.stamp_ns, log_ns[rows]) & ok
+            for r in np.nonzero(stale)[0]:
+                counts.reject(topic, policy.stale_reason(int(log_ns[rows[r]] - group.stamp_ns[r])))
             ok &= ~stale
         good = rows[ok]
         out.valid[good] = True
         out.q[good], out.qd[good], out.has_qd[good] = q[ok], qd[ok], has_qd
-        out.updated[np.ix_(good, covered)] = True
+        out.updated[np.ix_(good, [arms.index(arm) for arm in covered])] = True
         out.stamp_ns[good] = group.stamp_ns[ok]
     return out
 
@@ -272,15 +260,12 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
                 if events:
                     yield from _compute(events, device, controller, settings, counts, carry)
                     events, pending_states = [], 0
-                cutoff = controller.gains.cutoff_hz
                 try:
                     controller.set_parameters(changes)  # the node's own function: all or nothing
                 except ValueError as exc:
                     counts.reject(PARAMETER_EVENTS_TOPIC, str(exc))
                 else:
                     counts.parameter_changes += 1
-                if controller.gains.cutoff_hz != cutoff:  # the node restarts its filters then too
-                    carry.filters.clear()
             continue
         events.append(event)
         if event[0] == settings.joint_states_topic:
@@ -398,46 +383,64 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
                             wrenches.get(name, []), controller)
     command, _, finite = controller.policy.commands(effort)
     effort[~finite] = 0.0  # rule 4 as the node: ~/torques, and so every replay output, carries no non-finite P
-    # The watchdog: after a state, once every arm fresh then has gone stale with no state since, the
-    # node sent one zero command (its watchdog thread, at the deadline; trigger joint_states).
-    zeros_at = []
+    # The watchdog (its thread, at each deadline; trigger joint_states): after a cycle, each arm fresh
+    # then that goes stale before the next state is stopped, and when the last one goes, the zero command.
+    sizes = [chain.n for chain in device.arms.values()]
+    measured_qd = np.where(np.repeat(has_qd, sizes, axis=1), qd_all, 0.0)  # the zero command carries the measured q̇
+    carry.watch = (fresh_all[-1].copy(), t_last[-1].copy(), s_last[-1].copy(), q_all[-1].copy(), measured_qd[-1].copy(),
+                   q_used[-1].copy(), qd_used[-1].copy(), effort[-1].copy(), command[-1].copy())
     if valid.size > 1:
         watched = fresh_all[:-1]
-        deadline = np.where(watched, until[:-1], np.iinfo(np.int64).min).max(axis=1)  # the last arm to go stale
-        zeros_at = np.nonzero(watched.any(axis=1) & (deadline < stamp[1:]))[0]
-    sizes = [chain.n for chain in device.arms.values()]
-    carry.watch = (fresh_all[-1].copy(), t_last[-1].copy(), s_last[-1].copy(), q_all[-1].copy(),
-                   np.where(np.repeat(has_qd[-1], sizes), qd_all[-1], 0.0))
-    if len(zeros_at):
-        measured_qd = np.where(np.repeat(has_qd, sizes, axis=1), qd_all, 0.0)  # the zero rows carry the measured q̇
-        counts.watchdog_zeros += len(zeros_at)
-        rows = np.concatenate([np.arange(valid.size), zeros_at])
-        order = np.argsort(np.concatenate([stamp, deadline[zeros_at] + 1]), kind="stable")
-        is_zero = np.concatenate([np.zeros(valid.size, bool), np.ones(len(zeros_at), bool)])[order]
-        stamp = np.concatenate([stamp, deadline[zeros_at] + 1])[order]
-        q_used = np.where(is_zero[:, None], q_all[rows[order]], q_used[rows[order]])
-        qd_used = np.where(is_zero[:, None], measured_qd[rows[order]], qd_used[rows[order]])
-        effort = np.where(is_zero[:, None], 0.0, effort[rows[order]])
-        command = np.where(is_zero[:, None], 0.0, command[rows[order]])
+        first = np.where(watched, until[:-1], np.iinfo(np.int64).max).min(axis=1)  # the first arm to go stale
+        rows = np.nonzero(watched.any(axis=1) & (first < stamp[1:]))[0]
+        extra = [_watchdog_outputs(device, watched[k], until[k], int(stamp[k + 1]), counts, q_all[k], measured_qd[k],
+                                   q_used[k], qd_used[k], effort[k], command[k]) for k in rows]
+        if extra:  # merged in time order (at a tie the state's own cycle first)
+            stamp = np.concatenate([stamp] + [e.stamp_ns for e in extra])
+            order = np.argsort(stamp, kind="stable")
+            stamp = stamp[order]
+            q_used = np.concatenate([q_used] + [e.q for e in extra])[order]
+            qd_used = np.concatenate([qd_used] + [e.qd for e in extra])[order]
+            effort = np.concatenate([effort] + [e.effort for e in extra])[order]
+            command = np.concatenate([command] + [e.command for e in extra])[order]
     yield ReplayChunk(stamp, q_used, qd_used, effort, command)
+
+
+def _watchdog_outputs(device: Device, fresh: np.ndarray, until: np.ndarray, next_ns: int, counts: ReplayCounts,
+                      q: np.ndarray, measured_qd: np.ndarray, q_used: np.ndarray, qd_used: np.ndarray,
+                      effort: np.ndarray, command: np.ndarray) -> ReplayChunk:
+    """What the node's watchdog sent after one cycle and before the next state at ``next_ns``, as the
+    controller's ``watchdog`` does: at each deadline (``until`` (A,) of the arms ``fresh`` (A,) then)
+    + 1 ns, that cycle's output with the arms stale by then zeroed; once every one is, the zero command
+    (the measured q, q̇). The cycle's rows: q, measured_qd, q_used, qd_used, effort, command (n,)."""
+    rows = []
+    for deadline in sorted(set(until[fresh].tolist())):
+        if deadline >= next_ns:
+            break
+        stopped = fresh & (until <= deadline)
+        if stopped.sum() == fresh.sum():
+            counts.watchdog_zeros += 1
+            rows.append((deadline + 1, q, measured_qd, np.zeros(device.n), np.zeros(device.n)))
+            break
+        counts.watchdog_arm_stops += 1
+        keep = ~np.repeat(stopped, [chain.n for chain in device.arms.values()])
+        rows.append((deadline + 1, q_used, qd_used, np.where(keep, effort, 0.0), np.where(keep, command, 0.0)))
+    if not rows:
+        return ReplayChunk(np.zeros(0, np.int64), *(np.zeros((0, device.n)) for _ in range(4)))
+    return ReplayChunk(np.asarray([r[0] for r in rows], dtype=np.int64), *(np.stack([r[k] for r in rows]) for k in range(1, 5)))
 
 
 def _watchdog_zero(device: Device, controller: FeedforwardController, carry: _ArmCarry, next_ns: int,
                    counts: ReplayCounts) -> ReplayChunk | None:
-    """The watchdog's zero command after the newest state (``carry.watch``), if every arm fresh then
-    went stale before ``next_ns`` (the next state, or the end of the bag); judged with the policy
-    of now (a parameter set in between moves the node's deadline too)."""
+    """The watchdog's outputs after the previous chunk's last cycle (``carry.watch``) and before
+    ``next_ns`` (the next state, or the end of the bag): :func:`_watchdog_outputs`, with the deadlines
+    of the policy of now (a parameter set in between moves the node's deadlines too)."""
     watch, carry.watch = carry.watch, None
     if watch is None or not watch[0].any():
         return None
-    fresh, t_ns, stamp_ns, q, qd = watch
-    until = controller.policy.fresh_until_many(t_ns, stamp_ns, controller.check_stamps)
-    deadline = int(until[fresh].max())
-    if deadline >= next_ns:
-        return None
-    counts.watchdog_zeros += 1
-    zeros = np.zeros((1, device.n))
-    return ReplayChunk(np.asarray([deadline + 1], dtype=np.int64), q[None].copy(), qd[None].copy(), zeros, zeros.copy())
+    until = controller.policy.fresh_until_many(watch[1], watch[2], controller.check_stamps)
+    out = _watchdog_outputs(device, watch[0], until, next_ns, counts, *watch[3:])
+    return out if out.stamp_ns.size else None
 
 
 def _parameter_changes(raw: bytes, node_name: str) -> dict:
@@ -493,27 +496,20 @@ def _add_force_feedback(effort: np.ndarray, q_all: np.ndarray, stamp: np.ndarray
 
 def _estimate_derivatives(device: Device, states: _States, valid: np.ndarray, times_all: np.ndarray,
                           controller: FeedforwardController, carry: _ArmCarry) -> tuple[np.ndarray, np.ndarray]:
-    """q̇ (measured, else filtered from q) and q̈̂ at every valid sample, per arm: the node's filters run
-    over each arm's accepted states in order (stamp, else log time), held between its updates."""
+    """q̇ (measured, else filtered from q) and q̈̂ at every valid sample, per arm: the node's estimator
+    (:func:`derivative_estimator`) stepped by each arm's accepted states in order, held between them."""
     qd_out, qdd_out = np.zeros((valid.size, device.n)), np.zeros((valid.size, device.n))
     for a, (arm, chain) in enumerate(device.arms.items()):
         part = device.slices[arm]
-        if arm not in carry.filters:
-            cutoff = controller.gains.cutoff_hz
-            carry.filters[arm] = (VelocityDifferentiator(chain.n, cutoff), VelocityDifferentiator(chain.n, cutoff))
-            carry.qd_estimate[arm], carry.qdd_estimate[arm] = np.zeros(chain.n), np.zeros(chain.n)
-        velocity_filter, acceleration_filter = carry.filters[arm]
-        qd_now, qdd_now = carry.qd_estimate[arm], carry.qdd_estimate[arm]
+        held = carry.derivatives.get(arm)
+        qd_now, qdd_now = (held.qd, held.qdd) if held is not None else ([0.0] * chain.n,) * 2
         for j, row in enumerate(valid):
             if states.updated[row, a]:
-                t = int(states.stamp_ns[row]) or int(times_all[row])
-                if states.has_qd[row]:
-                    qd_now = states.qd[row, part].copy()
-                else:
-                    qd_now = np.asarray(velocity_filter.update(states.q[row, part].tolist(), t))
-                qdd_now = np.asarray(acceleration_filter.update(qd_now.tolist(), t))
+                estimator = derivative_estimator(carry.derivatives, arm, chain.n, controller.gains.cutoff_hz)
+                qd_now, qdd_now = estimator.update(states.q[row, part].tolist(),
+                                                   states.qd[row, part].tolist() if states.has_qd[row] else None,
+                                                   int(states.stamp_ns[row]), int(times_all[row]))
             qd_out[j, part], qdd_out[j, part] = qd_now, qdd_now
-        carry.qd_estimate[arm], carry.qdd_estimate[arm] = qd_now, qdd_now
     return qd_out, qdd_out
 
 

@@ -133,7 +133,7 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         position = {j: k for k, j in enumerate(joints)}
         self._command_pick = [position[j] for j in self.command_joints]
         self._identity_command = self._command_pick == list(range(len(joints)))
-        self._state_index = JointIndex(joints, {name: chain.joint_names for name, chain in self.device.arms.items()})
+        self._state_index = JointIndex.of_device(self.device)
         self._messages = TorqueMessages(joints)
         self.rejected = {"joint_states": 0, "joint_trajectory": 0, "wrench": 0}
         self.internal_errors = 0
