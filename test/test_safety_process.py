@@ -18,7 +18,6 @@ import pytest
 import rclpy.duration
 from ros_harness import joint_state, make_trajectory, status_values
 from stall_probe import gaps, stall_run
-from std_msgs.msg import Float64MultiArray
 from test_safety_rules import unlimited_model_text
 
 from lagrange_dynamics import default_model_path, load_device
@@ -93,20 +92,28 @@ def stream(peer, seconds: float, period: float = 0.002, make=lambda: joint_state
     return last
 
 
+def recorded(record: Path, topic: str) -> list[tuple[int, object]]:
+    """(log time [ns], decoded message) of ``topic`` in the node's own MCAP recording."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    with AnyReader([record], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        connections = [c for c in reader.connections if c.topic == topic]
+        return [(t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages(connections=connections)]
+
+
 @pytest.mark.parametrize("bad_states", [False, True], ids=["publisher stops", "only rejected states"])
 def test_watchdog_sends_one_zero_command_when_states_stop_in_joint_states_trigger(tmp_path, peer, bad_states):
-    with running_node(tmp_path, peer, "trigger: joint_states\nstate_timeout: 0.05\ndiagnostics_period: 0.2"):
+    """The rule (zero exactly after state_timeout, once) is unit-tested with injected time
+    (test_safety_rules.py); here the node as a process, timed by its own recording: from the last
+    usable state's arrival to the zero command, at most the issue's 55 ms for a 50 ms timeout."""
+    record = tmp_path / "watchdog.mcap"
+    params = f"trigger: joint_states\nstate_timeout: 0.05\ndiagnostics_period: 0.2\nthread_priority: 50\nrecord_path: {record}"
+    with running_node(tmp_path, peer, params):
         stream(peer, 0.5)
-        peer.spin_for(0.05)
+        peer.spin_for(0.15)
         peer.commands.clear()
-        times = []
-        peer.node.create_subscription(Float64MultiArray, "/feedforward/effort_commands",
-                                      lambda m: times.append(time.monotonic()), 50)
-        peer.spin_for(0.1)
-        peer.commands.clear()
-        times.clear()
         bad = lambda: joint_state(NAMES, Q[:11])  # noqa: E731 - 11 positions for 12 names: rejected
-        last_good = stream(peer, 0.3, make=lambda: joint_state(NAMES, Q, np.zeros(12)))
+        stream(peer, 0.3, make=lambda: joint_state(NAMES, Q, np.zeros(12)))
         if bad_states:
             stream(peer, 0.3, make=bad)
         else:
@@ -114,11 +121,15 @@ def test_watchdog_sends_one_zero_command_when_states_stop_in_joint_states_trigge
         zero_rows = [k for k, c in enumerate(peer.commands) if not any(c)]
         assert len(zero_rows) == 1, f"{len(zero_rows)} zero commands"
         assert zero_rows[0] == len(peer.commands) - 1  # the last command on the wire is zero
-        delay = times[zero_rows[0]] - last_good
-        print(f"last usable state → zero command: {delay * 1e3:.1f} ms (state_timeout 50 ms)")
-        assert delay < 0.05 + 0.1  # target ≤ 55 ms on an idle machine; CI may be loaded
         assert peer.spin_until(lambda: any(d.status[0].level == b"\x02" and "zero torques sent" in d.status[0].message
                                            for d in peer.diagnostics), timeout=2)
+    usable = [t for t, msg in recorded(record, "/joint_states") if len(msg.position) == 12]
+    commands = recorded(record, "/feedforward/effort_commands")
+    zeros = [t for t, msg in commands if not np.any(msg.data) and t > usable[-1]]  # (the set-up's pauses had theirs)
+    assert len(zeros) == 1 and commands[-1][0] == zeros[0]
+    delay_ms = (zeros[0] - usable[-1]) * 1e-6
+    print(f"last usable state → zero command: {delay_ms:.2f} ms (state_timeout 50 ms; the node's recording)")
+    assert 50.0 < delay_ms <= 55.0
 
 
 def test_non_finite_model_output_is_never_published(tmp_path, peer):
@@ -157,17 +168,18 @@ def test_a_20000_point_trajectory_does_not_stall_the_commands(tmp_path, peer):
     node's own recording shows when each state arrived and each command left (test/stall_probe.py;
     repeated, with the floor beside it: benchmarks/trajectory_stall.py)."""
     record = tmp_path / "cycle.mcap"
-    with running_node(tmp_path, peer, f"state_timeout: 0.5\nrecord_path: {record}"):
+    with running_node(tmp_path, peer, f"state_timeout: 0.5\nthread_priority: 50\nrecord_path: {record}"):
         run = stall_run(peer, record, NAMES, Q)
         assert peer.spin_until(lambda: status_values(latest(peer)).get("setpoint_age_s", "never") != "never", timeout=5)
     g = gaps(run)
     print(f"largest gap: states sent {g['state_gap']:.1f} ms, arrived {g['arrival_gap']:.1f} ms, commands "
           f"{g['command_gap']:.1f} ms ({g['sent']} states sent, {g['commands']} commands)")
-    # Target (issue 9): ≤ state gap + 2 ms. Measured alone: −1 to +3.5 ms; in full suite runs −0.7,
-    # +12 and +15 ms (doc/safety.md). rclpy copies the 6.5 MB twice holding the GIL (3 ms). Before
-    # intake left the cycle path it was +390 ms: the bound catches that, not the target (a figure,
-    # not a timed assertion).
-    assert g["command_gap"] <= g["state_gap"] + 50.0
+    # Target (issue 9): ≤ state gap + 2 ms. The cycle runs at thread_priority 50 here (as on a
+    # real cell), so a test process's load does not move it: measured beside a full test-suite run
+    # under gdb (both cores busy): −2.3, 0.0, +0.2, −0.7 ms. Before intake left the cycle path it was
+    # +390 ms. The bound leaves DDS jitter room above the target (a regression guard; the rule
+    # itself — nothing long under the cycle's lock — is unit-tested in test_thread_safety.py).
+    assert g["command_gap"] <= g["state_gap"] + 10.0
     assert g["commands"] >= 0.99 * g["sent"]
 
 

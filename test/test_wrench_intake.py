@@ -68,7 +68,7 @@ def test_a_wrench_flood_does_not_starve_the_states(tmp_path, peer):
         try:
             assert flooder.stdout.readline().strip() == "ready"
             peer.spin_for(0.3)
-            replies_before, diagnostics_before = len(peer.torques), len(peer.diagnostics)
+            replies_before = len(peer.torques)
             sent, start = 0, time.monotonic()
             arrivals: list[float] = []
             peer.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: arrivals.append(time.monotonic()),

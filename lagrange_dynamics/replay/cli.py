@@ -269,6 +269,8 @@ def _report(args, source: BagSource, counts: ReplayCounts, stats: TorqueStatisti
     rejected = ", ".join(f"{t}: {c}" for t, c in counts.rejected.items()) or "none"
     changes = f", {counts.parameter_changes} recorded parameter changes applied" if counts.parameter_changes else ""
     zeros = f", {counts.watchdog_zeros} state-watchdog zero commands" if counts.watchdog_zeros else ""
+    if counts.watchdog_arm_stops:
+        zeros += f", {counts.watchdog_arm_stops} state-watchdog stops of one arm"
     print(f"{source.path}: {counts.states} joint states over {span:.3f} s{zeros}, {counts.trajectories} "
           f"trajectories{changes}, state_source {args.state_source} at the start; rejected: {rejected}")
     for reason in counts.reasons:
