@@ -26,6 +26,7 @@
   <exec_depend>urdfdom_py</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>
   <!-- The Python mcap library has no rosdep key (rosdistro's python.yaml, checked 2026-12):
        pip install mcap, as setup.py's install_requires does. Only recording and replay need it. -->
 

@@ -32,6 +32,7 @@ setup(
         "ros": [
             "ros-jazzy-rclpy[fastrtps]",
             "ros-jazzy-common-interfaces",
+            "foxglove-sdk>=0.30",  # lagrange-live: Foxglove's own WebSocket server, to watch the node live
         ],
         "test": [
             "pytest>=7",
@@ -39,6 +40,7 @@ setup(
             "mcap-ros2-support",  # an independent reader of our MCAP logs
             "colcon-common-extensions",  # the test that the package builds as a ROS package
             "ros-jazzy-ament-package",
+            "websockets>=12",  # a WebSocket client speaking Foxglove's protocol, to test lagrange-live
         ],
     },
     zip_safe=True,
@@ -48,6 +50,7 @@ setup(
             "lagrange-replay = lagrange_dynamics.replay.cli:main",
             "lagrange-urdf = lagrange_dynamics.cli.urdf:main",
             "lagrange-calibrate = lagrange_dynamics.cli.calibrate:main",
+            "lagrange-live = lagrange_dynamics.cli.live:main",
             "lagrange_feedforward_node = lagrange_dynamics.ros.node:main",
             "lagrange_device_sim = lagrange_dynamics.demo.sim_node:main",
             "lagrange_setpoint_source = lagrange_dynamics.demo.setpoint_node:main",

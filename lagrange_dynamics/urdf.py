@@ -383,14 +383,55 @@ def _single_tip(robot, where: str) -> str:
     return tips.pop()
 
 
+LINK_RADIUS = 0.012  # [m] the drawn links' radius (spec_to_urdf visuals); joints 1.5x, the handle 2x
+
+
+def _link_visuals(end: np.ndarray) -> list[str]:
+    """``<visual>`` of one link, in its frame (the joint's, after the motion): a sphere at the joint
+    and a cylinder from it to ``end`` (3,) [m], the next joint (none when they coincide)."""
+    out = ['    <visual>', '      <origin xyz="0 0 0" rpy="0 0 0"/>',
+           f'      <geometry><sphere radius="{1.5 * LINK_RADIUS!r}"/></geometry>',
+           '      <material name="lagrange_joint"/>', '    </visual>']
+    length = float(np.linalg.norm(end))
+    if length < 1e-6:
+        return out
+    axis = end / length  # URDF cylinders lie along their z axis, centred on their origin
+    z = np.array([0.0, 0.0, 1.0])
+    turn = np.cross(z, axis)
+    sin, cos = float(np.linalg.norm(turn)), float(axis @ z)
+    if sin < 1e-12:  # along ±z
+        rotation = np.eye(3) if cos > 0 else np.diag([1.0, -1.0, -1.0])
+    else:
+        k = turn / sin
+        cross = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+        rotation = np.eye(3) + sin * cross + (1.0 - cos) * cross @ cross  # Rodrigues
+    rpy = " ".join(repr(float(v)) for v in matrix_to_rpy(rotation))
+    centre = " ".join(repr(float(v)) for v in end / 2.0)
+    return out + ['    <visual>', f'      <origin xyz="{centre}" rpy="{rpy}"/>',
+                  f'      <geometry><cylinder radius="{LINK_RADIUS!r}" length="{length!r}"/></geometry>',
+                  '      <material name="lagrange_link"/>', '    </visual>']
+
+
+def _handle_visual() -> list[str]:
+    """The handle the operator holds, at the tool frame: a sphere."""
+    return ['    <visual>', '      <origin xyz="0 0 0" rpy="0 0 0"/>',
+            f'      <geometry><sphere radius="{2.0 * LINK_RADIUS!r}"/></geometry>',
+            '      <material name="lagrange_handle"/>', '    </visual>']
+
+
 def spec_to_urdf(spec: DeviceSpec) -> str:
     """The device as URDF text: every arm under one root link ``world``, through its base frame
-    (``<arm>_base``) to its tool frame (``<arm>_tool``); for robot_state_publisher, RViz, Foxglove and tests."""
+    (``<arm>_base``) to its tool frame (``<arm>_tool``); for robot_state_publisher, RViz, Foxglove and tests.
+    Each link is drawn as a cylinder from its joint to the next (a sphere at each joint), the tool
+    as a sphere: the geometry comes from the model, so a 3D view shows the arm as it computes it."""
     out = ['<?xml version="1.0"?>', f'<robot name="{spec.name}">', '  <link name="world"/>']
 
     def fmt(values) -> str:
         return " ".join(repr(float(v)) for v in values)
 
+    out += ['  <material name="lagrange_link"><color rgba="0.62 0.64 0.70 1"/></material>',
+            '  <material name="lagrange_joint"><color rgba="0.25 0.45 0.80 1"/></material>',
+            '  <material name="lagrange_handle"><color rgba="0.95 0.55 0.15 1"/></material>']
     for arm in spec.arms:
         parent, origin_xyz, origin_rot = "world", np.asarray(arm.base_xyz), arm.base_matrix
         if arm.base_frame_name != "world":  # the arm's base frame, where base-frame wrenches are expressed
@@ -409,7 +450,8 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
                     f'      <mass value="{float(link.mass)!r}"/>',
                     '      <inertia ' + " ".join(f'{key}="{float(inertia[a, b])!r}"' for key, a, b in (
                         ("ixx", 0, 0), ("ixy", 0, 1), ("ixz", 0, 2), ("iyy", 1, 1), ("iyz", 1, 2), ("izz", 2, 2))) + '/>',
-                    '    </inertial>', '  </link>',
+                    '    </inertial>', *_link_visuals(-np.asarray(link.r_a, float) + np.asarray(link.r_e, float)),
+                    '  </link>',
                     f'  <joint name="{link.joint}" type="{kind}">',
                     f'    <origin xyz="{fmt(origin_xyz)}" rpy="{fmt(matrix_to_rpy(rotation))}"/>',
                     f'    <parent link="{parent}"/>', f'    <child link="{child}"/>',
@@ -425,7 +467,8 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
             origin_xyz = -np.asarray(link.r_a) + np.asarray(link.r_e)  # joint i+1 in link i's frame
             origin_rot = np.eye(3)
         tool = origin_xyz + np.asarray(arm.tool_xyz, float)  # the tool frame after the last link's end point
-        out += [f'  <link name="{arm.tool_frame_name}"/>', f'  <joint name="{arm.tool_frame_name}_joint" type="fixed">',
+        out += [f'  <link name="{arm.tool_frame_name}">', *_handle_visual(), '  </link>',
+                f'  <joint name="{arm.tool_frame_name}_joint" type="fixed">',
                 f'    <origin xyz="{fmt(tool)}" rpy="{fmt(matrix_to_rpy(arm.tool_matrix))}"/>',
                 f'    <parent link="{parent}"/>', f'    <child link="{arm.tool_frame_name}"/>', '  </joint>']
     out.append("</robot>")

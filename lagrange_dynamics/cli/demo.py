@@ -40,6 +40,19 @@ def print_torques(device, model: str) -> None:
     print("units: rad, rad/s, rad/s² and N m (m, m/s, m/s² and N for prismatic joints); P = M(q) q̈ + U(q, q̇)")
 
 
+def _start_live(model: str, out: Path):
+    """lagrange-live beside the demo, on the demo's ROS domain; its start line (the URL) is printed."""
+    import subprocess
+
+    from lagrange_dynamics.demo.processes import demo_env, find_executable
+    out.mkdir(parents=True, exist_ok=True)
+    live = subprocess.Popen([find_executable("lagrange-live"), "--model", model, "--layout",
+                             str(out / "foxglove_layout.json"), "--report", "0"], env=demo_env(),
+                            stdout=subprocess.PIPE, text=True)
+    print(live.stdout.readline().rstrip(), flush=True)
+    return live
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="lagrange-demo", description=PLAIN_HELP)
     parser.add_argument("--model", default=str(default_model_path()), help="device model YAML (default: %(default)s)")
@@ -58,6 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--calibrate", action="store_true",
                         help="hand scenario: identify the model's gravity on the simulated device first, from "
                              "static holds (doc/demo.md)")
+    parser.add_argument("--live", action="store_true",
+                        help="serve the run live to the Foxglove app (lagrange-live beside the demo; "
+                             "ws://127.0.0.1:8765, its layout in the output folder)")
     args = parser.parse_args(argv)
     try:
         device = load_device(args.model)
@@ -89,11 +105,16 @@ def main(argv: list[str] | None = None) -> int:
                               args.state_source)
         run = lambda: run_demo(options, device)  # noqa: E731
         describe = report
+    live = _start_live(model, out) if args.live else None
     try:
         summary = run()
     except RuntimeError as exc:
         print(f"lagrange-demo: {exc}", file=sys.stderr)
         return 1
+    finally:
+        if live is not None:
+            live.terminate()
+            live.wait(timeout=10)
     print(describe(summary))
     for what, path in summary["files"].items():
         print(f"{what}: {path}")
