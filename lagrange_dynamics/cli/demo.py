@@ -56,7 +56,7 @@ def _start_live(model: str, out: Path):
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="lagrange-demo", description=PLAIN_HELP)
     parser.add_argument("--model", default=str(default_model_path()), help="device model YAML (default: %(default)s)")
-    parser.add_argument("--duration", type=float, default=10.0, help="seconds of motion per run (default 10)")
+    parser.add_argument("--duration", type=float, help="seconds of motion per run (default 10; hand scenario 8)")
     parser.add_argument("--out", type=Path, help="output folder (default: ./lagrange_demo_<date-time>)")
     parser.add_argument("--no-feedforward", action="store_true", help="only the PD-only run")
     parser.add_argument("--mass-error", type=float, help="plant masses = model × (1 + this) "
@@ -83,6 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.print_torques:
         print_torques(device, args.model)
         return 0
+    if args.duration is None:
+        args.duration = 8.0 if args.scenario == "hand" else 10.0
     if args.duration <= 1.0:
         print("lagrange-demo: --duration must be more than 1 s", file=sys.stderr)
         return 2

@@ -17,6 +17,7 @@ has no hold controller yet).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,7 +57,12 @@ def simulate_holds(plant: Device, model: Device, targets: np.ndarray, omega: flo
     kp, kd = omega ** 2, 2.0 * omega
     zero = np.zeros(model.n)
     rest_q, rest_effort, speeds, longest = [], [], [], 0.0
-    for target in targets:
+    started = time.monotonic()
+    for k, target in enumerate(targets):
+        if k and k % 10 == 0:
+            elapsed = time.monotonic() - started
+            print(f"  calibration: pose {k} of {len(targets)} held, {elapsed:.0f} s so far, about "
+                  f"{elapsed / k * (len(targets) - k):.0f} s to go", flush=True)
         sim = DeviceSimulator(plant, target, zero, zero, dt=step)  # no joint controller of its own: ours
         while True:
             sim.step(model.inverse_dynamics(sim.q, zero, kp * (target - sim.q) - kd * sim.qd))  # G + M a at q̇ = 0

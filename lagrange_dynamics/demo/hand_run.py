@@ -52,6 +52,16 @@ RUNS = {
 }
 STEP_S = 0.002
 ANSWER_TIMEOUT_S = 5.0
+PROGRESS_STEPS = 1000  # a progress line per 2 s simulated
+#: wall-clock seconds per simulated second of a run with the node, measured on the 2-core development
+#: machine (8 s runs: 95 s for the three; the run without the node is faster): the start line's estimate
+SECONDS_PER_SIMULATED_SECOND = 3.5
+
+
+def _progress(name: str, simulated: float, duration: float, elapsed: float) -> None:
+    left = elapsed / simulated * (duration - simulated)
+    print(f"  hand run {name}: {simulated:.0f} of {duration:g} s simulated, {elapsed:.0f} s so far, "
+          f"about {left:.0f} s to go", flush=True)
 
 
 @dataclass(frozen=True)
@@ -133,6 +143,8 @@ def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gain
                     executor.spin_once(timeout_sec=0.01)
                 command = commands[-1]
             scenario.step(command, STEP_S)
+            if (k + 1) % PROGRESS_STEPS == 0 and k + 1 < steps:
+                _progress(name, (k + 1) * STEP_S, options.duration, time.monotonic() - started)
             for arm, f in scenario.hand_forces().items():
                 hand[arm][k] = f
             wall[k] = scenario.wall_force()
@@ -170,6 +182,9 @@ def run_hand_demo(options: HandOptions) -> dict:
     plant = Device(perturbed_spec(spec, options.mass_error, options.payload_kg, (0.0, 0.0, 0.03)))
     options.out.mkdir(parents=True, exist_ok=True)
     calibration = None
+    expected = len(RUNS) * options.duration * SECONDS_PER_SIMULATED_SECOND + (20.0 if options.calibrate else 0.0)
+    print(f"hand scenario: {len(RUNS)} runs of {options.duration:g} s{' after a gravity calibration' if options.calibrate else ''}"
+          f"; about {expected:.0f} s on an idle 2-core machine (more on a busy one)", flush=True)
     if options.calibrate:
         print("calibration: holding the simulated device still at 40 poses ...", flush=True)
         calibrated, fits, holds = calibrate_gravity(plant, model, HOME(model))
@@ -185,9 +200,11 @@ def run_hand_demo(options: HandOptions) -> dict:
         model = Device(calibrated)
     results = {}
     for name, gains in RUNS.items():
-        print(f"hand run {name}: {options.duration:g} s, compensation {gains if gains is not None else 'off'} ...",
-              flush=True)
+        said = "off" if gains is None else ", ".join(f"{k.removeprefix('compensation_')} {v:g}" for k, v in gains.items()) \
+            or "gravity only"
+        print(f"hand run {name}: {options.duration:g} s, compensation {said} ...", flush=True)
         results[name] = _one_run(options, model, plant, name, gains)
+        print(f"hand run {name}: done in {results[name]['seconds']:.0f} s", flush=True)
     summary = {
         "duration_s": options.duration, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
         "calibration": calibration,

@@ -46,7 +46,10 @@ class SetpointSourceNode(Node):
                                          QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self._names = list(device.joint_names)
         self._offsets = [k * p("spacing") for k in range(p("points"))]
+        self._rate_hz, self._sent, self._started = p("rate_hz"), 0, self.get_clock().now().nanoseconds
         self.create_timer(1.0 / p("rate_hz"), self._tick)
+        self.get_logger().info(f"sending {p('points')}-point setpoint windows at {self._rate_hz:g} Hz on "
+                               f"{self.pub.topic_name} for {len(self._names)} joints")
         self._tick()
 
     def _tick(self) -> None:
@@ -61,6 +64,12 @@ class SetpointSourceNode(Node):
                                                    accelerations=qdd.tolist(),
                                                    time_from_start=Duration(sec=ns // 10**9, nanosec=ns % 10**9)))
         self.pub.publish(msg)
+        self._sent += 1
+
+    def destroy_node(self) -> None:
+        span = max((self.get_clock().now().nanoseconds - self._started) * 1e-9, 1e-9)
+        self.get_logger().info(f"sent {self._sent / span:.1f} windows/s of {self._rate_hz:g} Hz over {span:.1f} s")
+        super().destroy_node()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -137,6 +137,7 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         self._messages = TorqueMessages(joints)
         self.rejected = {"joint_states": 0, "joint_trajectory": 0, "wrench": 0}
         self.internal_errors = 0
+        self._started_ns = 0  # start(): when the node began to take inputs
         self.lock = threading.Lock()  # the controller: cycle and watchdog (executor) vs trajectory worker
         self.state_rate = InputRate()
         self._state_ages_ns: list[int] = []
@@ -199,6 +200,7 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         on_trajectory = lambda raw, info: self._on_trajectory(raw, info)  # noqa: E731
         if self.recorder is not None:  # the run-time parameters the cycle starts with: replay starts with them too
             self._record_parameter_set([self.get_parameter(name) for name in RUNTIME_PARAMETERS], self._now_ns())
+        self._started_ns = self._now_ns()
         if self.settings.trigger == "timer":
             self.create_timer(1.0 / self.settings.rate_hz, self._on_timer)
         self._watchdog.start()
@@ -240,6 +242,15 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
+
+    def run_summary(self) -> str:
+        """The run in one line, for the log at the end: cycles and their rate, zero commands, refusals."""
+        counters = self.controller.counters
+        span = max((self._now_ns() - self._started_ns) * 1e-9, 1e-9) if self._started_ns else 0.0
+        rate = f" ({counters.cycles_run / span:.0f} Hz over {span:.1f} s)" if span else ""
+        rejected = ", ".join(f"{topic} {count}" for topic, count in self.rejected.items() if count) or "none"
+        return (f"stopped: {counters.cycles_run} cycles{rate}, {counters.zero_commands} watchdog zero commands, "
+                f"rejected: {rejected}")
 
     def _on_joint_state(self, msg: JointState, info: dict | None = None) -> None:
         started = time.perf_counter_ns()
@@ -391,6 +402,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         executor.remove_node(node)
         node.close()
+        node.get_logger().info(node.run_summary())
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

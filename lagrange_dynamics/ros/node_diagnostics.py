@@ -31,6 +31,10 @@ class NodeDiagnostics:
         self.rejected[topic] += 1
         self._last_rejection = f"{topic}: {reason}"
         self._note(Level.WARN, f"rejected {topic} message: {reason}")
+        if topic == "joint_states" and reason.startswith("header.stamp") and \
+                all(age is None for age in self.controller.arm_state_ages(0).values()):
+            reason += ("; no state was accepted yet, so most likely the backlog a new publisher sends "
+                       "while discovery completes (it passes by itself; turn stamp checks off only if it does not)")
         self._warn(topic, f"rejected {topic} message: {reason}")
 
     def _warn(self, key: str, text: str) -> None:
