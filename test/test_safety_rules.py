@@ -300,7 +300,8 @@ def test_rate_rules_warn_on_slow_cycles_long_compute_and_losses():
                                                  rate_hz=1000.0)
     assert (expected, achieved) == (1000.0, 9.0)
     assert any("cycle rate 9 Hz below 90 % of the input rate 1000 Hz" in p for p in problems)
-    assert any("compute time p99 120000 us above half the cycle period (1.00 ms)" in p for p in problems)
+    assert any("compute time p99 120000 us above half the cycle period (1.00 ms: the period of the states as they "
+               "arrived, 1000 Hz)" in p for p in problems)
     assert any("991 joint_states lost before the node" in p for p in problems)
     timer = rate_problems(trigger="timer", period_s=1.0, cycles=850, compute_p99_us=100.0, inputs=healthy,
                           rate_hz=1000.0)[2]

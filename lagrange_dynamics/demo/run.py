@@ -178,6 +178,9 @@ def _recorded_commands(path: Path) -> tuple[list[tuple[int, list[float]]], list[
     return commands, diagnostics
 
 
+RUNS_COMPARABLE = 0.6  # the fewer device states one run saw, as a fraction of the other's: below, not comparable
+
+
 def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()) -> tuple[list[str], list[str]]:
     """(why the run is not a measurement, what else went wrong) over the scored window.
 
@@ -219,7 +222,9 @@ def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()
             notes.append(f"{record.name}: node diagnostics {('OK', 'WARN', 'ERROR')[min(level, 2)]}: {message}")
             if NO_SETPOINT in message and NO_SETPOINT not in " ".join(problems):
                 problems.append(f"{record.name}: the node had {NO_SETPOINT} during the motion (its diagnostics: "
-                                f"{message[:200]}): it computed gravity compensation, not the motion's feedforward")
+                                f"{message[:200]}): it computed gravity compensation, not the motion's feedforward "
+                                "(the setpoints did not reach it in time: a late DDS match with the setpoint "
+                                "source, or a stalled source)")
     return problems, notes
 
 
@@ -306,8 +311,9 @@ def _summary(options: DemoOptions, device: Device, results: dict) -> dict:
     summary["degraded"] = [problem for r in results.values() for problem in r["health"][0]]
     summary["notes"] = [note for r in results.values() for note in r["health"][1]]
     counts = {name: len(r["t"]) for name, r in results.items()}
-    if len(counts) == 2 and min(counts.values()) < 0.35 * max(counts.values()):
-        summary["degraded"].append(f"the runs saw different numbers of device states ({counts}): not comparable")
+    if len(counts) == 2 and min(counts.values()) < RUNS_COMPARABLE * max(counts.values()):
+        summary["degraded"].append(f"the runs saw different numbers of device states ({counts}): not comparable "
+                                   "(the monitor or the device lost states in one of them: a busy machine)")
     return summary
 
 
@@ -330,12 +336,13 @@ def report(summary: dict) -> str:
     if notes:
         lines.append(f"notes ({len(notes)}):")
         lines += [f"  - {note[:300]}" for note in notes[:5]]
+        if len(notes) > 5:
+            lines.append(f"  - … and {len(notes) - 5} more: every note is in summary.json")
     if degraded:
-        lines.append("DEGRADED RUN: this machine did not keep up, so the numbers above do not measure feedforward "
-                     "and no factor is given:")
+        lines.append("DEGRADED RUN: the numbers above do not measure feedforward, and no factor is given, because:")
         lines += [f"  - {problem}" for problem in degraded[:10]]
         if len(degraded) > 10:
-            lines.append(f"  - … and {len(degraded) - 10} more")
+            lines.append(f"  - … and {len(degraded) - 10} more: every reason is in summary.json")
     elif both:
         lines.append(f"all joints: RMS {summary['overall_rms']['pd_only']:.5f} → {summary['overall_rms']['feedforward']:.5f}"
                      f", feedforward reduces tracking error {summary['overall_factor']:.1f}×")

@@ -84,8 +84,9 @@ def rate_problems(*, trigger: str, period_s: float, cycles: int, compute_p99_us:
     if cycles and achieved < 0.9 * expected:
         problems.append(f"cycle rate {achieved:.0f} Hz below 90 % of the {source} rate {expected:.0f} Hz")
     if cycles and cycle_period == cycle_period and compute_p99_us * 1e-6 > 0.5 * cycle_period:
+        basis = "timer period" if trigger == "timer" else f"period of the states as they arrived, {1.0 / cycle_period:.0f} Hz"
         problems.append(f"compute time p99 {compute_p99_us:.0f} us above half the cycle period "
-                        f"({cycle_period * 1e3:.2f} ms)")
+                        f"({cycle_period * 1e3:.2f} ms: the {basis})")
     if inputs["lost"]:
         problems.append(f"{inputs['lost']} joint_states lost before the node (gaps in their stamps)")
     return expected, achieved, problems
