@@ -256,6 +256,27 @@ def test_hand_scenario_over_dds_compensation_relieves_the_hand_and_renders_the_w
         contact = runs[name]["contact"]
         assert contact["commanded_n"] > 5.0 and contact["error_percent"] < 20.0, contact
     assert (tmp_path / "hand.png").stat().st_size > 10_000 and (tmp_path / "hand_summary.json").exists()
+    assert "contact" not in runs["none"]  # nothing renders a wall without the node
+    # every headline figure from the files the demo wrote (issue 18 point 7): the factor from the forces
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+    from geometry_msgs.msg import Vector3Stamped
+    window = summary["scoring_windows_s"]["left"]
+
+    def rms_left(run: str) -> float:
+        with (tmp_path / f"hand_{run}_forces.mcap").open("rb") as stream:
+            rows = [(m.log_time, deserialize_message(m.data, Vector3Stamped).vector)
+                    for _, _, m in make_reader(stream).iter_messages(topics=["/hand_demo/left/hand_force"])]
+        t0 = rows[0][0] - int(round(0.002 * 1e9))  # the first step is at 2 ms
+        f = np.array([np.linalg.norm([v.x, v.y, v.z]) for t, v in rows
+                      if window[0] <= (t - t0) * 1e-9 < window[1]])
+        return float(np.sqrt((f ** 2).mean()))
+
+    np.testing.assert_allclose(rms_left("none") / rms_left("gravity"), runs["gravity"]["factor"]["left"], rtol=1e-9)
+    assert runs["gravity"]["verdict"]["factor_left"] in ("pass", "fail")
+    with AnyReader([tmp_path / "hand_gravity.mcap"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        assert {"/joint_states", "/feedforward/left/wrench", "/feedforward/effort_commands"} <= \
+            {c.topic for c in reader.connections}
 
 
 def test_hand_scenario_with_gravity_calibration_renders_the_wall_within_five_percent(tmp_path):

@@ -51,6 +51,8 @@ RUNS = {
     "dynamic": {"compensation_coriolis": 1.0, "compensation_inertia": 0.5},
 }
 STEP_S = 0.002
+TARGET_FACTOR = 5.0  # compensation cuts the hand's RMS force at least this much (issue 10)
+TARGET_CONTACT_PERCENT = 5.0  # the felt wall force within this of the commanded one
 ANSWER_TIMEOUT_S = 5.0
 PROGRESS_STEPS = 1000  # a progress line per 2 s simulated
 #: wall-clock seconds per simulated second of a run with the node, measured on the 2-core development
@@ -96,7 +98,8 @@ def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gain
     env = demo_env()
     if gains is not None:
         params = {"model_file": options.model_file, "mode": "compensation", "check_state_stamps": "false",
-                  "state_timeout": "2.0", "wrench_timeout": "1.0", "max_wrench_force": "200.0", **gains}
+                  "state_timeout": "2.0", "wrench_timeout": "1.0", "max_wrench_force": "200.0",
+                  "record_path": str(options.out / f"hand_{name}.mcap"), **gains}
         process = spawn_node("lagrange_feedforward_node", params, {}, env, options.out / f"hand_{name}_node.log")
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
     context = Context()
@@ -159,18 +162,61 @@ def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gain
             except subprocess.TimeoutExpired:
                 process.kill()
     t = (np.arange(steps) + 1) * STEP_S
-    free_left = (t >= 1.0) & (t < scenario.contact_from - 1.0)
+    windows = scoring_windows(options.duration, scenario.contact_from, list(scenario.arms))
+    free_left = (t >= windows["left"][0]) & (t < windows["left"][1])
     free = t >= 1.0
-    result = {"t": t, "hand": hand, "wall": wall, "wall_from": scenario.contact_from, "seconds": time.monotonic() - started}
+    forces_file = _record_forces(options.out / f"hand_{name}_forces.mcap", t0, t, hand, wall)
+    result = {"t": t, "hand": hand, "wall": wall, "wall_from": scenario.contact_from, "seconds": time.monotonic() - started,
+              "windows": windows, "files": {"forces": str(forces_file)}}
+    if process is not None:
+        result["files"]["node_recording"] = str(options.out / f"hand_{name}.mcap")
     result["forces"] = {}
     for arm in scenario.arms:
         magnitude = np.linalg.norm(hand[arm], axis=1)[free_left if arm == "left" else free]
         result["forces"][arm] = {"rms_n": float(np.sqrt((magnitude ** 2).mean())), "peak_n": float(magnitude.max())}
-    last = t >= options.duration - 1.0
+    last = (t >= windows["contact"][0]) & (t <= windows["contact"][1])
     commanded, felt = float(-wall[last, 1].mean()), float(hand["left"][last, 1].mean())
-    result["contact"] = {"commanded_n": commanded, "felt_n": felt,
-                         "error_percent": 100.0 * abs(felt - commanded) / commanded if commanded > 0 else float("nan")}
+    if process is not None:  # without the node nothing renders the wall: no contact figure
+        result["contact"] = {"commanded_n": commanded, "felt_n": felt,
+                             "error_percent": 100.0 * abs(felt - commanded) / commanded if commanded > 0 else float("nan")}
     return result
+
+
+FORCE_TOPICS = {"wall": "/hand_demo/wall_force"}  # and /hand_demo/<arm>/hand_force
+
+
+def scoring_windows(duration: float, contact_from: float, arms: list[str]) -> dict[str, list[float]]:
+    """The time windows [s] each figure is scored over: the hand force per arm (free motion after
+    the first second; the left arm's until a second before its contact), the contact (the last second)."""
+    windows = {arm: [1.0, duration] for arm in arms}
+    windows["left"] = [1.0, contact_from - 1.0]
+    windows["contact"] = [duration - 1.0, duration]
+    return windows
+
+
+def _record_forces(path: Path, t0: int, t: np.ndarray, hand: dict, wall: np.ndarray) -> Path:
+    """The hand's force per arm and the wall force the remote side commands, [N] in the base axes of
+    the left arm's world, as geometry_msgs/Vector3Stamped at each step's time (t0 + t): the figures
+    of the report can be recomputed from this file and the node's own recording."""
+    from geometry_msgs.msg import Vector3Stamped
+    from rclpy.serialization import serialize_message
+
+    from lagrange_dynamics.recording.mcap_file import Ros2McapFile
+    from lagrange_dynamics.ros.ros_io import ns_to_time
+    series = {f"/hand_demo/{arm}/hand_force": values for arm, values in hand.items()}
+    series[FORCE_TOPICS["wall"]] = wall
+    with Ros2McapFile(path) as out:
+        for topic in series:
+            out.add_topic(topic, "geometry_msgs/msg/Vector3Stamped")
+        message = Vector3Stamped()
+        message.header.frame_id = "world"
+        for k, seconds in enumerate(t):
+            stamp = t0 + int(round(seconds * 1e9))
+            message.header.stamp = ns_to_time(stamp)
+            for topic, values in series.items():
+                message.vector.x, message.vector.y, message.vector.z = (float(v) for v in values[k])
+                out.write(topic, serialize_message(message), stamp, stamp)
+    return path
 
 
 def run_hand_demo(options: HandOptions) -> dict:
@@ -208,15 +254,22 @@ def run_hand_demo(options: HandOptions) -> dict:
     summary = {
         "duration_s": options.duration, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
         "calibration": calibration,
-        "runs": {name: {"forces": r["forces"], "contact": r["contact"], "wall_seconds": round(r["seconds"], 1)}
+        "scoring_windows_s": results["none"]["windows"],
+        "targets": {"factor_min": TARGET_FACTOR, "contact_error_percent_max": TARGET_CONTACT_PERCENT},
+        "runs": {name: {"forces": r["forces"], "wall_seconds": round(r["seconds"], 1), "files": r["files"],
+                        **({"contact": r["contact"]} if "contact" in r else {})}
                  for name, r in results.items()},
     }
     for name in ("gravity", "dynamic"):
-        summary["runs"][name]["factor"] = {
-            arm: results["none"]["forces"][arm]["rms_n"] / results[name]["forces"][arm]["rms_n"]
-            for arm in results[name]["forces"]}
+        run = summary["runs"][name]
+        run["factor"] = {arm: results["none"]["forces"][arm]["rms_n"] / results[name]["forces"][arm]["rms_n"]
+                         for arm in results[name]["forces"]}
+        run["verdict"] = {**{f"factor_{arm}": "pass" if f >= TARGET_FACTOR else "fail" for arm, f in run["factor"].items()},
+                          "contact": "pass" if run["contact"]["error_percent"] <= TARGET_CONTACT_PERCENT else "fail"}
     (options.out / "hand_summary.json").write_text(json.dumps(summary, indent=2))
     summary["files"] = {"summary": str(options.out / "hand_summary.json"), "plot": str(_plot(options, results))}
+    summary["files"].update({f"{name} {what.replace('_', ' ')}": path for name, r in results.items()
+                             for what, path in r["files"].items()})
     return summary
 
 
@@ -226,11 +279,16 @@ def hand_report(summary: dict) -> str:
     lines = [f"force the hand exerts, free motion after the first second (plant: masses "
              f"{summary['mass_error'] * 100:+.0f} %, {summary['payload_kg'] * 1000:.0f} g unmodelled handle) [N]",
              f"{'arm':8} {'run':10} {'RMS':>8} {'peak':>8} {'factor (RMS)':>13}", "-" * 51]
+    windows = summary["scoring_windows_s"]
     for arm in runs["none"]["forces"]:
         for name, run in runs.items():
             factor = run.get("factor", {}).get(arm)
+            verdict = run.get("verdict", {}).get(f"factor_{arm}")
             lines.append(f"{arm:8} {name:10} {run['forces'][arm]['rms_n']:8.2f} {run['forces'][arm]['peak_n']:8.2f} "
-                         f"{'' if factor is None else f'{factor:12.1f}x'}")
+                         f"{'' if factor is None else f'{factor:12.1f}x'}"
+                         f"{'' if verdict is None else f'  {verdict.upper()} (>= {TARGET_FACTOR:g}x)'}")
+    lines.append("scored over " + ", ".join(f"{arm} {w[0]:g}-{w[1]:g} s" for arm, w in windows.items()
+                                            if arm != "contact") + f" of {summary['duration_s']:g} s")
     calibration = summary.get("calibration")
     if calibration:
         lines.append(f"gravity calibrated from {calibration['holds']} static holds on the plant "
@@ -238,13 +296,17 @@ def hand_report(summary: dict) -> str:
         for arm, fit in calibration["arms"].items():
             lines.append(f"  {arm:8} {fit['holding_rms_before']:.4f} before, {fit['holding_rms_after']:.2e} after "
                          f"[N m | N] (regressor rank {fit['rank']} of {fit['rank_of']})")
-    lines.append("rendered wall (left arm, last second of contact): force commanded by the remote side vs felt "
-                 "at the hand along the wall normal")
+    contact = windows["contact"]
+    lines.append(f"rendered wall (left arm, {contact[0]:g}-{contact[1]:g} s, in contact): force commanded by the remote "
+                 "side vs felt at the hand along the wall normal")
     for name in ("gravity", "dynamic"):
         c = runs[name]["contact"]
         lines.append(f"  {name:10} commanded {c['commanded_n']:6.2f} N, felt {c['felt_n']:6.2f} N, "
-                     f"error {c['error_percent']:.1f} %")
-    lines.append("targets: compensation cuts the hand's RMS force >= 5x; steady contact within 5 % of the commanded force")
+                     f"error {c['error_percent']:.1f} %  {runs[name]['verdict']['contact'].upper()} "
+                     f"(<= {TARGET_CONTACT_PERCENT:g} %)")
+    lines.append(f"targets: compensation cuts the hand's RMS force >= {TARGET_FACTOR:g}x; steady contact within "
+                 f"{TARGET_CONTACT_PERCENT:g} % of the commanded force. Recordings: hand_<run>.mcap (the node's), "
+                 "hand_<run>_forces.mcap (/hand_demo/<arm>/hand_force, /hand_demo/wall_force)")
     if not calibration:
         lines.append("(the model's gravity is uncalibrated here: --calibrate identifies it on the device first)")
     return "\n".join(lines)
@@ -262,12 +324,16 @@ def _plot(options: HandOptions, results: dict) -> Path:
         for name, r in results.items():
             axes[k].plot(r["t"], np.linalg.norm(r["hand"][arm], axis=1), lw=0.8, color=colours[name],
                          label=f"{name}: {'no compensation' if name == 'none' else 'compensated (' + name + ')'}")
+        window = results["none"]["windows"][arm]
+        axes[k].axvspan(*window, color="0.9", zorder=0, label=f"scored {window[0]:g}-{window[1]:g} s")
         axes[k].set_ylabel(f"{arm}: |hand force| [N]", fontsize=8)
         axes[k].grid(alpha=0.3)
     for name in ("gravity", "dynamic"):
         r = results[name]
         axes[-1].plot(r["t"], -r["wall"][:, 1], lw=0.8, ls="--", color=colours[name], label=f"wall force commanded ({name})")
         axes[-1].plot(r["t"], r["hand"]["left"][:, 1], lw=0.8, color=colours[name], label=f"force felt at the hand ({name})")
+    contact = results["none"]["windows"]["contact"]
+    axes[-1].axvspan(*contact, color="0.9", zorder=0, label=f"contact scored {contact[0]:g}-{contact[1]:g} s")
     axes[-1].set_ylabel("left, along the wall normal [N]", fontsize=8)
     axes[-1].set_xlabel("time [s]", fontsize=8)
     axes[-1].grid(alpha=0.3)
