@@ -326,6 +326,16 @@ def test_statistics_over_chunks_equal_whole_arrays():
     np.testing.assert_allclose(stats.share_at_limit, (np.abs(effort) >= limits).mean(0))
 
 
+def test_the_table_has_units_and_room_for_long_joint_names():
+    names = ["shoulder_pan_joint_of_a_long_arm", "slide"]
+    stats = TorqueStatistics(names, np.array([50.0, np.inf]), ["N m", "N"])
+    stats.add(np.array([0, 10**9]), np.array([[1.0, -2.0], [3.0, 4.0]]))
+    head, rule, first, second = stats.table().splitlines()
+    assert head.split()[:3] == ["joint", "unit", "min"] and len(rule) == len(head)
+    assert first.startswith("shoulder_pan_joint_of_a_long_arm N m") and second.split()[:2] == ["slide", "N"]
+    assert len(first) == len(second)  # the columns stay aligned
+
+
 # --- bad input -------------------------------------------------------------------------------------------
 def test_missing_bag_is_refused(tmp_path, capsys):
     assert replay_main([str(tmp_path / "nothing.mcap")]) == 2

@@ -322,12 +322,13 @@ def report(summary: dict) -> str:
     both = "overall_factor" in summary
     lines = [f"tracking error over {summary['duration_s']:g} s (plant: masses +{100 * summary['mass_error']:.0f} %, "
              f"{1000 * summary['payload_kg']:.0f} g payload per end link) [rad | m]"]
-    head = f"{'joint':16} {'PD only RMS':>12} {'max':>10}"
+    width = max([16] + [len(joint) for joint in summary["joints"]])
+    head = f"{'joint':{width}} {'PD only RMS':>12} {'max':>10}"
     if both:
         head += f" {'PD+FF RMS':>12} {'max':>10} {'factor':>8}"
     lines += [head, "-" * len(head)]
     for joint, entry in summary["joints"].items():
-        line = f"{joint:16} {entry['pd_only']['rms']:12.5f} {entry['pd_only']['max']:10.5f}"
+        line = f"{joint:{width}} {entry['pd_only']['rms']:12.5f} {entry['pd_only']['max']:10.5f}"
         if both:
             line += f" {entry['feedforward']['rms']:12.5f} {entry['feedforward']['max']:10.5f} {entry['factor']:7.1f}x"
         lines.append(line)

@@ -222,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"lagrange-replay: --{str(exc).split(':')[0].replace('_', '-')}: {exc}", file=sys.stderr)
         return 2
     counts = ReplayCounts()
-    stats = TorqueStatistics(names, device.effort_limit)
+    stats = TorqueStatistics(names, device.effort_limit, ["N m" if r else "N" for r in device.revolute])
     plot = TorquePlot(names, device.effort_limit, source.start_ns, source.end_ns,
                       units=device.units(-1)) if args.plot else None
     failure: ReplayError | None = None

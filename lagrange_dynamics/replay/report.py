@@ -14,11 +14,13 @@ class TorqueStatistics:
 
     Args:
         names: joint names (n). limits: (n,) effort limits (inf: none).
+        units: (n,) each joint's torque unit (``N m`` revolute, ``N`` prismatic); None: ``N m | N``.
     """
 
-    def __init__(self, names: Sequence[str], limits: np.ndarray) -> None:
+    def __init__(self, names: Sequence[str], limits: np.ndarray, units: Sequence[str] | None = None) -> None:
         n = len(names)
         self.names, self.limits = list(names), np.asarray(limits, float)
+        self.units = list(units) if units is not None else ["N m | N"] * n
         self.count = 0
         self.min, self.max = np.full(n, np.inf), np.full(n, -np.inf)
         self.t_min, self.t_max = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
@@ -53,13 +55,17 @@ class TorqueStatistics:
         return self._at_limit / max(self.count, 1)
 
     def table(self) -> str:
-        """A text table; times in seconds from the first sample."""
+        """A text table; times in seconds from the first sample; torques in each row's unit."""
         t0 = self.first_ns or 0
-        lines = [f"{'joint':18} {'min':>11} {'at [s]':>9} {'max':>11} {'at [s]':>9} {'RMS':>10} {'limit':>8} {'at limit':>9}",
-                 "-" * 92]
+        width = max([5] + [len(name) for name in self.names])
+        unit_width = max([4] + [len(unit) for unit in self.units])
+        head = (f"{'joint':{width}} {'unit':{unit_width}} {'min':>11} {'at [s]':>9} {'max':>11} {'at [s]':>9} "
+                f"{'RMS':>10} {'limit':>8} {'at limit':>9}")
+        lines = [head, "-" * len(head)]
         for k, name in enumerate(self.names):
             limit = "-" if not np.isfinite(self.limits[k]) else f"{self.limits[k]:.1f}"
-            lines.append(f"{name:18} {self.min[k]:11.4f} {(self.t_min[k] - t0) * 1e-9:9.3f} {self.max[k]:11.4f} "
+            lines.append(f"{name:{width}} {self.units[k]:{unit_width}} {self.min[k]:11.4f} "
+                         f"{(self.t_min[k] - t0) * 1e-9:9.3f} {self.max[k]:11.4f} "
                          f"{(self.t_max[k] - t0) * 1e-9:9.3f} {self.rms[k]:10.4f} {limit:>8} "
                          f"{100 * self.share_at_limit[k]:8.2f}%")
         return "\n".join(lines)
