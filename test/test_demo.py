@@ -297,6 +297,13 @@ def test_hand_scenario_with_gravity_calibration_renders_the_wall_within_five_per
         assert contact["commanded_n"] > 5.0 and contact["error_percent"] < 5.0, contact
     command = (tmp_path / "hand_gravity_node.log").read_text().splitlines()[0]
     assert f"model_file:={calibration['model_file']}" in command  # the node ran on the calibrated model
+    # the holds as a recording (issue 18 point 4): lagrange-calibrate on it gives the demo's calibration
+    from lagrange_dynamics.cli.calibrate import main as calibrate_main
+    out = tmp_path / "from_the_bag.yaml"
+    assert calibrate_main([calibration["holds_recording"], "--model", str(default_model_path()), "--out", str(out)]) == 0
+    demo_fit, bag_fit = load_device(calibration["model_file"]), load_device(out)
+    q = np.random.default_rng(8).uniform(-0.5, 0.5, (50, 12)) * np.where(demo_fit.revolute, 1.0, 0.2)
+    np.testing.assert_allclose(bag_fit.gravity_forces(q), demo_fit.gravity_forces(q), rtol=0, atol=1e-9)
 
 
 def test_the_monitor_ignores_a_malformed_device_status():

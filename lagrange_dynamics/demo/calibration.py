@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -82,3 +83,42 @@ def calibrate_gravity(plant: Device, model: Device, home: np.ndarray, count: int
     holds = simulate_holds(plant, model, hold_poses(model, home, count, seed=seed))
     spec, fits = fit_device_gravity(model.spec, holds.q, holds.effort)
     return spec, fits, holds
+
+
+def write_holds_bag(path: Path, joint_names: list[str], holds: Holds, rate_hz: float = 100.0, hold_s: float = 1.0,
+                    move_s: float = 0.3, start_ns: int = 1_700_000_000_000_000_000) -> Path:
+    """The holds as a recording ``lagrange-calibrate`` reads: /joint_states (position, velocity, and
+    the holding torque as ``effort``, as drives report it) at ``rate_hz``, each pose held still for
+    ``hold_s`` and reached by a ``move_s`` linear move from the previous one. A sample to try the
+    calibration with (doc/hand_controller.md), and its test: the fit from this file equals the demo's."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from lagrange_dynamics.recording.mcap_file import Ros2McapFile
+    from lagrange_dynamics.ros.ros_io import ns_to_time
+    step = 1.0 / rate_hz
+    message = JointState(name=list(joint_names))
+    t = 0.0
+    with Ros2McapFile(path) as out:
+        out.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+
+        def emit(q: np.ndarray, qd: np.ndarray, effort: np.ndarray) -> None:
+            nonlocal t
+            stamp = start_ns + int(round(t * 1e9))
+            message.header.stamp = ns_to_time(stamp)
+            message.position, message.velocity, message.effort = q.tolist(), qd.tolist(), effort.tolist()
+            out.write("/joint_states", serialize_message(message), stamp, stamp)
+            t += step
+
+        previous_q, previous_effort = holds.q[0], holds.effort[0]
+        for q, effort in zip(holds.q, holds.effort):
+            moves = int(round(move_s * rate_hz))
+            for k in range(1, moves + 1):  # on the way: moving, so never taken for a hold
+                a = k / moves
+                emit(previous_q + a * (q - previous_q), (q - previous_q) / move_s,
+                     previous_effort + a * (effort - previous_effort))
+            for _ in range(int(round(hold_s * rate_hz))):
+                emit(q, np.zeros_like(q), effort)
+            previous_q, previous_effort = q, effort
+    return path
+

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lagrange_dynamics.demo.calibration import calibrate_gravity
+from lagrange_dynamics.demo.calibration import calibrate_gravity, write_holds_bag
 from lagrange_dynamics.demo.hand import HandScenario
 from lagrange_dynamics.demo.plant import perturbed_spec
 from lagrange_dynamics.demo.processes import demo_env, spawn_node
@@ -234,10 +234,12 @@ def run_hand_demo(options: HandOptions) -> dict:
     if options.calibrate:
         print("calibration: holding the simulated device still at 40 poses ...", flush=True)
         calibrated, fits, holds = calibrate_gravity(plant, model, HOME(model))
+        holds_bag = write_holds_bag(options.out / "calibration_holds.mcap", list(model.joint_names), holds)
         path = write_device_yaml(calibrated, options.out / "calibrated_model.yaml", comment=(
             f"{spec.name} with gravity identified from {len(holds.q)} static holds on the demo's plant "
             "(lagrange-demo --scenario hand --calibrate)"))
-        calibration = {"model_file": str(path), "holds": int(len(holds.q)), "residual_speed": holds.residual_speed,
+        calibration = {"model_file": str(path), "holds_recording": str(holds_bag), "holds": int(len(holds.q)),
+                       "residual_speed": holds.residual_speed,
                        "arms": {name: {"rank": fit.rank, "rank_of": 4 * len(fit.prior),
                                        "holding_rms_before": float(fit.residual_before.max()),
                                        "holding_rms_after": float(fit.residual_after.max())}
