@@ -35,3 +35,13 @@ def peer():
     yield p
     p.destroy()
     rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _shared_ros_contexts():
+    """The session's shared rclpy contexts (ros_harness.shared_context) end once, after every test."""
+    yield
+    import sys
+    if "ros_harness" in sys.modules:
+        sys.modules["ros_harness"].close_shared_contexts()
+

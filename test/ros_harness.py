@@ -21,6 +21,32 @@ from lagrange_dynamics.ros.node import FeedforwardNode
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 _names = itertools.count()
+_shared: dict[str, tuple[Context, object]] = {}
+
+
+def shared_context(kind: str = "side") -> Context:
+    """One rclpy context per ``kind`` for the whole test session, kept on the DDS graph by a node
+    of its own: the in-process nodes' side participants (``FeedforwardNode(side_context=...)``).
+    Fast DDS destroys a participant with the last node of its context; that teardown crashed rcl,
+    rarely (a segfault in destroy_node, about once in five full runs that made and ended hundreds
+    of participants), so the side participants, one per in-process node, now come and go as nodes
+    inside one participant; :func:`close_shared_contexts` ends it at the end of the session.
+    (Peers keep a context each: a peer participant shared across tests kept the previous test's
+    intake child matched and its trajectories then missed the new one's.)"""
+    if kind not in _shared:
+        context = Context()
+        rclpy.init(context=context)
+        keeper = rclpy.create_node(f"test_keeper_{kind}", context=context, start_parameter_services=False,
+                                   enable_rosout=False)
+        _shared[kind] = (context, keeper)
+    return _shared[kind][0]
+
+
+def close_shared_contexts() -> None:
+    while _shared:
+        _, (context, keeper) = _shared.popitem()
+        keeper.destroy_node()
+        rclpy.try_shutdown(context=context)
 
 
 def duration(seconds: float) -> Duration:
@@ -155,9 +181,16 @@ class InProcess:
         rclpy.init(context=self.context)
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         try:
-            self.ff = FeedforwardNode(context=self.context, parameter_overrides=overrides)
+            self.ff = FeedforwardNode(context=self.context, side_context=shared_context("side"),
+                                      parameter_overrides=overrides)
+        except Exception:
+            rclpy.try_shutdown(context=self.context)
+            raise
+        try:
             self.ff.start()
         except Exception:
+            self.ff.close()
+            self.ff.destroy_node()
             rclpy.try_shutdown(context=self.context)
             raise
         self.peer = Peer(self.context, extra_nodes=[self.ff])

@@ -97,11 +97,15 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         ConfigurationError: invalid parameters or model file (message says which and why).
     """
 
-    def __init__(self, node_name: str = "feedforward", *, message_info: bool = True, **kwargs) -> None:
+    def __init__(self, node_name: str = "feedforward", *, message_info: bool = True, side_context=None,
+                 **kwargs) -> None:
         """Args: message_info: ask for DDS message info (the source timestamp recorded as publish time).
-        rclpy 7.1's EventsExecutor cannot deliver it (SystemError in spin_once): pass False there."""
+        rclpy 7.1's EventsExecutor cannot deliver it (SystemError in spin_once): pass False there.
+        side_context: an initialised rclpy Context for the side participant (:mod:`.side_participant`)
+        that the caller owns and shuts down; None: the node makes its own (a process runs one node)."""
         super().__init__(node_name, **kwargs)
         self._message_info = message_info
+        self._side_context = side_context
         try:
             self._declare_parameters()
         except rclpy.exceptions.ParameterException as exc:
@@ -165,7 +169,7 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         self.state_sub = self.trajectory_sub = None
         # a long trajectory never holds up the states: taken by a child process, read from its pipe with
         # the GIL released; wrenches on a participant of their own
-        self.side = SideParticipant(self, "trajectory_intake", reserve_bytes=2 * trajectory_bytes(
+        self.side = SideParticipant(self, "trajectory_intake", context=self._side_context, reserve_bytes=2 * trajectory_bytes(
             self.settings.max_trajectory_points, self.device.n))
         self._intake_deaths_reported = 0
         if self.side.reserve_refused:

@@ -63,12 +63,18 @@ def _enclave_arguments(argv: list[str]) -> list[str]:
 class SideParticipant:
     """A second participant for ``owner``'s large inputs (see the module docstring)."""
 
-    def __init__(self, owner: Node, suffix: str, reserve_bytes: int = 0, take_in_child: bool = True) -> None:
+    def __init__(self, owner: Node, suffix: str, reserve_bytes: int = 0, take_in_child: bool = True,
+                 context: Context | None = None) -> None:
         """Args:
             reserve_bytes: heap to keep resident for large copies in this process
                 (:func:`lagrange_dynamics.realtime.reserve_heap`); 0 for none.
             take_in_child: take the first ``raw`` subscription in a child process (:mod:`.intake_process`);
                 False: rclpy's executor takes it here.
+            context: an initialised rclpy Context to put the side node in, owned (and shut down) by the
+                caller — several nodes of one process share a participant so (a test session); None:
+                a context of its own, shut down by :meth:`close`. Fast DDS destroys a participant
+                with the last node of its context, and that teardown is where rcl crashed, rarely,
+                in test sessions that made and destroyed hundreds (doc/ecosystem_notes.md).
         """
         self._owner = owner
         self._suffix = suffix
@@ -78,9 +84,11 @@ class SideParticipant:
         #: the child process taking the raw subscription, once :meth:`subscribe` made it
         self.intake: IntakeProcess | None = None
         before = thread_ids()
-        self.context = Context()
-        rclpy.init(args=_enclave_arguments(sys.argv), context=self.context,
-                   signal_handler_options=SignalHandlerOptions.NO)
+        self._owns_context = context is None
+        self.context = Context() if context is None else context
+        if self._owns_context:
+            rclpy.init(args=_enclave_arguments(sys.argv), context=self.context,
+                       signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node(f"{owner.get_name()}_{suffix}", namespace=owner.get_namespace(),
                                       context=self.context, use_global_arguments=False,
                                       start_parameter_services=False, enable_rosout=False)
@@ -138,4 +146,5 @@ class SideParticipant:
             self._thread.join(timeout=2.0)
             self._executor.shutdown(timeout_sec=1.0)
             self.node.destroy_node()
-            rclpy.try_shutdown(context=self.context)
+            if self._owns_context:
+                rclpy.try_shutdown(context=self.context)
