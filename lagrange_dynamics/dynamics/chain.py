@@ -203,6 +203,12 @@ class Chain:
         return self._stack([self.generated.inverse_dynamics_batch(*block)
                             for block in self._blocks(q, qd, qdd, chunk=_RNEA_CHUNK)], self.n)
 
+    def regressor(self, q: Any, qd: Any, qdd: Any) -> np.ndarray:
+        """Y(q, q̇, q̈) with P = Y π, π the arm's 12 n dynamic parameters: (n, 12 n) or (N, n, 12 n)
+        (:mod:`lagrange_dynamics.dynamics.regressor`: the convention, names, the mapping back)."""
+        from lagrange_dynamics.dynamics.regressor import regressor
+        return regressor(self.spec, q, qd, qdd)
+
     def gravity_forces(self, q: Any) -> np.ndarray:
         """U(q, 0) = −Y(q, 0): the torque that holds the arm still, (n,) or (N, n) [N m | N]."""
         if np.ndim(q) == 1:

@@ -7,9 +7,8 @@ Convention. At rest an arm's holding torque is its gravity term G(q) = U(q, 0)
 
     θ_i = (m_i, m_i c_i,x, m_i c_i,y, m_i c_i,z)   [kg, kg m],   G(q) = Y(q) θ,
 
-Y of shape (n, 4n), link by link. Y is not written out here: by that linearity its columns are
-differences of :meth:`gravity_forces` of the same arm with one moment changed by one unit
-(the generated, Pinocchio-checked gravity; masses stay positive). Inertias do not enter G.
+Y of shape (n, 4n), link by link: the joint-torque regressor's (m, m c) columns at q̇ = q̈ = 0
+(:mod:`lagrange_dynamics.dynamics.regressor`, one convention for both). Inertias do not enter G.
 
 Fit (:func:`fit_gravity`): θ = θ₀ + δ with δ the minimum-norm least-squares solution of
 Y δ = τ − Y θ₀ stacked over the holds, so that what the poses cannot see (the moments along a
@@ -26,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from lagrange_dynamics.dynamics.chain import Chain, as_states
+from lagrange_dynamics.dynamics.regressor import inertial_parameters, regressor, with_inertial_parameters
 from lagrange_dynamics.errors import ModelError
 from lagrange_dynamics.model import ArmSpec, DeviceSpec
 
@@ -39,37 +39,33 @@ def first_moments(spec: ArmSpec) -> np.ndarray:
 
 
 def with_first_moments(spec: ArmSpec, theta: np.ndarray) -> ArmSpec:
-    """The arm with each link's mass and COM from ``theta`` (n, 4) (module docstring).
+    """The arm with each link's mass and COM from ``theta`` (n, 4) (module docstring); the inertia
+    about the COM and the joint-to-joint vector stay. The mapping back to the schema is the
+    regressor module's (:func:`~lagrange_dynamics.dynamics.regressor.with_inertial_parameters`).
 
     Raises:
         ModelError: a mass that is not positive, naming the link.
     """
     theta = np.asarray(theta, float).reshape(len(spec.links), 4)
-    links = []
-    for link, (mass, *moment) in zip(spec.links, theta):
+    pi = inertial_parameters(spec)
+    for i, (link, (mass, *moment)) in enumerate(zip(spec.links, theta)):
         if not mass > 0.0:
             raise ModelError(f"arm '{spec.name}', link '{link.joint}': identified mass {mass:.6g} kg is not positive")
         com = np.asarray(moment) / mass
-        joint_to_joint = np.asarray(link.r_e, float) - np.asarray(link.r_a, float)
-        links.append(replace(link, mass=float(mass), r_a=tuple((-com).tolist()),
-                             r_e=tuple((joint_to_joint - com).tolist())))
-    return replace(spec, links=tuple(links))
+        about_joint = np.asarray(link.inertia, float) + mass * (float(com @ com) * np.eye(3) - np.outer(com, com))
+        pi[i] = [mass, *moment, *(about_joint[a, b] for a, b in ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2)))]
+    mapped = with_inertial_parameters(spec, pi)  # the inertia about the COM comes back up to rounding: keep it exact
+    return replace(mapped, links=tuple(replace(new, inertia=old.inertia) for new, old in zip(mapped.links, spec.links)))
 
 
 def gravity_regressor(spec: ArmSpec, q: Any) -> np.ndarray:
     """Y(q) with G(q) = Y(q) θ (module docstring): (n, 4n) for q (n,), (N, n, 4n) for q (N, n);
-    column 4i + k is θ_i,k's (k: mass, then the moment's x, y, z)."""
+    column 4i + k is θ_i,k's (k: mass, then the moment's x, y, z). The joint-torque regressor's
+    (:mod:`lagrange_dynamics.dynamics.regressor`) first four columns per link at q̇ = q̈ = 0."""
     n = len(spec.links)
     qs, single = as_states("q", q, n)
-    theta = first_moments(spec)
-    base = Chain(spec).gravity_forces(qs)
-    columns = []
-    for i in range(n):
-        for k in range(4):
-            stepped = theta.copy()
-            stepped[i, k] += 1.0  # one unit of mass or moment; G is linear in θ, so exact
-            columns.append(Chain(with_first_moments(spec, stepped)).gravity_forces(qs) - base)
-    y = np.stack(columns, axis=-1)  # (N, n, 4n)
+    zeros = np.zeros_like(qs)
+    y = regressor(spec, qs, zeros, zeros, columns=[10 * i + k for i in range(n) for k in range(4)])
     return y[0] if single else y
 
 
