@@ -26,6 +26,7 @@ setup(
         "matplotlib>=3.7",  # replay plots
         "tqdm>=4.60",  # replay progress bar
         "urdf-parser-py>=0.0.4",  # ROS's URDF parser (urdfdom_py), for robot_description models
+        "scipy>=1.10",  # identification: pivoted QR (base parameters), zero-phase filters, least squares
     ],
     extras_require={
         # The ROS 2 Jazzy wheels from PyPI; a full ROS install brings its own rclpy instead.

@@ -1,0 +1,203 @@
+"""An arm's dynamic parameters identified from motion with measured torques.
+
+P = Y(q, q̇, q̈) π (:mod:`lagrange_dynamics.dynamics.regressor`), so over N samples the stacked
+system W β = τ in the base parameters β (:mod:`.base_parameters`) is solved by weighted least
+squares, as Gautier and Khalil do: an ordinary solution first, then each joint's rows weighted by
+1/σ_j, σ_j its residual's standard deviation, and solved again. The standard error of each β is
+σ̂ √((WᵀW)⁻¹)_kk of the weighted system; its condition number is reported.
+
+Back to a model. β fixes only combinations; the full π is the one closest to the prior model's
+(in the parameters' own units) with those combinations: π = π₀ + A⁺ (β − A π₀), A = [E | K]
+over (B, D). A rigid body needs a positive definite pseudo-inertia J = [[Σ, h], [hᵀ, m]]
+(Σ = ½ tr(I) E − I, h = m c; Wensing et al. 2017): positive mass, and principal moments that
+satisfy the triangle inequality. Where that π has a link without, the fit is solved again over
+physically consistent parameters only — each link's J = U Uᵀ with U upper triangular and a
+positive (exponential) diagonal (the log-Cholesky parametrisation, Rucker and Wensing 2022) —
+minimising the same weighted residual plus a small pull towards the prior, from the prior, with
+scipy.optimize.least_squares: the nearest consistent solution in that sense (``consistency``
+says which way was taken). numpy and scipy only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from lagrange_dynamics.dynamics.regressor import parameters, regressor, with_inertial_parameters
+from lagrange_dynamics.identification.base_parameters import BaseParameters, base_parameters
+from lagrange_dynamics.model import ArmSpec
+
+__all__ = ["DynamicFit", "fit_dynamics", "pseudo_inertia", "physically_consistent"]
+
+_UPPER = ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))
+#: the consistent fit's budget of residual evaluations (each one a finite-difference Jacobian): on
+#: the master arm with noisy data the cost was within 3 % of its value after 3,000 (5 s against 60 s)
+MAX_EVALUATIONS = 300
+
+
+def pseudo_inertia(pi_link: np.ndarray) -> np.ndarray:
+    """J (4, 4) of one link's π (10,) (module docstring)."""
+    m, h, about = pi_link[0], pi_link[1:4], np.zeros((3, 3))
+    for value, (a, b) in zip(pi_link[4:], _UPPER):
+        about[a, b] = about[b, a] = value
+    sigma = 0.5 * np.trace(about) * np.eye(3) - about
+    return np.block([[sigma, h[:, None]], [h[None, :], np.array([[m]])]])
+
+
+def _from_pseudo_inertia(j: np.ndarray) -> np.ndarray:
+    sigma, h, m = j[:3, :3], j[:3, 3], j[3, 3]
+    about = np.trace(sigma) * np.eye(3) - sigma
+    return np.array([m, *h, *(about[a, b] for a, b in _UPPER)])
+
+
+def physically_consistent(pi: np.ndarray, n: int, tolerance: float = 1e-9) -> list[int]:
+    """The links (indices) whose π is not a rigid body's: J not positive semi-definite (an
+    eigenvalue below −``tolerance`` × its largest; point masses and rods are semi-definite)."""
+    inertial = np.asarray(pi, float)[:10 * n].reshape(n, 10)
+    bad = []
+    for i, row in enumerate(inertial):
+        values = np.linalg.eigvalsh(pseudo_inertia(row))
+        if not (row[0] > 0 and values.min() >= -tolerance * max(values.max(), 1e-300)):
+            bad.append(i)
+    return bad
+
+
+@dataclass
+class DynamicFit:
+    """The result of :func:`fit_dynamics`.
+
+    Attributes:
+        spec: the arm with the identified parameters. base: its base parameters (names, K).
+        beta, beta_prior: (r,) the identified model's and the prior's base parameters; beta_ls (r,)
+            the weighted least-squares solution, standard_error (r,) its standard errors (β = β_ls
+            unless the consistent solution had to be found).
+        pi: (12 n,) the full parameters written back. condition: of the weighted stacked regressor.
+        sigma: (n,) each joint's residual standard deviation [N m | N] (the weights' inverse).
+        rms_before, rms_after: (n,) RMS torque error of the prior and identified model on the data.
+        consistency: ``"plain"`` (the least-squares solution is physical) or ``"constrained"``.
+    """
+
+    spec: ArmSpec
+    base: BaseParameters
+    beta: np.ndarray
+    beta_prior: np.ndarray
+    standard_error: np.ndarray
+    pi: np.ndarray
+    condition: float
+    sigma: np.ndarray
+    rms_before: np.ndarray
+    rms_after: np.ndarray
+    consistency: str
+    beta_ls: np.ndarray = None
+    samples: int = 0
+    notes: list[str] = field(default_factory=list)
+
+
+def _with_parameters(spec: ArmSpec, pi: np.ndarray) -> ArmSpec:
+    from dataclasses import replace
+    n = len(spec.links)
+    arm = with_inertial_parameters(spec, pi[:10 * n])
+    return replace(arm, links=tuple(replace(link, viscous_friction=float(v), coulomb_friction=float(c))
+                                    for link, v, c in zip(arm.links, pi[10 * n:11 * n], pi[11 * n:])))
+
+
+def fit_dynamics(spec: ArmSpec, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.ndarray,
+                 base: BaseParameters | None = None, prior_weight: float = 1e-8) -> DynamicFit:
+    """Identify ``spec``'s parameters from N samples: q, q̇, q̈, τ (N, n) [rad, rad/s, rad/s², N m | m …, N].
+
+    Args:
+        base: the arm's base parameters (default :func:`~.base_parameters.base_parameters` of ``spec``).
+        prior_weight: the pull towards the prior in the constrained fit, relative (module docstring).
+    """
+    n = len(spec.links)
+    base = base or base_parameters(spec)
+    y = base.regressor(regressor(spec, q, qd, qdd))  # (N, n, r)
+    samples = y.shape[0]
+    tau = np.asarray(tau, float)
+    pi0 = parameters(spec)
+    beta0 = base.of(pi0)
+    stacked, target = y.reshape(-1, base.count), tau.reshape(-1)
+    beta_ols = np.linalg.lstsq(stacked, target, rcond=None)[0]
+    residual = (tau - y @ beta_ols)
+    dof = max(samples - base.count / n, 1.0)
+    sigma = np.maximum(np.sqrt((residual ** 2).sum(axis=0) / dof), 1e-12 * max(1.0, np.abs(tau).max()))
+    weights = np.tile(1.0 / sigma, samples)  # row k·n + j: joint j
+    weighted = stacked * weights[:, None]
+    beta, *_ = np.linalg.lstsq(weighted, target * weights, rcond=None)
+    fitted = (weighted @ beta - target * weights)
+    scale = float(np.sqrt((fitted ** 2).sum() / max(weighted.shape[0] - base.count, 1)))
+    singular = np.linalg.svd(weighted, compute_uv=False)
+    condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
+    covariance = np.linalg.pinv(weighted.T @ weighted) * scale ** 2
+    standard_error = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+    # back to the full parameters, closest to the prior
+    p = pi0.size
+    a = np.zeros((base.count, p))
+    a[np.arange(base.count), base.independent] = 1.0
+    a[:, base.dependent] = base.combination
+    beta_ls = beta.copy()
+    pi = _lift(a, beta, pi0)
+    consistency = "plain"
+    bad = physically_consistent(pi, n)
+    notes = []
+    if bad or np.any(pi[10 * n:] < 0):
+        consistency = "constrained"
+        notes.append("the least-squares solution is not a rigid body for links "
+                     f"{[spec.links[i].joint for i in bad]}" + (" or has negative friction" if np.any(pi[10 * n:] < 0) else "")
+                     + ": solved again over physically consistent parameters (log-Cholesky)")
+        pi = _constrained(spec, base, weighted, beta, pi0, prior_weight)
+        beta = base.of(pi)
+    identified = _with_parameters(spec, pi)
+    rms_before = np.sqrt(((tau - y @ beta0) ** 2).mean(axis=0))
+    rms_after = np.sqrt(((tau - y @ beta) ** 2).mean(axis=0))
+    return DynamicFit(identified, base, beta, beta0, standard_error, pi, condition, sigma, rms_before, rms_after,
+                      consistency, beta_ls, samples, notes)
+
+
+def _lift(a: np.ndarray, beta: np.ndarray, pi0: np.ndarray) -> np.ndarray:
+    """The π with A π = β nearest π₀ relative to each parameter's size (a change in proportion to
+    it: a small inertia is not handed a large share of a combination)."""
+    scale = np.maximum(np.abs(pi0), 1e-3 * max(np.abs(pi0).max(), 1e-12))
+    return pi0 + scale * (np.linalg.pinv(a * scale) @ (beta - a @ pi0))
+
+
+def _constrained(spec: ArmSpec, base: BaseParameters, weighted: np.ndarray, beta: np.ndarray,
+                 pi0: np.ndarray, prior_weight: float) -> np.ndarray:
+    """The consistent π nearest the least-squares β in the fit's own metric, ‖R (A π − β)‖ with
+    R from the QR of the weighted regressor (the weighted torque residual less a constant), plus
+    ``prior_weight`` × the relative distance to the prior for what the data leave free; from the
+    prior (its semi-definite pseudo-inertias nudged to definite). Per link U upper triangular with
+    a log diagonal, J = U Uᵀ; friction ≥ 0 as a square."""
+    n = len(spec.links)
+    rows = np.triu_indices(4)
+    start = []
+    for i in range(n):
+        vals, vecs = np.linalg.eigh(pseudo_inertia(pi0[10 * i:10 * i + 10]))
+        j = (vecs * np.maximum(vals, 1e-9 * max(vals.max(), 1e-300))) @ vecs.T
+        u = np.linalg.cholesky(j[::-1, ::-1])[::-1, ::-1]  # upper triangular, j = u uᵀ
+        u[np.diag_indices(4)] = np.log(np.diag(u))
+        start.append(u[rows])
+    x0 = np.concatenate(start + [np.sqrt(np.clip(pi0[10 * n:], 0.0, None))])
+    a = np.zeros((base.count, pi0.size))
+    a[np.arange(base.count), base.independent] = 1.0
+    a[:, base.dependent] = base.combination
+    r = np.linalg.qr(weighted, mode="r")
+    scale = np.maximum(np.abs(pi0), 1e-3 * max(np.abs(pi0).max(), 1e-300))
+
+    def unpack(x: np.ndarray) -> np.ndarray:
+        pi = np.empty_like(pi0)
+        for i in range(n):
+            u = np.zeros((4, 4))
+            u[rows] = x[10 * i:10 * i + 10]
+            u[np.diag_indices(4)] = np.exp(np.diag(u))
+            pi[10 * i:10 * i + 10] = _from_pseudo_inertia(u @ u.T)
+        pi[10 * n:] = x[10 * n:] ** 2
+        return pi
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        pi = unpack(x)
+        return np.concatenate([r @ (a @ pi - beta), prior_weight * (pi - pi0) / scale])
+
+    return unpack(least_squares(residuals, x0, method="trf", max_nfev=MAX_EVALUATIONS).x)

@@ -1,0 +1,85 @@
+"""Identification of the full dynamic parameters (issue 19 points 1, 3, 4 in part), on known
+truth: the demo's plant (the model 10 % heavier, a 50 g payload) driven along a periodic motion,
+its torques computed exactly; the model is identified from them and must recover the plant."""
+
+import numpy as np
+
+from lagrange_dynamics import default_model_path
+from lagrange_dynamics.demo.plant import perturbed_spec
+from lagrange_dynamics.dynamics.chain import Chain
+from lagrange_dynamics.dynamics.device import Device
+from lagrange_dynamics.dynamics.regressor import parameters
+from lagrange_dynamics.identification.base_parameters import base_parameters
+from lagrange_dynamics.identification.dynamic import fit_dynamics, physically_consistent
+from lagrange_dynamics.model_files import read_device_file
+
+SPEC = read_device_file(default_model_path())
+MODEL = Device(SPEC).arms["left"]
+PLANT = Device(perturbed_spec(SPEC, 0.1, 0.05, (0.0, 0.0, 0.03))).arms["left"]
+
+
+def fourier_motion(seed: int, seconds: float = 20.0, rate: float = 100.0, harmonics: int = 5, base_hz: float = 0.1):
+    """q, q̇, q̈ (N, 6) of a finite Fourier series (the classical excitation), exact derivatives."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, seconds, 1.0 / rate)
+    w = 2 * np.pi * base_hz * np.arange(1, harmonics + 1)
+    a, b = rng.uniform(-0.3, 0.3, (2, harmonics, 6))
+    size = np.where(MODEL.params.revolute > 0, 1.0, 0.2)
+    s, c = np.sin(np.outer(t, w)), np.cos(np.outer(t, w))
+    q = (s @ (a / w[:, None]) - c @ (b / w[:, None])) * size
+    qd = (c @ a + s @ b) * size
+    qdd = (-s @ (a * w[:, None]) + c @ (b * w[:, None])) * size
+    return q, qd, qdd
+
+
+def test_exact_accelerations_recover_the_plants_base_parameters():
+    q, qd, qdd = fourier_motion(0)
+    fit = fit_dynamics(MODEL.spec, q, qd, qdd, PLANT.inverse_dynamics(q, qd, qdd))
+    truth = fit.base.of(parameters(PLANT.spec))
+    big = np.abs(truth) > 1e-6 * np.abs(truth).max()
+    np.testing.assert_allclose(fit.beta_ls[big], truth[big], rtol=1e-6)
+    np.testing.assert_allclose(fit.beta[big], truth[big], rtol=1e-6)  # the written model too
+    assert physically_consistent(fit.pi, 6) == [] and fit.base.count < 72
+    assert (fit.rms_before > 100 * fit.rms_after).all()
+    q2, qd2, qdd2 = fourier_motion(1)  # a held-out motion
+    truth_tau = PLANT.inverse_dynamics(q2, qd2, qdd2)
+    identified = Chain(fit.spec).inverse_dynamics(q2, qd2, qdd2)
+    rms = lambda e: np.sqrt((e ** 2).mean(axis=0))  # noqa: E731
+    nominal_error = rms(MODEL.inverse_dynamics(q2, qd2, qdd2) - truth_tau)
+    assert (rms(identified - truth_tau) <= 1e-6 * rms(truth_tau) + 1e-9).all()
+    assert (nominal_error[:3] > 0.03 * rms(truth_tau)[:3]).all()  # the plant's mismatch, which the fit removed
+
+
+def test_with_measurement_noise_the_errors_are_what_the_standard_errors_say():
+    q, qd, qdd = fourier_motion(2, seconds=20.0)
+    rng = np.random.default_rng(7)
+    noise = np.array([0.05, 0.05, 0.1, 0.005, 0.005, 0.002])  # [N m | N] per joint
+    tau = PLANT.inverse_dynamics(q, qd, qdd) + rng.normal(size=q.shape) * noise
+    fit = fit_dynamics(MODEL.spec, q, qd, qdd, tau)
+    truth = fit.base.of(parameters(PLANT.spec))
+    z = (fit.beta_ls - truth) / fit.standard_error
+    print(f"base parameters {fit.base.count}, condition {fit.condition:.0f}, |z| max {np.abs(z).max():.2f}, "
+          f"RMS {np.sqrt((z ** 2).mean()):.2f}; sigma {np.round(fit.sigma, 4)}")
+    assert 0.5 < np.sqrt((z ** 2).mean()) < 1.5 and np.abs(z).max() < 5.0
+    np.testing.assert_allclose(fit.sigma, noise, rtol=0.1)  # the weights found the noise per joint
+
+
+def test_base_parameters_are_named_and_span_the_torque():
+    base = base_parameters(MODEL.spec)
+    assert len(base.names) == base.count and base.names[0].startswith("left_joint_")
+    assert any(" + " in name for name in base.names)  # combinations are written out
+    q, qd, qdd = fourier_motion(3, seconds=2.0)
+    y = MODEL.regressor(q, qd, qdd)
+    np.testing.assert_allclose(base.regressor(y) @ base.of(parameters(MODEL.spec)),
+                               MODEL.inverse_dynamics(q, qd, qdd), rtol=0, atol=1e-10)
+
+
+def test_an_inconsistent_least_squares_solution_is_replaced_by_a_consistent_one():
+    """Few, poor samples: the plain solution is not a rigid body; the written one is."""
+    q, qd, qdd = fourier_motion(4, seconds=1.0, rate=20.0, harmonics=1)
+    rng = np.random.default_rng(9)
+    tau = PLANT.inverse_dynamics(q, qd, qdd) + rng.normal(size=q.shape) * 0.5
+    fit = fit_dynamics(MODEL.spec, q, qd, qdd, tau)
+    assert physically_consistent(fit.pi, 6) == []
+    Chain(fit.spec)  # a model the library computes with
+    assert fit.consistency == "constrained" and "log-Cholesky" in fit.notes[0], fit.notes
