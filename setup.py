@@ -51,6 +51,7 @@ setup(
             "lagrange-replay = lagrange_dynamics.replay.cli:main",
             "lagrange-urdf = lagrange_dynamics.cli.urdf:main",
             "lagrange-calibrate = lagrange_dynamics.cli.calibrate:main",
+            "lagrange-identify = lagrange_dynamics.cli.identify:main",
             "lagrange-live = lagrange_dynamics.cli.live:main",
             "lagrange_feedforward_node = lagrange_dynamics.ros.node:main",
             "lagrange_device_sim = lagrange_dynamics.demo.sim_node:main",

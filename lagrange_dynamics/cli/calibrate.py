@@ -44,26 +44,6 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _arm_samples(groups, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """(times (N,) [s], q (N, n), effort (N, n), messages without efforts) of the messages naming all ``names``."""
-    times, q, effort, no_effort = [], [], [], 0
-    for group in groups:
-        if not set(names) <= set(group.names):
-            continue
-        columns = [group.names.index(name) for name in names]
-        if group.effort.shape[1] == 0:
-            no_effort += len(group.rows)
-            continue
-        times.append(group.stamp_ns)
-        q.append(group.position[:, columns])
-        effort.append(group.effort[:, columns])
-    if not times:
-        return np.zeros(0), np.zeros((0, len(names))), np.zeros((0, len(names))), no_effort
-    t, qs, es = np.concatenate(times), np.concatenate(q), np.concatenate(effort)
-    order = np.argsort(t, kind="stable")
-    return t[order] * 1e-9, qs[order], es[order], no_effort
-
-
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
 
@@ -80,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         return fail(f"--settle must be ≥ 0, got {args.settle}")
     from lagrange_dynamics.model_export import write_device_yaml
     from lagrange_dynamics.codecs.bag import BagSource
-    from lagrange_dynamics.codecs.joint_state_cdr import decode_joint_states
+    from lagrange_dynamics.identification.joint_samples import arm_samples, read_joint_states
     from lagrange_dynamics.replay.model_choice import choose_model
     try:
         source = BagSource(args.bag)
@@ -88,22 +68,16 @@ def main(argv: list[str] | None = None) -> int:
         info = source.topics.get(args.topic)
         if info is None or info.msgtype != JOINT_STATE:
             return fail(f"{args.bag}: no {JOINT_STATE} topic {args.topic} (topics: {sorted(source.topics)}; --topic)")
-        raws, log_ns = [], []
-        for _, t, raw in source.messages([args.topic]):
-            raws.append(raw)
-            log_ns.append(t)
+        decoded = read_joint_states(source, args.topic)
         source.close()
-        decoded = decode_joint_states(raws)
     except LagrangeError as exc:
         return fail(str(exc))
-    for group in decoded.groups:  # zero stamps: the receive times
-        zero = group.stamp_ns == 0
-        group.stamp_ns[zero] = np.asarray(log_ns, dtype=np.int64)[group.rows[zero]]
     device = choice.device
     print(f"model: {device!r} from {choice.source}")
     fitted_arms = []
     for arm in device.spec.arms:
-        times, q, effort, no_effort = _arm_samples(decoded.groups, arm.joint_names)
+        samples = arm_samples(decoded, arm.joint_names)
+        times, q, effort, no_effort = samples.t, samples.q, samples.effort, samples.no_effort
         if times.size == 0:
             why = f"{no_effort} messages name them but carry no efforts" if no_effort else "no message names all of them"
             return fail(f"arm '{arm.name}': joints {list(arm.joint_names)}: {why}")

@@ -1,0 +1,69 @@
+"""Recorded joint states as arrays per arm, for identification (``lagrange-calibrate``,
+``lagrange-identify``): one reader, the header stamps as time (the receive times where those are
+zero). No rclpy: bags are read through :mod:`lagrange_dynamics.codecs`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lagrange_dynamics.codecs.joint_state_cdr import DecodedStates, decode_joint_states
+
+__all__ = ["ArmSamples", "arm_samples", "read_joint_states"]
+
+
+def read_joint_states(source, topic: str, progress=None) -> DecodedStates:
+    """Every JointState of ``topic`` in ``source`` (a :class:`~lagrange_dynamics.codecs.bag.BagSource`),
+    decoded in bulk; zero stamps replaced by the log times. ``progress``: called with each message
+    count read so far (a progress bar), or None."""
+    raws, log_ns = [], []
+    for k, (_, t, raw) in enumerate(source.messages([topic])):
+        raws.append(raw)
+        log_ns.append(t)
+        if progress is not None and k % 10_000 == 0:
+            progress(k)
+    decoded = decode_joint_states(raws)
+    log_ns = np.asarray(log_ns, dtype=np.int64)
+    for group in decoded.groups:
+        zero = group.stamp_ns == 0
+        group.stamp_ns[zero] = log_ns[group.rows[zero]]
+    return decoded
+
+
+@dataclass
+class ArmSamples:
+    """One arm's samples in time order: t (N,) [s]; q, effort (N, n); qd (N, n) or None where the
+    messages carry no velocities; ``no_effort``: messages naming the joints without efforts."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray | None
+    effort: np.ndarray
+    no_effort: int
+
+
+def arm_samples(decoded: DecodedStates, names: tuple[str, ...]) -> ArmSamples:
+    """The samples of the messages that name all of ``names`` and carry efforts."""
+    times, q, qd, effort, no_effort, with_velocity = [], [], [], [], 0, True
+    for group in decoded.groups:
+        if not set(names) <= set(group.names):
+            continue
+        columns = [group.names.index(name) for name in names]
+        if group.effort.shape[1] == 0:
+            no_effort += len(group.rows)
+            continue
+        times.append(group.stamp_ns)
+        q.append(group.position[:, columns])
+        effort.append(group.effort[:, columns])
+        if group.velocity.shape[1]:
+            qd.append(group.velocity[:, columns])
+        else:
+            with_velocity = False
+    n = len(names)
+    if not times:
+        return ArmSamples(np.zeros(0), np.zeros((0, n)), None, np.zeros((0, n)), no_effort)
+    t = np.concatenate(times)
+    order = np.argsort(t, kind="stable")
+    velocity = np.concatenate(qd)[order] if with_velocity else None
+    return ArmSamples(t[order] * 1e-9, np.concatenate(q)[order], velocity, np.concatenate(effort)[order], no_effort)

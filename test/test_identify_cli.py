@@ -1,0 +1,81 @@
+"""lagrange-identify on recordings (issue 19 points 3-4): the demo's plant driven along periodic
+motions and recorded as JointState (position, velocity, effort = the plant's torque) at 250 Hz;
+from the bags alone (q̈ estimated by the zero-phase filter), the identified model predicts a
+held-out motion's torques within 1 % RMS of the truth, where the nominal model is off."""
+
+import json
+
+import numpy as np
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+
+from lagrange_dynamics import default_model_path
+from lagrange_dynamics.cli.identify import main as identify_main
+from lagrange_dynamics.demo.plant import perturbed_spec
+from lagrange_dynamics.dynamics.device import Device
+from lagrange_dynamics.model_files import read_device_file
+from lagrange_dynamics.recording.mcap_file import Ros2McapFile
+from lagrange_dynamics.ros.ros_io import ns_to_time
+
+SPEC = read_device_file(default_model_path())
+PLANT = Device(perturbed_spec(SPEC, 0.1, 0.05, (0.0, 0.0, 0.03)))
+
+
+def fourier(seed: int, t: np.ndarray, n: int = 12, harmonics: int = 5, base_hz: float = 0.1):
+    rng = np.random.default_rng(seed)
+    w = 2 * np.pi * base_hz * np.arange(1, harmonics + 1)
+    a, b = rng.uniform(-0.3, 0.3, (2, harmonics, n))
+    size = np.where(PLANT.revolute, 1.0, 0.2)
+    s, c = np.sin(np.outer(t, w)), np.cos(np.outer(t, w))
+    return ((s @ (a / w[:, None]) - c @ (b / w[:, None])) * size, (c @ a + s @ b) * size,
+            (-s @ (a * w[:, None]) + c @ (b * w[:, None])) * size)
+
+
+def record(path, seed: int, seconds: float = 20.0, rate: float = 250.0):
+    t = np.arange(0.0, seconds, 1.0 / rate)
+    q, qd, qdd = fourier(seed, t)
+    tau = PLANT.inverse_dynamics(q, qd, qdd)
+    start = 1_700_000_000_000_000_000
+    message = JointState(name=list(PLANT.joint_names))
+    with Ros2McapFile(path) as out:
+        out.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        for k, seconds_k in enumerate(t):
+            stamp = start + int(round(seconds_k * 1e9))
+            message.header.stamp = ns_to_time(stamp)
+            message.position, message.velocity, message.effort = q[k].tolist(), qd[k].tolist(), tau[k].tolist()
+            out.write("/joint_states", serialize_message(message), stamp, stamp)
+    return path
+
+
+def test_identify_from_bags_predicts_a_held_out_motion_within_one_percent(tmp_path, capsys):
+    train = [record(tmp_path / "excite_a.mcap", 0), record(tmp_path / "excite_b.mcap", 1)]
+    held_out = record(tmp_path / "other.mcap", 2)
+    out = tmp_path / "identified.yaml"
+    assert identify_main([*map(str, train), "--model", str(default_model_path()), "--out", str(out),
+                          "--validate", str(held_out), "--cutoff", "5"]) == 0
+    print(capsys.readouterr().out)
+    report = json.loads((tmp_path / "identified_report.json").read_text())
+    for arm, entry in report["arms"].items():
+        rms = entry["validation_rms"]
+        identified, nominal, torque = (np.asarray(rms[k]) for k in ("identified", "nominal", "torque"))
+        assert (identified <= 0.01 * torque).all(), (arm, identified / torque)
+        assert (nominal[:3] > 0.03 * torque[:3]).all()  # the plant's mismatch, removed
+        assert entry["base_parameters"][0]["standard_error"] >= 0 and entry["condition_number"] > 1
+        assert entry["units"][2] == "N"  # the prismatic joint
+    identified_model = Device(read_device_file(out))  # a model file of the same schema
+    assert identified_model.joint_names == PLANT.joint_names
+    assert (tmp_path / "identified_fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert identify_main([str(train[0]), "--model", str(default_model_path()), "--out", str(out)]) == 2
+    assert "exists already" in capsys.readouterr().err
+
+
+def test_identify_refuses_bags_without_torques_and_names_why(tmp_path, capsys):
+    path = tmp_path / "no_effort.mcap"
+    message = JointState(name=list(PLANT.joint_names), position=[0.0] * 12)
+    with Ros2McapFile(path) as out:
+        out.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        for k in range(100):
+            message.header.stamp = ns_to_time(1_000_000_000 + k * 4_000_000)
+            out.write("/joint_states", serialize_message(message), 1_000_000_000 + k * 4_000_000, 0)
+    assert identify_main([str(path), "--model", str(default_model_path()), "--out", str(tmp_path / "x.yaml")]) == 2
+    assert "carry no efforts" in capsys.readouterr().err
