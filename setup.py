@@ -52,6 +52,7 @@ setup(
             "lagrange-urdf = lagrange_dynamics.cli.urdf:main",
             "lagrange-calibrate = lagrange_dynamics.cli.calibrate:main",
             "lagrange-identify = lagrange_dynamics.cli.identify:main",
+            "lagrange-excite = lagrange_dynamics.cli.excite:main",
             "lagrange-live = lagrange_dynamics.cli.live:main",
             "lagrange_feedforward_node = lagrange_dynamics.ros.node:main",
             "lagrange_device_sim = lagrange_dynamics.demo.sim_node:main",

@@ -1,0 +1,109 @@
+"""``lagrange-excite``: a periodic excitation motion for identifying a model, as a trajectory to play.
+
+    lagrange-excite --model M --out excite/ [--harmonics 5] [--base-hz 0.1] [--fraction 0.5]
+                    [--periods 3] [--rate 100] [--lead 3]
+
+Per arm, a finite Fourier series optimised for the condition number of the stacked base
+regressor inside the model's position, velocity and acceleration limits × ``--fraction``
+(:mod:`lagrange_dynamics.identification.excitation`). Writes into ``--out`` (a new folder):
+``excitation.yaml`` (each arm's coefficients and the condition numbers: optimised, and a plain
+random multi-sine's) and ``excitation_trajectory.mcap``: one trajectory_msgs/JointTrajectory on
+``/feedforward/joint_trajectory`` for every joint of the model, ``--periods`` periods sampled at
+``--rate`` (positions, velocities, accelerations), its first point ``--lead`` s after the start
+so that the node or joint_trajectory_controller moves there first. Play it (ROS install):
+``ros2 bag play excite/excitation_trajectory.mcap``; record the run (the node's ``record_path`` or
+``ros2 bag record /joint_states``) and give that to ``lagrange-identify``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from lagrange_dynamics.errors import LagrangeError
+from lagrange_dynamics.resources import default_model_path
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lagrange-excite", description=__doc__.splitlines()[0].split(": ", 1)[1],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog="\n\n".join(__doc__.split("\n\n")[2:]))
+    parser.add_argument("--model", default=str(default_model_path()), help="the model (YAML or URDF)")
+    parser.add_argument("--out", type=Path, required=True, help="a new folder for the outputs")
+    parser.add_argument("--harmonics", type=int, default=5, help="harmonics per joint (default %(default)s)")
+    parser.add_argument("--base-hz", type=float, default=0.1, help="the fundamental [Hz] (default %(default)g: 10 s)")
+    parser.add_argument("--fraction", type=float, default=0.5,
+                        help="of each position range, velocity and acceleration limit (default %(default)g)")
+    parser.add_argument("--periods", type=int, default=3, help="periods in the trajectory (default %(default)s)")
+    parser.add_argument("--rate", type=float, default=100.0, help="trajectory points per second (default %(default)g)")
+    parser.add_argument("--lead", type=float, default=3.0, help="seconds to the first point (default %(default)g)")
+    parser.add_argument("--iterations", type=int, default=300, help="optimiser evaluations per arm (default %(default)s)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+
+    def fail(message: str) -> int:
+        print(f"lagrange-excite: {message}", file=sys.stderr)
+        return 2
+
+    if args.out.exists():
+        return fail(f"--out {args.out}: exists already (not overwritten)")
+    for flag, value in (("--harmonics", args.harmonics), ("--base-hz", args.base_hz), ("--periods", args.periods),
+                        ("--rate", args.rate)):
+        if not value > 0:
+            return fail(f"{flag} must be > 0, got {value}")
+    if not 0 < args.fraction <= 1:
+        return fail(f"--fraction must be in (0, 1], got {args.fraction}")
+    from lagrange_dynamics.identification.excitation import optimise_excitation
+    from lagrange_dynamics.model_files import read_device_file
+    try:
+        spec = read_device_file(args.model)
+    except LagrangeError as exc:
+        return fail(str(exc))
+    args.out.mkdir(parents=True)
+    report, motions = {"model": str(args.model), "fraction": args.fraction, "arms": {}}, []
+    for arm in spec.arms:
+        motion, condition, random_condition = optimise_excitation(
+            arm, args.harmonics, args.base_hz, args.fraction, iterations=args.iterations)
+        print(f"arm {arm.name}: condition number {condition:.1f} (a random multi-sine in the same limits: "
+              f"{random_condition:.1f}), period {motion.period:g} s", flush=True)
+        report["arms"][arm.name] = {"joints": list(arm.joint_names), "condition_number": condition,
+                                    "random_multisine_condition_number": random_condition, **motion.to_dict()}
+        motions.append(motion)
+    (args.out / "excitation.yaml").write_text(yaml.safe_dump(report, sort_keys=False))
+    path = _write_trajectory(args.out / "excitation_trajectory.mcap", spec, motions, args)
+    print(f"written: {args.out / 'excitation.yaml'}, {path}")
+    return 0
+
+
+def _write_trajectory(path: Path, spec, motions, args) -> Path:
+    from builtin_interfaces.msg import Duration
+    from rclpy.serialization import serialize_message
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from lagrange_dynamics.recording.mcap_file import Ros2McapFile
+    t = np.arange(0.0, args.periods * motions[0].period, 1.0 / args.rate)
+    samples = [m.sample(t) for m in motions]
+    q, qd, qdd = (np.concatenate([s[k] for s in samples], axis=1) for k in range(3))
+    message = JointTrajectory(joint_names=[j for arm in spec.arms for j in arm.joint_names])
+    for k, seconds in enumerate(t):
+        ns = int(round((seconds + args.lead) * 1e9))
+        message.points.append(JointTrajectoryPoint(positions=q[k].tolist(), velocities=qd[k].tolist(),
+                                                   accelerations=qdd[k].tolist(),
+                                                   time_from_start=Duration(sec=ns // 10**9, nanosec=ns % 10**9)))
+    with Ros2McapFile(path) as out:
+        out.add_topic("/feedforward/joint_trajectory", "trajectory_msgs/msg/JointTrajectory")
+        out.write("/feedforward/joint_trajectory", serialize_message(message), 1, 1)
+    return path
+
+
+if __name__ == "__main__":
+    sys.exit(main())
