@@ -79,3 +79,14 @@ def test_identify_refuses_bags_without_torques_and_names_why(tmp_path, capsys):
             out.write("/joint_states", serialize_message(message), 1_000_000_000 + k * 4_000_000, 0)
     assert identify_main([str(path), "--model", str(default_model_path()), "--out", str(tmp_path / "x.yaml")]) == 2
     assert "carry no efforts" in capsys.readouterr().err
+
+
+def test_the_shared_iiwa_bags_cannot_identify_and_nothing_is_written(tmp_path, capsys):
+    """Issue 19 point 5: the public bags record effort as all zeros: refused, named, no model."""
+    from conftest import need_shared_bags
+    bag = need_shared_bags() / "iiwa14_sim_effort_jointspace"
+    out = tmp_path / "iiwa.yaml"
+    assert identify_main([str(bag), "--out", str(out)]) == 2
+    err = capsys.readouterr()
+    assert "every effort is zero" in err.err and "/robot_description" in err.out  # its own URDF, said
+    assert not out.exists()

@@ -37,7 +37,8 @@ def _parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog="\n\n".join(__doc__.split("\n\n")[2:]))
     parser.add_argument("bags", nargs="+", type=Path, help="the training recordings")
-    parser.add_argument("--model", required=True, help="the model to start from (YAML or URDF)")
+    parser.add_argument("--model", help="the model to start from (YAML or URDF; default: the first bag's "
+                                        "/robot_description, else config/master_arm.yaml)")
     parser.add_argument("--out", type=Path, required=True, help="the identified model (YAML) to write; not overwritten")
     parser.add_argument("--validate", nargs="*", type=Path, default=[], help="held-out recordings to predict")
     parser.add_argument("--topic", default="/joint_states", help="the JointState topic (default %(default)s)")
@@ -106,15 +107,19 @@ def main(argv: list[str] | None = None) -> int:
     from lagrange_dynamics.dynamics.device import Device
     from lagrange_dynamics.identification.dynamic import fit_dynamics
     from lagrange_dynamics.model_export import write_device_yaml
-    from lagrange_dynamics.model_files import read_device_file
     try:
-        spec = read_device_file(args.model)
+        from lagrange_dynamics.codecs.bag import BagSource
+        from lagrange_dynamics.replay.model_choice import choose_model
+        with BagSource(args.bags[0]) as first:
+            choice = choose_model(first, args.model)
+        spec = choice.device.spec
         device = Device(spec)
+        print(f"model: {device!r} from {choice.source}")
         training = _load(args.bags, args.topic, device, args.cutoff, args.trim)
         held_out = _load(args.validate, args.topic, device, args.cutoff, args.trim) if args.validate else {}
     except LagrangeError as exc:
         return fail(str(exc))
-    report = {"model": str(args.model), "training": [str(b) for b in args.bags],
+    report = {"model": choice.source, "training": [str(b) for b in args.bags],
               "validation": [str(b) for b in args.validate], "cutoff_hz": args.cutoff, "trim_s": args.trim, "arms": {}}
     fitted_arms, plots = [], {}
     for arm_spec in spec.arms:
@@ -147,6 +152,10 @@ def main(argv: list[str] | None = None) -> int:
               f"identified {np.array2string(np.asarray(said['identified']), precision=4)} [N m | N]")
         for note in fit.notes:
             print(f"  note: {note}")
+        if fit.rms_after.sum() > fit.rms_before.sum():
+            return fail(f"arm {arm_spec.name}: the identified model fits the recordings worse than the input model "
+                        f"(RMS {fit.rms_after.sum():.4g} against {fit.rms_before.sum():.4g} N m | N over the joints): "
+                        "nothing written")
         fitted_arms.append(fit.spec)
     try:
         path = write_device_yaml(replace(spec, arms=tuple(fitted_arms)), args.out,
