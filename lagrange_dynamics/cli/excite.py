@@ -84,21 +84,28 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _write_trajectory(path: Path, spec, motions, args) -> Path:
+def excitation_message(spec, motions, periods: int, rate: float, lead: float):
+    """The excitation of every arm (``motions``, in ``spec.arms`` order) as one JointTrajectory:
+    ``periods`` periods at ``rate`` points per second, the first ``lead`` s from its start."""
     from builtin_interfaces.msg import Duration
-    from rclpy.serialization import serialize_message
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
-
-    from lagrange_dynamics.recording.mcap_file import Ros2McapFile
-    t = np.arange(0.0, args.periods * motions[0].period, 1.0 / args.rate)
+    t = np.arange(0.0, periods * motions[0].period, 1.0 / rate)
     samples = [m.sample(t) for m in motions]
     q, qd, qdd = (np.concatenate([s[k] for s in samples], axis=1) for k in range(3))
     message = JointTrajectory(joint_names=[j for arm in spec.arms for j in arm.joint_names])
     for k, seconds in enumerate(t):
-        ns = int(round((seconds + args.lead) * 1e9))
+        ns = int(round((seconds + lead) * 1e9))
         message.points.append(JointTrajectoryPoint(positions=q[k].tolist(), velocities=qd[k].tolist(),
                                                    accelerations=qdd[k].tolist(),
                                                    time_from_start=Duration(sec=ns // 10**9, nanosec=ns % 10**9)))
+    return message
+
+
+def _write_trajectory(path: Path, spec, motions, args) -> Path:
+    from rclpy.serialization import serialize_message
+
+    from lagrange_dynamics.recording.mcap_file import Ros2McapFile
+    message = excitation_message(spec, motions, args.periods, args.rate, args.lead)
     with Ros2McapFile(path) as out:
         out.add_topic("/feedforward/joint_trajectory", "trajectory_msgs/msg/JointTrajectory")
         out.write("/feedforward/joint_trajectory", serialize_message(message), 1, 1)

@@ -92,15 +92,16 @@ def condition_number(spec: ArmSpec, motion: FourierExcitation, base: BaseParamet
 
 
 def optimise_excitation(spec: ArmSpec, harmonics: int = 5, base_hz: float = 0.1, fraction: float = 0.5,
-                        candidates: int = 8, iterations: int = 300, seed: int = 0,
-                        samples: int = 100) -> tuple[FourierExcitation, float, float]:
+                        candidates: int = 8, iterations: int = 300, seed: int = 0, samples: int = 100,
+                        q0: np.ndarray | None = None) -> tuple[FourierExcitation, float, float]:
     """(the optimised motion, its condition number, the first random multi-sine's), within the
-    model's limits × ``fraction``; ``iterations`` bounds Powell's function evaluations."""
+    model's limits × ``fraction``; ``iterations`` bounds Powell's function evaluations; ``q0`` the
+    centre of the motion (default: the middle of the position limits)."""
     rng = np.random.default_rng(seed)
     base = base_parameters(spec)
     bounds = _bounds(spec, fraction)
     n = len(spec.links)
-    q0 = 0.5 * (bounds[0] + bounds[1])
+    q0 = 0.5 * (bounds[0] + bounds[1]) if q0 is None else np.asarray(q0, float)
 
     def motion(x: np.ndarray) -> FourierExcitation:
         a, b = x.reshape(2, harmonics, n)
