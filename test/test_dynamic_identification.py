@@ -83,3 +83,21 @@ def test_an_inconsistent_least_squares_solution_is_replaced_by_a_consistent_one(
     assert physically_consistent(fit.pi, 6) == []
     Chain(fit.spec)  # a model the library computes with
     assert fit.consistency == "constrained" and "log-Cholesky" in fit.notes[0], fit.notes
+
+
+def test_motion_estimate_fills_lost_states_and_drops_repeated_ones():
+    """Recordings lose states on the way and repeat some: the estimate is the same as from the
+    whole, even stream (the zero-phase filter needs even steps)."""
+    from lagrange_dynamics.identification.motion import estimate_motion
+    t = np.arange(0.0, 20.0, 1.0 / 250.0)
+    q, qd, qdd = fourier_motion(5, seconds=20.0, rate=250.0)
+    tau = PLANT.inverse_dynamics(q, qd, qdd)
+    whole = estimate_motion(t, q, qd, tau, cutoff_hz=5.0)
+    keep = np.ones(t.size, bool)
+    keep[1000:1012] = keep[3000:3005] = False  # 48 and 20 ms lost
+    again = np.insert(np.arange(t.size)[keep], 200, 199)  # a state sent twice
+    patchy = estimate_motion(t[again], q[again], qd[again], tau[again], cutoff_hz=5.0)
+    assert patchy.t.size == whole.t.size
+    scale = np.abs(whole.qdd).max(axis=0)
+    assert (np.abs(patchy.qdd - whole.qdd).max(axis=0) < 1e-2 * scale).all()  # 0.1-0.6 % near the gaps
+    assert (np.abs(whole.qdd - qdd[(t >= whole.t[0]) & (t <= whole.t[-1])]).max(axis=0) < 0.01 * scale).all()

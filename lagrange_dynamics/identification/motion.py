@@ -1,6 +1,8 @@
 """q̇ and q̈ estimated from recorded positions, for identification.
 
-A recording holds q (and usually q̇) at the drives' rate; q̈ is never measured. Each signal is
+A recording holds q (and usually q̇) at the drives' rate; q̈ is never measured. Samples lost on
+the way (gaps longer than 1.5 periods) are filled by linear interpolation onto an even grid at the
+median rate, as the filter needs. Each signal is
 low-passed by a zero-phase Butterworth filter (order 4 forward and backward, scipy
 ``filtfilt``: no lag, so the estimate stays aligned with the torque, which gets the same filter so
 that both see the same band), then differentiated by central differences on the samples' times.
@@ -45,6 +47,10 @@ def estimate_motion(t: np.ndarray, q: np.ndarray, qd: np.ndarray | None, effort:
         LagrangeError: too few samples, times not increasing, or the cut-off above the Nyquist rate.
     """
     t = np.asarray(t, float)
+    if t.size > 1:  # a state sent twice (the same stamp): keep the first
+        unique = np.concatenate([[True], np.diff(t) > 0])
+        t, q, effort = t[unique], np.asarray(q)[unique], np.asarray(effort)[unique]
+        qd = None if qd is None else np.asarray(qd)[unique]
     if t.size < 30:
         raise LagrangeError(f"{t.size} samples: too few to filter (at least 30)")
     dt = np.diff(t)
@@ -54,6 +60,15 @@ def estimate_motion(t: np.ndarray, q: np.ndarray, qd: np.ndarray | None, effort:
     if not 0 < cutoff_hz < 0.5 * rate:
         raise LagrangeError(f"cut-off {cutoff_hz:g} Hz: must be above 0 and below half the sample rate "
                             f"({0.5 * rate:.1f} Hz)")
+    if (dt > 1.5 / rate).any():  # states lost on the way: the filter needs even steps, so onto a uniform grid
+        grid = t[0] + np.arange(int(np.floor((t[-1] - t[0]) * rate + 1e-6)) + 1) / rate
+
+        def even(x: np.ndarray) -> np.ndarray:
+            x = np.asarray(x, float)
+            return np.stack([np.interp(grid, t, x[:, j]) for j in range(x.shape[1])], axis=1)
+
+        q, effort, qd = even(q), even(effort), (None if qd is None else even(qd))
+        t = grid
     b, a = butter(4, cutoff_hz / (0.5 * rate))
 
     def smooth(x: np.ndarray) -> np.ndarray:
