@@ -184,8 +184,13 @@ def test_replay_of_a_hand_controller_recording_matches_the_node(tmp_path):
     state_times = {t for t, _ in read(recording, "/joint_states")}
     recorded = {(m.header.stamp.sec, m.header.stamp.nanosec): m for t, m in read(recording, "/feedforward/torques")
                 if t in state_times}
-    replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(out, "/feedforward/torques")}
+    replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for t, m in read(out, "/feedforward/torques")
+                if t in state_times}
     assert len(recorded) >= 40 and set(recorded) == set(replayed)  # and the harness's warm-up state
+    # a loaded machine can take longer than state_timeout to match the wrench publishers: the
+    # watchdog's outputs then, between states, must be there in both, as many
+    count_between = lambda path: sum(t not in state_times for t, _ in read(path, "/feedforward/torques"))  # noqa: E731
+    assert count_between(recording) == count_between(out)
     for key, node_msg in recorded.items():
         np.testing.assert_allclose(replayed[key].effort, node_msg.effort, rtol=0, atol=1e-9)
         np.testing.assert_allclose(replayed[key].velocity, node_msg.velocity, rtol=0, atol=1e-12)

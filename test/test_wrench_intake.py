@@ -71,8 +71,9 @@ def test_a_wrench_flood_does_not_starve_the_states(tmp_path, peer):
             replies_before = len(peer.torques)
             sent, start = 0, time.monotonic()
             arrivals: list[float] = []
-            peer.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: arrivals.append(time.monotonic()),
-                                          10)
+            # when the node published each (its header stamp): the node's timer, not this busy test's receipt
+            peer.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: arrivals.append(
+                m.header.stamp.sec + m.header.stamp.nanosec * 1e-9), 10)
             while time.monotonic() - start < seconds - 0.5:
                 peer.state_pub.publish(joint_state(NAMES, Q, np.zeros(12)))
                 sent += 1
