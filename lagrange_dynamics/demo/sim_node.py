@@ -34,7 +34,6 @@ from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.messages import apply_intake, trajectory_fields, trajectory_intake
 from lagrange_dynamics.feedforward.setpoints import SetpointStore
-from lagrange_dynamics.ros.ros_io import ns_to_time
 from lagrange_dynamics.model_files import read_device_file
 from lagrange_dynamics.resources import default_model_path
 from lagrange_dynamics.ros.process import run_node
@@ -197,10 +196,8 @@ class DeviceSimNode(Node):
             self._dropped += dropped
             self._dropped_total += dropped
             self._sim_ns = now  # more than 20 steps behind: drop the rest rather than spiral
-        if steps == 0 and not self._frozen:
-            return  # no new state (an early tick): nothing to publish
         msg = self._msg
-        msg.header.stamp = ns_to_time(self._sim_ns)  # the time the state is at, as a drive stamps its reading
+        msg.header.stamp = self.get_clock().now().to_msg()
         msg.position = array.array("d", self.sim.q.tolist())
         msg.velocity = array.array("d", self.sim.qd.tolist())
         msg.effort = array.array("d", self.sim.applied.tolist())
