@@ -78,6 +78,23 @@ def test_each_arm_has_its_own_state_and_freshness():
     assert zero.zero and not any(zero.command) and c.watchdog(T0 + 200 * MS) is None
 
 
+def test_a_late_watchdog_owes_one_output_per_deadline_passed_decided_at_each_deadline():
+    """The watchdog thread woke late (or a state's callback came first): what it sends is what it would
+    have sent on time (replay's rule, from receipt times): the arm stop, then the zero, stamped now."""
+    left, right = slice(0, 6), slice(6, 12)
+    c = controller(state_timeout=0.05)
+    q = np.full(12, 0.1)
+    c.set_measured(q.tolist(), [0.0] * 12, T0, arms=("right",))
+    c.set_measured(q.tolist(), [0.0] * 12, T0 + 10 * MS, arms=("left",))
+    on_time = c.cycle(T0 + 10 * MS)
+    assert c.watchdog_due(T0 + 50 * MS) == []  # the right arm: stale only after T0 + 50 ms
+    owed = c.watchdog_due(T0 + 80 * MS)  # 30 ms late: both deadlines (T0 + 50 ms, T0 + 60 ms) passed
+    assert [o.zero for o in owed] == [False, True] and all(o.stamp_ns == T0 + 80 * MS for o in owed)
+    assert not any(owed[0].command[right]) and owed[0].command[left] == on_time.command[left]
+    assert not any(owed[1].command) and c.watchdog_due(T0 + 90 * MS) == []
+    assert c.counters.zero_commands == 1 and c.counters.stale_arm_cycles == 1
+
+
 def test_watchdog_zero_once_after_state_timeout_then_silence_until_a_fresh_state():
     c = controller(state_timeout=0.05)
     assert c.watchdog(T0) is None and c.cycle(T0) is None  # never a state, nothing commanded: nothing to stop

@@ -423,6 +423,19 @@ class FeedforwardController:
             return self._stop_arms(expired, now_ns)
         return self._zero_output(now_ns)
 
+    def watchdog_due(self, now_ns: int) -> list[CycleOutput]:
+        """Every output the watchdog owes at ``now_ns``, in order: one per deadline passed, each decided
+        as :meth:`watchdog` at that deadline + 1 ns (so a late watchdog thread, or a state taken before
+        the thread woke, sends what replay rebuilds from the recorded receipt times), each stamped
+        ``now_ns`` (when it is sent). Empty when nothing is due."""
+        outs = []
+        while (deadline := self.watchdog_deadline_ns()) is not None and deadline < now_ns:
+            out = self.watchdog(deadline + 1)
+            if out is None:
+                break
+            outs.append(replace(out, stamp_ns=now_ns))
+        return outs
+
     def _stop_arms(self, arms: list[str], now_ns: int) -> CycleOutput:
         last = self._last_output  # an arm still commanded: there was a cycle
         effort, command = list(last.effort), list(last.command)

@@ -261,6 +261,7 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         stamp = stamp_to_ns(msg.header.stamp)
         self.state_rate.add(stamp, info.get("publication_sequence_number") if info else None)
         out = failure = None
+        overdue: list[CycleOutput] = []
         try:
             arms, q, qd = joint_state_to_lists(msg, self._state_index)
         except StateError as exc:
@@ -269,6 +270,9 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         else:
             with self.lock:  # the state's time, its taking and its cycle: one step in the order replay sees
                 now = self._now_ns()
+                while owed := self._send_watchdog_due_locked(now):  # a deadline before this receipt
+                    overdue += owed
+                    now = self._now_ns()  # the state is taken after those were sent
                 try:
                     self.controller.set_measured(q, qd, now, stamp, arms)
                 except StateError as exc:
@@ -276,6 +280,8 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
                 else:
                     if self.settings.trigger == "joint_states":
                         out = self._cycle_locked(now)
+            for due in overdue:
+                self._note(due.level, due.message)
             if failure is not None:
                 self._reject("joint_states", str(failure))
             else:
@@ -311,15 +317,23 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
                 continue  # the deadline may have moved (a fresh state came): read it again
             try:
                 with self.lock:
-                    out = self.controller.watchdog(self._now_ns())
-                    if out is not None:
-                        self._publish(out)
+                    outs = self._send_watchdog_due_locked(self._now_ns())
             except Exception as exc:  # noqa: BLE001 - the watchdog must live on
                 self.internal_errors += 1
                 self._warn("watchdog", f"watchdog failed: {type(exc).__name__}: {exc}")
                 continue
-            if out is not None:
+            for out in outs:
                 self._note(out.level, out.message)
+
+    def _send_watchdog_due_locked(self, now_ns: int) -> list[CycleOutput]:
+        """Publish what the watchdog owes at ``now_ns`` (``self.lock`` held): from its thread, and from
+        a state's callback before the state is taken, where that state came after a deadline the
+        thread had not reached yet (a late wake-up under load), so the node stops the arm exactly when
+        replay does: at every deadline before the next state's receipt."""
+        outs = self.controller.watchdog_due(now_ns)
+        for out in outs:
+            self._publish(out)
+        return outs
 
     def _cycle_locked(self, now_ns: int) -> CycleOutput | Exception | None:
         """One cycle at ``now_ns`` and its publication, with ``self.lock`` held (so that the watchdog's
