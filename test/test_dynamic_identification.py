@@ -101,3 +101,28 @@ def test_motion_estimate_fills_lost_states_and_drops_repeated_ones():
     scale = np.abs(whole.qdd).max(axis=0)
     assert (np.abs(patchy.qdd - whole.qdd).max(axis=0) < 1e-2 * scale).all()  # 0.1-0.6 % near the gaps
     assert (np.abs(whole.qdd - qdd[(t >= whole.t[0]) & (t <= whole.t[-1])]).max(axis=0) < 0.01 * scale).all()
+
+
+def test_the_fit_in_blocks_is_the_weighted_least_squares_of_the_whole_stacked_system(monkeypatch):
+    """The regressor is folded in CHUNK samples at a time (never held whole): the result equals
+    plain weighted least squares over the full stacked matrix, computed here directly."""
+    import lagrange_dynamics.identification.dynamic as dynamic
+    q, qd, qdd = fourier_motion(3, seconds=10.0)
+    noise = np.array([0.05, 0.05, 0.1, 0.005, 0.005, 0.002])
+    tau = PLANT.inverse_dynamics(q, qd, qdd) + np.random.default_rng(5).normal(size=q.shape) * noise
+    base = base_parameters(MODEL.spec)
+    y = base.regressor(MODEL.regressor(q, qd, qdd))  # (N, 6, r), whole
+    beta_ols = np.linalg.lstsq(y.reshape(-1, base.count), tau.reshape(-1), rcond=None)[0]
+    sigma = np.sqrt(((tau - y @ beta_ols) ** 2).sum(axis=0) / (q.shape[0] - base.count / 6))
+    weighted = (y / sigma[None, :, None]).reshape(-1, base.count)
+    beta = np.linalg.lstsq(weighted, (tau / sigma).reshape(-1), rcond=None)[0]
+    singular = np.linalg.svd(weighted, compute_uv=False)
+    seen = []
+    monkeypatch.setattr(dynamic, "CHUNK", 13)  # blocks smaller than r + 1 too
+    fit = fit_dynamics(MODEL.spec, q, qd, qdd, tau, base=base, progress=seen.append)
+    assert seen[-1] == q.shape[0] and len(seen) == -(-q.shape[0] // 13)
+    np.testing.assert_allclose(fit.sigma, sigma, rtol=1e-9)
+    np.testing.assert_allclose(fit.beta_ls, beta, rtol=1e-8, atol=1e-10 * np.abs(beta).max())
+    assert abs(fit.condition / (singular[0] / singular[-1]) - 1) < 1e-9
+    np.testing.assert_allclose(fit.rms_before, np.sqrt(((tau - y @ base.of(parameters(MODEL.spec))) ** 2).mean(axis=0)),
+                               rtol=1e-9)

@@ -31,10 +31,11 @@ def fourier(seed: int, t: np.ndarray, n: int = 12, harmonics: int = 5, base_hz: 
             (-s @ (a * w[:, None]) + c @ (b * w[:, None])) * size)
 
 
-def record(path, seed: int, seconds: float = 20.0, rate: float = 250.0):
+def record(path, seed: int, seconds: float = 20.0, rate: float = 250.0, corrupt=lambda q, qd, tau: None):
     t = np.arange(0.0, seconds, 1.0 / rate)
     q, qd, qdd = fourier(seed, t)
     tau = PLANT.inverse_dynamics(q, qd, qdd)
+    corrupt(q, qd, tau)
     start = 1_700_000_000_000_000_000
     message = JointState(name=list(PLANT.joint_names))
     with Ros2McapFile(path) as out:
@@ -79,6 +80,31 @@ def test_identify_refuses_bags_without_torques_and_names_why(tmp_path, capsys):
             out.write("/joint_states", serialize_message(message), 1_000_000_000 + k * 4_000_000, 0)
     assert identify_main([str(path), "--model", str(default_model_path()), "--out", str(tmp_path / "x.yaml")]) == 2
     assert "carry no efforts" in capsys.readouterr().err
+
+
+def test_identify_drops_non_finite_messages_naming_the_first_and_refuses_a_bag_of_nothing_else(tmp_path, capsys):
+    def glitches(q, qd, tau):
+        qd[1000:1003, 2] = np.nan  # three messages with a NaN velocity of left_joint_3
+        tau[3000, 7] = np.inf
+    train = record(tmp_path / "glitches.mcap", 0, corrupt=glitches)
+    out = tmp_path / "identified.yaml"
+    assert identify_main([str(train), "--model", str(default_model_path()), "--out", str(out), "--cutoff", "5"]) == 0
+    said = capsys.readouterr().out
+    assert ("arm 'left': 3 messages with a non-finite value dropped (the first: velocity of left_joint_3 = nan "
+            "at stamp 1700000004.000000 s); the filter bridges the gaps") in said
+    assert "arm 'right': 1 messages with a non-finite value dropped (the first: effort of right_joint_2 = inf" in said
+    report = json.loads((tmp_path / "identified_report.json").read_text())
+    for entry in report["arms"].values():
+        assert np.isfinite(entry["training_rms"]["identified"]).all() and entry["condition_number"] > 1
+
+    def every_row(q, qd, tau):
+        q[:, 0] = np.nan
+    bad = record(tmp_path / "nan.mcap", 1, seconds=1.0, corrupt=every_row)
+    assert identify_main([str(bad), "--model", str(default_model_path()), "--out", str(tmp_path / "x.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "nan.mcap: arm 'left': 250 messages with a non-finite value dropped (the first: position of left_joint_1 = nan " \
+           "at stamp 1700000000.000000 s): nothing left" in err
+    assert not (tmp_path / "x.yaml").exists()
 
 
 def test_the_shared_iiwa_bags_cannot_identify_and_nothing_is_written(tmp_path, capsys):

@@ -78,6 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     for arm in device.spec.arms:
         samples = arm_samples(decoded, arm.joint_names)
         times, q, effort, no_effort = samples.t, samples.q, samples.effort, samples.no_effort
+        if samples.non_finite:
+            print(f"arm '{arm.name}': {samples.non_finite} messages with a non-finite value dropped "
+                  f"(the first: {samples.first_non_finite})", flush=True)
         if times.size == 0:
             why = f"{no_effort} messages name them but carry no efforts" if no_effort else "no message names all of them"
             return fail(f"arm '{arm.name}': joints {list(arm.joint_names)}: {why}")

@@ -70,6 +70,11 @@ def _load(paths, topic: str, device, cutoff: float, trim: float) -> dict[str, li
             source.close()
         for arm, chain in device.arms.items():
             samples = arm_samples(decoded, chain.joint_names)
+            if samples.non_finite:
+                drop = f"{samples.non_finite} messages with a non-finite value dropped (the first: {samples.first_non_finite})"
+                if samples.t.size == 0:
+                    raise LagrangeError(f"{path}: arm '{arm}': {drop}: nothing left")
+                print(f"{path}: arm '{arm}': {drop}; the filter bridges the gaps", flush=True)
             if samples.t.size == 0:
                 why = f"{samples.no_effort} messages name them but carry no efforts" if samples.no_effort \
                     else "no message names all of them"
@@ -127,7 +132,9 @@ def main(argv: list[str] | None = None) -> int:
         q, qd, qdd, tau = _stack(training[arm_spec.name])
         print(f"arm {arm_spec.name}: {q.shape[0]} samples from {len(args.bags)} recording(s) at "
               f"{training[arm_spec.name][0].rate_hz:.0f} Hz, fitting ...", flush=True)
-        fit = fit_dynamics(arm_spec, q, qd, qdd, tau)
+        from tqdm import tqdm
+        with tqdm(total=q.shape[0], unit="sample", desc=f"fit {arm_spec.name}", disable=not sys.stderr.isatty()) as bar:
+            fit = fit_dynamics(arm_spec, q, qd, qdd, tau, progress=lambda k: bar.update(k - bar.n))
         identified = Chain(fit.spec)
         entry = {"samples": int(q.shape[0]), "base_parameters": [
             {"name": name, "value": float(v), "standard_error": float(e), "prior": float(p)}

@@ -4,7 +4,12 @@ P = Y(q, q̇, q̈) π (:mod:`lagrange_dynamics.dynamics.regressor`), so over N s
 system W β = τ in the base parameters β (:mod:`.base_parameters`) is solved by weighted least
 squares, as Gautier and Khalil do: an ordinary solution first, then each joint's rows weighted by
 1/σ_j, σ_j its residual's standard deviation, and solved again. The standard error of each β is
-σ̂ √((WᵀW)⁻¹)_kk of the weighted system; its condition number is reported.
+σ̂ √((WᵀW)⁻¹)_kk of the weighted system; its condition number is reported. The stacked regressor
+is never held whole (an hour at 1 kHz of a 6-joint arm would be 12 GB): it is built
+``CHUNK`` samples at a time and folded, per joint, into the triangular factor R_j of the QR of
+[W_j | τ_j] (Householder, numpy ``qr``): every residual and Gram matrix the fit needs is a
+quadratic form of these (‖[W_j τ_j] [β; −1]‖ = ‖R_j [β; −1]‖), so the solution is that of the
+whole system, with the conditioning of QR rather than of the normal equations.
 
 Back to a model. β fixes only combinations; the full π is the one closest to the prior model's
 (in the parameters' own units) with those combinations: π = π₀ + A⁺ (β − A π₀), A = [E | K]
@@ -20,6 +25,7 @@ says which way was taken). numpy and scipy only.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,6 +41,8 @@ _UPPER = ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))
 #: the consistent fit's budget of residual evaluations (each one a finite-difference Jacobian): on
 #: the master arm with noisy data the cost was within 3 % of its value after 3,000 (5 s against 60 s)
 MAX_EVALUATIONS = 300
+#: samples per regressor block folded into the per-joint QR factors (about 70 MB of regressor on a 6-joint arm)
+CHUNK = 20_000
 
 
 def pseudo_inertia(pi_link: np.ndarray) -> np.ndarray:
@@ -104,30 +112,39 @@ def _with_parameters(spec: ArmSpec, pi: np.ndarray) -> ArmSpec:
 
 
 def fit_dynamics(spec: ArmSpec, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.ndarray,
-                 base: BaseParameters | None = None, prior_weight: float = 1e-8) -> DynamicFit:
+                 base: BaseParameters | None = None, prior_weight: float = 1e-8,
+                 progress: Callable[[int], None] | None = None) -> DynamicFit:
     """Identify ``spec``'s parameters from N samples: q, q̇, q̈, τ (N, n) [rad, rad/s, rad/s², N m | m …, N].
 
     Args:
         base: the arm's base parameters (default :func:`~.base_parameters.base_parameters` of ``spec``).
         prior_weight: the pull towards the prior in the constrained fit, relative (module docstring).
+        progress: called with the number of samples folded in so far, after each block (a bar), or None.
     """
     n = len(spec.links)
     base = base or base_parameters(spec)
-    y = base.regressor(regressor(spec, q, qd, qdd))  # (N, n, r)
-    samples = y.shape[0]
     tau = np.asarray(tau, float)
+    samples, r = tau.shape[0], base.count
+    factors = _joint_factors(spec, base, q, qd, qdd, tau, progress)  # (n, ≤ r + 1, r + 1)
     pi0 = parameters(spec)
     beta0 = base.of(pi0)
-    stacked, target = y.reshape(-1, base.count), tau.reshape(-1)
-    beta_ols = np.linalg.lstsq(stacked, target, rcond=None)[0]
-    residual = (tau - y @ beta_ols)
+
+    def squared_residuals(beta: np.ndarray) -> np.ndarray:  # (n,): Σ_k (τ_kj − W_kj β)²
+        return ((factors @ np.append(beta, -1.0)) ** 2).sum(axis=1)
+
+    def solve(blocks: np.ndarray) -> np.ndarray:  # least squares over the stacked factors: that of every sample
+        stacked = blocks.reshape(-1, r + 1)
+        return np.linalg.lstsq(stacked[:, :r], stacked[:, r], rcond=None)[0]
+
+    beta_ols = solve(factors)
     dof = max(samples - base.count / n, 1.0)
-    sigma = np.maximum(np.sqrt((residual ** 2).sum(axis=0) / dof), 1e-12 * max(1.0, np.abs(tau).max()))
-    weights = np.tile(1.0 / sigma, samples)  # row k·n + j: joint j
-    weighted = stacked * weights[:, None]
-    beta, *_ = np.linalg.lstsq(weighted, target * weights, rcond=None)
-    fitted = (weighted @ beta - target * weights)
-    scale = float(np.sqrt((fitted ** 2).sum() / max(weighted.shape[0] - base.count, 1)))
+    sigma = np.maximum(np.sqrt(squared_residuals(beta_ols) / dof), 1e-12 * max(1.0, np.abs(tau).max()))
+    weighted_blocks = factors / sigma[:, None, None]  # joint j's rows weighted by 1/σ_j
+    weighted_aug = weighted_blocks.reshape(-1, r + 1)
+    weighted = weighted_aug[:, :r]  # the same Gram matrix as the whole weighted regressor
+    beta = solve(weighted_blocks)
+    fitted = weighted_aug @ np.append(beta, -1.0)
+    scale = float(np.sqrt((fitted ** 2).sum() / max(samples * n - base.count, 1)))
     singular = np.linalg.svd(weighted, compute_uv=False)
     condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
     covariance = np.linalg.pinv(weighted.T @ weighted) * scale ** 2
@@ -150,10 +167,26 @@ def fit_dynamics(spec: ArmSpec, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, 
         pi = _constrained(spec, base, weighted, beta, pi0, prior_weight)
         beta = base.of(pi)
     identified = _with_parameters(spec, pi)
-    rms_before = np.sqrt(((tau - y @ beta0) ** 2).mean(axis=0))
-    rms_after = np.sqrt(((tau - y @ beta) ** 2).mean(axis=0))
+    rms_before = np.sqrt(squared_residuals(beta0) / samples)
+    rms_after = np.sqrt(squared_residuals(beta) / samples)
     return DynamicFit(identified, base, beta, beta0, standard_error, pi, condition, sigma, rms_before, rms_after,
                       consistency, beta_ls, samples, notes)
+
+
+def _joint_factors(spec: ArmSpec, base: BaseParameters, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
+                   tau: np.ndarray, progress: Callable[[int], None] | None) -> np.ndarray:
+    """Per joint j, R_j of the QR of [W_j | τ_j] over every sample (module docstring): (n, m, r + 1),
+    m = min(N, r + 1), built ``CHUNK`` samples at a time."""
+    n, r = len(spec.links), base.count
+    factors = np.zeros((n, 0, r + 1))
+    for start in range(0, tau.shape[0], CHUNK):
+        part = slice(start, start + CHUNK)
+        y = base.regressor(regressor(spec, q[part], qd[part], qdd[part]))  # (C, n, r)
+        block = np.concatenate([y, tau[part, :, None]], axis=2).transpose(1, 0, 2)  # (n, C, r + 1)
+        factors = np.linalg.qr(np.concatenate([factors, block], axis=1), mode="r")
+        if progress is not None:
+            progress(min(start + CHUNK, tau.shape[0]))
+    return factors
 
 
 def _lift(a: np.ndarray, beta: np.ndarray, pi0: np.ndarray) -> np.ndarray:

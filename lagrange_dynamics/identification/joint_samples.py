@@ -34,13 +34,17 @@ def read_joint_states(source, topic: str, progress=None) -> DecodedStates:
 @dataclass
 class ArmSamples:
     """One arm's samples in time order: t (N,) [s]; q, effort (N, n); qd (N, n) or None where the
-    messages carry no velocities; ``no_effort``: messages naming the joints without efforts."""
+    messages carry no velocities; ``no_effort``: messages naming the joints without efforts;
+    ``non_finite``: messages dropped for a NaN or inf in these joints' values, and ``first_non_finite``
+    says the first of them (its time, joint and field), or ""."""
 
     t: np.ndarray
     q: np.ndarray
     qd: np.ndarray | None
     effort: np.ndarray
     no_effort: int
+    non_finite: int = 0
+    first_non_finite: str = ""
 
 
 def arm_samples(decoded: DecodedStates, names: tuple[str, ...]) -> ArmSamples:
@@ -65,5 +69,18 @@ def arm_samples(decoded: DecodedStates, names: tuple[str, ...]) -> ArmSamples:
         return ArmSamples(np.zeros(0), np.zeros((0, n)), None, np.zeros((0, n)), no_effort)
     t = np.concatenate(times)
     order = np.argsort(t, kind="stable")
+    t, position, effort = t[order], np.concatenate(q)[order], np.concatenate(effort)[order]
     velocity = np.concatenate(qd)[order] if with_velocity else None
-    return ArmSamples(t[order] * 1e-9, np.concatenate(q)[order], velocity, np.concatenate(effort)[order], no_effort)
+    fields = {"position": position, "effort": effort} | ({"velocity": velocity} if velocity is not None else {})
+    bad = np.zeros(t.size, bool)
+    for values in fields.values():
+        bad |= ~np.isfinite(values).all(axis=1)
+    if not bad.any():
+        return ArmSamples(t * 1e-9, position, velocity, effort, no_effort)
+    row = int(np.argmax(bad))  # the first bad message: which joint, which field
+    field, values = next((f, v) for f, v in fields.items() if not np.isfinite(v[row]).all())
+    joint = names[int(np.argmax(~np.isfinite(values[row])))]
+    first = f"{field} of {joint} = {values[row][names.index(joint)]} at stamp {t[row] * 1e-9:.6f} s"
+    keep = ~bad
+    return ArmSamples(t[keep] * 1e-9, position[keep], None if velocity is None else velocity[keep], effort[keep],
+                      no_effort, int(bad.sum()), first)
