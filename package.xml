@@ -10,6 +10,8 @@
   <maintainer email="dev@lagrange-dynamics.invalid">lagrange_dynamics developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- the compiled dynamics kernel (dynamics/_rnea.c), built by setup.py where a C compiler is -->
+  <build_depend>python3-dev</build_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>launch</exec_depend>

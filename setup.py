@@ -1,7 +1,7 @@
 """ament_python / pip set-up for lagrange_dynamics."""
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 PACKAGE = "lagrange_dynamics"
 
@@ -12,6 +12,11 @@ setup(
     license="Apache-2.0",
     python_requires=">=3.10",
     packages=find_packages(exclude=["test", "test.*", "benchmarks"]),
+    # The compiled dynamics kernel (lagrange_dynamics/dynamics/compiled.py says why): optional, so that
+    # a machine without a C compiler still installs, and then runs the generated Python (one notice).
+    ext_modules=[Extension(f"{PACKAGE}.dynamics._rnea", [f"{PACKAGE}/dynamics/_rnea.c"], optional=True,
+                           extra_compile_args=["-O3", "-fno-fast-math", "-ffp-contract=off", "-pthread"],
+                           extra_link_args=["-pthread"])],
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -45,3 +45,20 @@ def _shared_ros_contexts():
     if "ros_harness" in sys.modules:
         sys.modules["ros_harness"].close_shared_contexts()
 
+
+
+def pytest_sessionstart(session):
+    """The compiled dynamics kernel in the source tree these tests import (pip built it into the
+    installed copy that the node processes run): built in place once, as ``setup.py build_ext
+    --inplace`` does, where it is missing or older than its source. Without a C compiler the build
+    fails, the tests of the kernel skip saying so, and everything else runs on the Python path."""
+    import subprocess
+    root = Path(__file__).resolve().parents[1]
+    source = root / "lagrange_dynamics" / "dynamics" / "_rnea.c"
+    built = list(source.parent.glob("_rnea.*.so"))
+    if built and all(b.stat().st_mtime >= source.stat().st_mtime for b in built):
+        return
+    run = subprocess.run([sys.executable, "setup.py", "-q", "build_ext", "--inplace"], cwd=root,
+                         capture_output=True, text=True, timeout=300)
+    if run.returncode != 0:
+        print(f"conftest: the compiled dynamics kernel did not build (the Python path is tested):\n{run.stderr[-2000:]}")

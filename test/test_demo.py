@@ -153,8 +153,9 @@ def test_a_run_whose_device_fell_behind_is_degraded_not_a_factor():
 
 
 def test_the_simulated_device_says_when_it_falls_behind():
-    """As a process: at 100 Hz the simulator holds its rate and says OK; at 5 kHz (far more than a
-    Python RK4 integrator holds) its diagnostics say WARN with the rate it achieved."""
+    """As a process: at 100 Hz the simulator holds its rate and says OK; at 50 kHz (far more than an
+    rclpy timer with RK4 steps holds, compiled dynamics or not: 4.8 kHz held of 5 kHz measured with the
+    compiled kernel) its diagnostics say WARN with the rate it achieved."""
     from diagnostic_msgs.msg import DiagnosticArray
     context = Context()
     rclpy.init(context=context)
@@ -163,7 +164,7 @@ def test_the_simulated_device_says_when_it_falls_behind():
     peer.node.create_subscription(DiagnosticArray, "/diagnostics",
                                   lambda m: seen.extend(s for s in m.status if s.name == "device_sim"), 50)
     try:
-        for rate, level in ((100.0, b"\x00"), (5000.0, b"\x01")):
+        for rate, level in ((100.0, b"\x00"), (20000.0, b"\x01")):
             seen.clear()
             sim = subprocess.Popen([str(BIN / "lagrange_device_sim"), "--ros-args", "-p", f"rate_hz:={rate}",
                                     "-p", "diagnostics_period:=0.5"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

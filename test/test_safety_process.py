@@ -138,7 +138,7 @@ def test_non_finite_model_output_is_never_published(tmp_path, peer):
     with running_node(tmp_path, peer, f"model_file: {model}\nstate_timeout: 1.0"):
         q = Q.copy()
         q[2] = 1e308
-        assert np.isinf(DEVICE.gravity_forces(q)).any()  # what the model makes of it
+        assert not np.isfinite(DEVICE.gravity_forces(q)).all()  # what the model makes of it (inf or NaN by backend)
         peer.commands.clear()
         peer.torques.clear()
         peer.state_pub.publish(joint_state(NAMES, q, np.zeros(12)))

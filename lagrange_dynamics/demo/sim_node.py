@@ -60,7 +60,7 @@ class DeviceSimNode(Node):
         d = ParameterDescriptor
         self.declare_parameter("model_file", str(default_model_path()), d(read_only=True, description="device model YAML"))
         self.declare_parameter("rate_hz", 1000.0, d(read_only=True, floating_point_range=[
-            FloatingPointRange(from_value=10.0, to_value=5000.0, step=0.0)], description="integration and publish rate"))
+            FloatingPointRange(from_value=10.0, to_value=20000.0, step=0.0)], description="integration and publish rate"))
         self.declare_parameter("mass_error", 0.1, d(read_only=True, description="plant masses/inertias = model × (1 + this)"))
         self.declare_parameter("payload_kg", 0.05, d(read_only=True, description="point mass on each end link [kg]"))
         self.declare_parameter("payload_offset", [0.0, 0.0, 0.03], d(read_only=True, description="from the end link COM [m]"))

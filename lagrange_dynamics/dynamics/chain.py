@@ -17,6 +17,7 @@ import numpy as np
 from lagrange_dynamics.dynamics import lagrange
 from lagrange_dynamics.dynamics.kinematics import cross, forward_kinematics
 from lagrange_dynamics.dynamics.parameters import ChainParameters
+from lagrange_dynamics.dynamics.compiled import MAX_JOINTS, CompiledDynamics, backend_notice, compiled_backend
 from lagrange_dynamics.dynamics.rnea_codegen import GeneratedDynamics
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.model import ArmSpec, arm_from_dict
@@ -70,14 +71,28 @@ class Chain:
         effort_limit: (n,) [N m | N]; inf where none is configured.
     """
 
-    def __init__(self, spec: ArmSpec) -> None:
+    def __init__(self, spec: ArmSpec, backend: str | None = None) -> None:
+        """``backend``: ``"compiled"``, ``"python"`` (the generated reference), or None for the
+        fastest available (:func:`~.compiled.compiled_backend`). Asking for ``"compiled"`` where it
+        is not available raises ValueError, naming why."""
+        if backend not in (None, "compiled", "python"):
+            raise ValueError(f"backend: {backend!r} is not one of compiled, python")
         self.spec = spec
         self.params = ChainParameters.from_spec(spec)
         self.name = spec.name
         self.n = len(spec.links)
         self.joint_names = spec.joint_names
         self.effort_limit = self.params.effort_limit
-        self.generated = GeneratedDynamics(self.params)
+        self.generated = GeneratedDynamics(self.params)  # the reference, and the fallback
+        kernels = compiled_backend() if backend != "python" and self.n <= MAX_JOINTS else None
+        if backend == "compiled" and kernels is None:
+            why = backend_notice() or f"{self.n} joints, more than the kernel's {MAX_JOINTS}"
+            raise ValueError(f"backend: the compiled one is not available: {why}")
+        #: the recursion every fast path calls: the compiled kernel where it was built, else
+        #: the generated Python (the same interface and results; :mod:`~.compiled`)
+        self.dynamics = CompiledDynamics(self.params, kernels) if kernels else self.generated
+        self.backend = "compiled" if kernels else "python"
+        self._compiled = kernels is not None
 
     @classmethod
     def from_dict(cls, arm: Mapping[str, Any], gravity: Sequence[float] = (0.0, 0.0, -9.81)) -> "Chain":
@@ -193,14 +208,20 @@ class Chain:
     # --- the generated recursion (exactly M q̈ + U; proven so in the tests) ----------------------
     def inverse_dynamics(self, q: Any, qd: Any, qdd: Any) -> np.ndarray:
         """P = M(q) q̈ + U(q, q̇) (eq. 5): (n,) or (N, n) [N m | N]."""
+        if self._compiled:
+            out = self.dynamics.inverse_dynamics_one(q, qd, qdd)
+            if out is not None:
+                return out  # else: a non-finite input, named below
         if np.ndim(q) == 1:
-            return np.array(self.generated.inverse_dynamics_list(
+            return np.array(self.dynamics.inverse_dynamics_list(
                 _single_list("q", q, self.n), _single_list("qd", qd, self.n), _single_list("qdd", qdd, self.n)))
         q, _ = as_states("q", q, self.n)
         qd, _ = as_states("qd", qd, self.n)
         qdd, _ = as_states("qdd", qdd, self.n)
         self._same_length(q, qd, qdd)
-        return self._stack([self.generated.inverse_dynamics_batch(*block)
+        if self._compiled:  # one call: the kernel streams through any N
+            return self.dynamics.inverse_dynamics_batch(q, qd, qdd)
+        return self._stack([self.dynamics.inverse_dynamics_batch(*block)
                             for block in self._blocks(q, qd, qdd, chunk=_RNEA_CHUNK)], self.n)
 
     def regressor(self, q: Any, qd: Any, qdd: Any) -> np.ndarray:
@@ -211,18 +232,36 @@ class Chain:
 
     def gravity_forces(self, q: Any) -> np.ndarray:
         """U(q, 0) = −Y(q, 0): the torque that holds the arm still, (n,) or (N, n) [N m | N]."""
+        if self._compiled:
+            out = self.dynamics.gravity_one(q)
+            if out is not None:
+                return out
         if np.ndim(q) == 1:
-            return np.array(self.generated.gravity_list(_single_list("q", q, self.n)))
+            return np.array(self.dynamics.gravity_list(_single_list("q", q, self.n)))
         q, _ = as_states("q", q, self.n)
-        return self._stack([self.generated.gravity_batch(qb) for (qb,) in self._blocks(q, chunk=_RNEA_CHUNK)], self.n)
+        if self._compiled:
+            return self.dynamics.gravity_batch(q)
+        return self._stack([self.dynamics.gravity_batch(qb) for (qb,) in self._blocks(q, chunk=_RNEA_CHUNK)], self.n)
 
     def forward_dynamics(self, q: Any, qd: Any, effort: Any) -> np.ndarray:
         """q̈ = M⁻¹ (P − U) by a linear solve (eq. 4): (n,) or (N, n) [rad/s² | m/s²].
 
-        One state uses the generated recursion for M (column k = M e_k) and U (= P(q, q̇, 0)),
-        ~15× faster than the A/B/C construction and equal to it (tested); a trajectory uses
-        the A/B/C mass matrix, batched.
+        The compiled backend solves with the recursion's M (column k = M e_k) and U (= P(q, q̇, 0))
+        for one state and a trajectory alike. The Python one does so for one state (~15× faster than
+        the A/B/C construction and equal to it, tested) and uses the A/B/C mass matrix, batched, for a
+        trajectory.
         """
+        if self._compiled:
+            out = self.dynamics.forward_dynamics_one(q, qd, effort)
+            if out is not None:
+                return out
+        if self._compiled:
+            qs, single = as_states("q", q, self.n)
+            qds, _ = as_states("qd", qd, self.n)
+            efforts, _ = as_states("effort", effort, self.n)
+            self._same_length(qs, qds, efforts)
+            out = self.dynamics.forward_dynamics_batch(qs, qds, efforts)
+            return out[0] if single else out
         if np.ndim(q) == 1:
             ql, qdl = _single_list("q", q, self.n), _single_list("qd", qd, self.n)
             effort_list = _single_list("effort", effort, self.n)

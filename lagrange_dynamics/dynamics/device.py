@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from lagrange_dynamics.dynamics.chain import Chain, _single_list, as_states
+from lagrange_dynamics.dynamics.compiled import compiled_backend, pack_device
 from lagrange_dynamics.model import DeviceSpec
 from lagrange_dynamics.model_files import read_device_file
 
@@ -26,10 +27,11 @@ class Device:
         slices: ``{arm name: slice}`` into the device joint vector.
     """
 
-    def __init__(self, spec: DeviceSpec) -> None:
+    def __init__(self, spec: DeviceSpec, backend: str | None = None) -> None:
+        """``backend``: as :class:`Chain`'s (None: the fastest available)."""
         self.spec = spec
         self.name = spec.name
-        self.arms: dict[str, Chain] = {arm.name: Chain(arm) for arm in spec.arms}
+        self.arms: dict[str, Chain] = {arm.name: Chain(arm, backend) for arm in spec.arms}
         self.joint_names: tuple[str, ...] = tuple(j for c in self.arms.values() for j in c.joint_names)
         self.n = len(self.joint_names)
         self.slices: dict[str, slice] = {}
@@ -43,7 +45,22 @@ class Device:
         self.position_limits = np.array([link.position_limits for link in links], float).reshape(self.n, 2)
         self.velocity_limit = np.array([link.velocity_limit for link in links], float)
         self.acceleration_limit = np.array([link.acceleration_limit for link in links], float)
-        self._parts = [(self.slices[name], chain.generated) for name, chain in self.arms.items()]
+        self._parts = [(self.slices[name], chain.dynamics) for name, chain in self.arms.items()]
+        kernels = compiled_backend() if all(c.backend == "compiled" for c in self.arms.values()) else None
+        self.backend = "compiled" if kernels else "python"
+        self._packed = pack_device([chain.params for chain in self.arms.values()]) if kernels else None
+        self._kernels = kernels
+
+    def _compiled_one(self, kernel: str, *values: Any) -> np.ndarray | None:
+        """One state through a compiled device kernel; None where there is none, or the input is not
+        (n,) float64 C arrays of finite numbers (the general path converts or names it)."""
+        if self._packed is None:
+            return None
+        out = np.empty(self.n)
+        try:
+            return out if getattr(self._kernels, kernel)(*values, self._packed, out) == 0 else None
+        except TypeError:
+            return None
 
     def units(self, order: int) -> list[str]:
         """Per joint, the unit of a position (order 0), velocity (1), acceleration (2) or effort (-1)."""
@@ -55,6 +72,9 @@ class Device:
 
     def inverse_dynamics(self, q: Any, qd: Any, qdd: Any) -> np.ndarray:
         """P = M q̈ + U for every joint: (n,) or (N, n) in ``joint_names`` order [N m | N]."""
+        out = self._compiled_one("device_inverse_dynamics", q, qd, qdd)
+        if out is not None:
+            return out
         if np.ndim(q) == 1:
             ql, qdl, qddl = (_single_list(k, v, self.n) for k, v in (("q", q), ("qd", qd), ("qdd", qdd)))
             out: list[float] = []
@@ -69,6 +89,9 @@ class Device:
 
     def gravity_forces(self, q: Any) -> np.ndarray:
         """U(q, 0) for every joint: (n,) or (N, n) [N m | N]."""
+        out = self._compiled_one("device_gravity", q)
+        if out is not None:
+            return out
         if np.ndim(q) == 1:
             ql = _single_list("q", q, self.n)
             out: list[float] = []

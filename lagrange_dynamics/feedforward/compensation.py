@@ -142,7 +142,7 @@ def compensation_torque(generated, viscous: Sequence[float], coulomb: Sequence[f
     """τ (n,) [N m | N] without force feedback: k_g G + k_f F̃ + k_c C q̇ + k_m M q̈̂.
 
     Args:
-        generated: the arm's GeneratedDynamics (``gravity_list``, ``inverse_dynamics_list``).
+        generated: the arm's recursion, ``Chain.dynamics`` (``gravity_list``, ``inverse_dynamics_list``).
         viscous, coulomb: the arm's friction coefficients (n,).
     """
     n = len(q)

@@ -133,7 +133,7 @@ class FeedforwardController:
         self.configure(state_source=state_source, setpoint_timeout=setpoint_timeout,
                        state_timeout=state_timeout, torque_scale=torque_scale, limit_margin=limit_margin)
         self.counters = Counters()
-        self._arm_parts = [(name, device.slices[name], chain.generated) for name, chain in device.arms.items()]
+        self._arm_parts = [(name, device.slices[name], chain.dynamics) for name, chain in device.arms.items()]
         self._arm_indices = {name: list(range(device.n))[part] for name, part, _ in self._arm_parts}
         self._all_arms = tuple(device.arms)
         self._q: list[float] | None = None  # device order; arms never measured hold 0.0 (never used)
