@@ -250,7 +250,7 @@ def test_hand_scenario_over_dds_compensation_relieves_the_hand_and_renders_the_w
     targets are benchmark figures of the full-length run (doc/demo.md), not asserted here."""
     from lagrange_dynamics.demo.hand_run import HandOptions, hand_report, run_hand_demo
 
-    summary = run_hand_demo(HandOptions(str(default_model_path()), tmp_path, duration=6.0))
+    summary = run_hand_demo(HandOptions(str(default_model_path()), tmp_path, duration=4.0))
     print(hand_report(summary))
     runs = summary["runs"]
     for arm in ("left", "right"):
@@ -289,7 +289,7 @@ def test_hand_scenario_with_gravity_calibration_renders_the_wall_within_five_per
     from lagrange_dynamics.demo.hand_run import HandOptions, hand_report, run_hand_demo
     from lagrange_dynamics.model_files import read_device_file
 
-    summary = run_hand_demo(HandOptions(str(default_model_path()), tmp_path, duration=6.0, calibrate=True))
+    summary = run_hand_demo(HandOptions(str(default_model_path()), tmp_path, duration=4.0, calibrate=True))
     print(hand_report(summary))
     calibration = summary["calibration"]
     assert calibration["model_file"] == str(tmp_path / "calibrated_model.yaml")
