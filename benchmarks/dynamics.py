@@ -9,7 +9,7 @@ Per chain: one state of P through ``Chain.inverse_dynamics`` (the device: ``Devi
 ``pin.rnea`` call per arm; a trajectory of P per sample against a Python loop of ``pin.rnea``; one
 state of forward dynamics against ``pin.aba``. Columns: the compiled backend, the generated Python,
 Pinocchio [µs, median], and the ratios Pinocchio / ours (> 1: we are faster). ``--startup`` also
-times importing the compiled kernels in a fresh process with an empty and a warm numba cache.
+times a fresh process importing the package and building the default device, with each backend.
 Fixed seeds, warm-up first, ``perf_counter_ns``. Nothing here is asserted.
 """
 
@@ -166,15 +166,17 @@ def measure(name: str, ours: dict, models: list, count: int) -> list:
 
 
 def startup() -> list[str]:
-    """Importing the kernels in a fresh process: an empty numba cache (compiles), then warm."""
+    """A fresh process: importing the package and building the default device, with each backend
+    (the compiled one is built at install time: nothing compiles at start-up), median of five."""
+    code = ("import time; t = time.perf_counter(); from lagrange_dynamics import load_device, default_model_path; "
+            "d = load_device(default_model_path()); print(f'{time.perf_counter() - t:.3f}', d.backend)")
     lines = []
-    with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        code = ("import time; t = time.perf_counter(); from lagrange_dynamics.dynamics.compiled import compiled_backend; "
-                "k = compiled_backend(); print(f'{time.perf_counter() - t:.2f}', k is not None)")
-        for label in ("cold (empty cache: compiles every kernel)", "warm (cached)", "warm (cached)"):
-            run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd="/")
-            lines.append(f"{label}: {run.stdout.strip() or run.stderr.strip()[-200:]} s")
+    for backend in ("compiled", "python"):
+        env = dict(os.environ, LAGRANGE_DYNAMICS_BACKEND=backend)
+        runs = [subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd="/")
+                for _ in range(5)]
+        seconds = sorted(float(r.stdout.split()[0]) for r in runs if r.returncode == 0)
+        lines.append(f"import + default device, {backend} backend: {seconds[len(seconds) // 2]:.3f} s (median of 5)")
     return lines
 
 
@@ -187,9 +189,8 @@ def main() -> None:
     rows = []
     for name, ours, models in cases(not args.no_shared):
         rows += measure(name, ours, models, args.samples)
-    import numba
     print(f"# lagrange_dynamics dynamics benchmark: Python {platform.python_version()}, numpy {np.__version__}, "
-          f"numba {numba.__version__}, pinocchio {pin.__version__}, {platform.machine()}, {os.cpu_count()} cores")
+          f"pinocchio {pin.__version__}, {platform.machine()}, {os.cpu_count()} cores")
     print("| case | compiled µs | python µs | reference | ref µs | ref/compiled | ref/python |")
     print("|---|---:|---:|---|---:|---:|---:|")
     for case, ours, ref, ref_us in rows:

@@ -129,6 +129,13 @@ def test_a_device_of_unequal_arms_through_the_compiled_device_kernels():
         gravity = np.concatenate([chain.generated.gravity_list(q[s].tolist())
                                   for s, chain in zip(device.slices.values(), device.arms.values())])
         np.testing.assert_allclose(device.gravity_forces(q), gravity, rtol=0, atol=1e-12 * _scale(gravity))
+        effort = rng.uniform(-20, 20, 10)
+        expected_qdd = np.concatenate([Chain(chain.spec, backend="python").forward_dynamics(q[s], qd[s], effort[s])
+                                       for s, chain in zip(device.slices.values(), device.arms.values())])
+        got = device.forward_dynamics(q, qd, effort)
+        mass = [chain.mass_matrix(q[s]) for s, chain in zip(device.slices.values(), device.arms.values())]
+        for m, s in zip(mass, device.slices.values()):  # compared through M, as above
+            np.testing.assert_allclose(m @ (got[s] - expected_qdd[s]), 0.0, rtol=0, atol=1e-12 * _scale(effort))
     q[4] = np.nan
     with pytest.raises(StateError, match="q"):
         device.inverse_dynamics(q, qd, qdd)

@@ -366,7 +366,7 @@ done:
 
 /* A device: [count, n_1 … n_count, pack_1 … pack_count] (compiled.pack_device); one state of all joints. */
 static PyObject *run_device(PyObject *const *args, Py_ssize_t nargs, int kind) {
-    const int inputs = kind == KIND_P ? 3 : 1;
+    const int inputs = kind == KIND_GRAVITY ? 1 : 3;
     Py_buffer views[5];
     int status = 0;
     const int got = take(args, nargs, inputs, views);
@@ -383,6 +383,7 @@ static PyObject *run_device(PyObject *const *args, Py_ssize_t nargs, int kind) {
     for (int k = 0; k < inputs; k++) all_finite &= all_finite_values(views[k].buf, total);
     const double *q = views[0].buf, *b = inputs > 1 ? views[1].buf : NULL, *e = inputs > 1 ? views[2].buf : NULL;
     double *out = views[inputs + 1].buf;
+    if (kind == KIND_FORWARD && !all_finite) { status = 2; goto done; }
     Work w;
     double zero[MAX_JOINTS] = {0};
     Py_ssize_t joint = 0;
@@ -391,6 +392,7 @@ static PyObject *run_device(PyObject *const *args, Py_ssize_t nargs, int kind) {
         Chain c;
         if (at + size > length || !unpack(device + at, size, &c)) { status = 1; goto done; }
         if (kind == KIND_P) rnea(q + joint, b + joint, e + joint, &c, 1, 1, 0, &w, out + joint);
+        else if (kind == KIND_FORWARD) forward_dynamics(q + joint, b + joint, e + joint, &c, &w, out + joint);
         else rnea(q + joint, zero, zero, &c, 0, 1, 0, &w, out + joint);
         joint += n;
         at += size;
@@ -412,6 +414,7 @@ ENTRY(mass_matrix, run, KIND_MASS)
 ENTRY(forward_dynamics, run, KIND_FORWARD)
 ENTRY(device_inverse_dynamics, run_device, KIND_P)
 ENTRY(device_gravity, run_device, KIND_GRAVITY)
+ENTRY(device_forward_dynamics, run_device, KIND_FORWARD)
 
 static PyMethodDef methods[] = {
     {"inverse_dynamics", (PyCFunction)(void (*)(void))py_inverse_dynamics, METH_FASTCALL,
@@ -426,6 +429,8 @@ static PyMethodDef methods[] = {
      "device_inverse_dynamics(q, qd, qdd, device, out) -> status: P of every arm, one state."},
     {"device_gravity", (PyCFunction)(void (*)(void))py_device_gravity, METH_FASTCALL,
      "device_gravity(q, device, out) -> status: U(q, 0) of every arm, one state."},
+    {"device_forward_dynamics", (PyCFunction)(void (*)(void))py_device_forward_dynamics, METH_FASTCALL,
+     "device_forward_dynamics(q, qd, effort, device, out) -> status: q̈ of every arm, one state."},
     {NULL, NULL, 0, NULL},
 };
 

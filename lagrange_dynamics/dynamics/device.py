@@ -104,6 +104,9 @@ class Device:
 
     def forward_dynamics(self, q: Any, qd: Any, effort: Any) -> np.ndarray:
         """q̈ = M⁻¹ (P − U) per arm: (n,) or (N, n)."""
+        out = self._compiled_one("device_forward_dynamics", q, qd, effort)
+        if out is not None:
+            return out
         parts = [chain.forward_dynamics(np.asarray(q)[..., s], np.asarray(qd)[..., s], np.asarray(effort)[..., s])
                  for s, chain in zip(self.slices.values(), self.arms.values())]
         return np.concatenate(parts, axis=-1)
