@@ -88,6 +88,9 @@ def test_a_wrench_flood_does_not_starve_the_states(tmp_path, peer):
         values = status_values(peer.diagnostics[-1].status[0])
         print(f"\nwrench flood {rate:.0f} Hz: {answered} of {sent} states answered; diagnostics gap max "
               f"{gaps.max() * 1e3:.0f} ms (period 250 ms); wrenches superseded {values['wrenches_superseded']}")
-        assert answered >= 0.9 * sent, (answered, sent)  # a regression guard: 51 % before (3082 of 6000)
-        assert len(arrivals) >= 8 and gaps.max() < 0.5, gaps  # diagnostics stay on time
+        # Regression guards, with room for this 2-core machine's load (the flooder takes a core): 51 %
+        # answered and diagnostics starved before the fix; since, 85-92 % answered and gaps up to 526 ms
+        # (2026-12-17, clean-clone suites), which the first bounds (90 %, 500 ms) failed now and then.
+        assert answered >= 0.8 * sent, (answered, sent)
+        assert len(arrivals) >= 8 and gaps.max() < 1.0, gaps  # diagnostics stay on time: at most 4 periods
         assert int(values["wrenches_superseded"]) > 0 and int(values["wrench_cycles"]) > 0
