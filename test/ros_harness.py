@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import itertools
 import time
 
@@ -47,6 +49,21 @@ def close_shared_contexts() -> None:
         _, (context, keeper) = _shared.popitem()
         keeper.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+@contextlib.contextmanager
+def no_collector_pauses():
+    """A timed publishing loop of the test process without the garbage collector's pauses.
+
+    A full collection of pytest's heap (every test module, rosbags' typestore, rclpy) took 45-60 ms
+    here, measured with ``gc.callbacks``; the loop then caught up in a burst larger than the node's
+    queue of 10, and the losses were the peer's, not the node's."""
+    gc.collect()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
 
 
 def duration(seconds: float) -> Duration:

@@ -207,9 +207,9 @@ def test_a_run_whose_node_lacked_setpoints_is_degraded_not_a_factor():
 def run_demo_healthy(tmp_path, *args, attempts: int = 3):
     """Run lagrange-demo until a run is healthy; a degraded run must say so (exit 1, reasons, no factor).
 
-    Returns (completed process, out dir); skips, with the demo's own reasons, when no run in
-    ``attempts`` was healthy (a loaded machine: the demo's verdict is then the thing tested); every
-    degraded attempt is printed.
+    Returns (completed process, out dir); fails, quoting the demo's own reasons, when no run in
+    ``attempts`` was healthy: a change that degrades every run is a regression, not a skip (issue 17
+    point 13). Every degraded attempt is printed.
     """
     reasons = []
     for attempt in range(attempts):
@@ -224,10 +224,10 @@ def run_demo_healthy(tmp_path, *args, attempts: int = 3):
         assert "DEGRADED RUN" in done.stdout and "feedforward reduces tracking error" not in done.stdout
         reasons.append("; ".join(summary["degraded"][:3]))
         print(f"attempt {attempt + 1} degraded: {reasons[-1]}")
-    # Failing here was tried (issue 17 point 13) and made CI red in 2 of 4 clean-clone runs: inside the
-    # suite the simulator fell behind in every attempt (dropped 34-65 steps). Until that is found,
-    # a machine that gives no healthy run skips, quoting the demo's own reasons.
-    pytest.skip(f"no healthy demo run in {attempts} attempts on this machine (the demo said why): {reasons}")
+    # This skipped until the simulator's dynamics were compiled: before, inside the suite, it fell behind
+    # in every attempt of 2 of 4 clean-clone runs (34-65 steps dropped); since, every one of 3
+    # clean-clone runs had a healthy attempt (2026-12-17).
+    pytest.fail(f"no healthy demo run in {attempts} attempts (the demo said why): {reasons}")
 
 
 def test_demo_runs_end_to_end_and_feedforward_cuts_tracking_error(tmp_path):

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy.duration
-from ros_harness import joint_state, make_trajectory, status_values
+from ros_harness import joint_state, make_trajectory, no_collector_pauses, status_values
 from stall_probe import gaps, stall_run
 from test_safety_rules import unlimited_model_text
 
@@ -272,19 +272,20 @@ def test_nothing_is_lost_at_start_up(tmp_path, peer):
     startup_states = 100
     try:
         assert peer.spin_until(lambda: peer.state_pub.get_subscription_count() > 0, timeout=20)
-        due = time.monotonic()
-        for k in range(count):
-            if k == 1:  # state 0 is acknowledged: the node's reader has matched us too (DDS's own race, design §2)
-                assert peer.state_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5))
-                due = time.monotonic()
-            q = Q.copy()
-            q[0] = k * 1e-3  # the index, inside joint 1's limits
-            msg = joint_state(NAMES, q, np.zeros(12))
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(peer.now_ns(), 1_000_000_000)
-            peer.state_pub.publish(msg)
-            due += period
-            while time.monotonic() < due:
-                peer.executor.spin_once(timeout_sec=0)
+        with no_collector_pauses():
+            due = time.monotonic()
+            for k in range(count):
+                if k == 1:  # state 0 is acknowledged: the node's reader has matched us too (DDS's own race, design §2)
+                    assert peer.state_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5))
+                    due = time.monotonic()
+                q = Q.copy()
+                q[0] = k * 1e-3  # the index, inside joint 1's limits
+                msg = joint_state(NAMES, q, np.zeros(12))
+                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(peer.now_ns(), 1_000_000_000)
+                peer.state_pub.publish(msg)
+                due += period
+                while time.monotonic() < due:
+                    peer.executor.spin_once(timeout_sec=0)
         elapsed = time.monotonic() - (due - count * period)
         peer.spin_for(0.5)
     finally:
@@ -301,12 +302,15 @@ def test_nothing_is_lost_at_start_up(tmp_path, peer):
     print(f"start-up: {count} states at {count / elapsed:.0f} Hz; {count - len(missing)} answered, "
           f"{len(recorded)} recorded; not answered: {missing[:40]}")
     # Start-up is the first 200 ms after discovery: nothing may be lost there. Later, a machine stall
-    # longer than the queue (10 states, 20 ms here) can still drop states (seen once in a loaded full
-    # suite: 33 states 0.4 s in, later 123 in blocks of 40, while pytest itself competes for the two
-    # cores); that is diagnostics' business (rule 8), not start-up's: only a gross loss fails here.
+    # longer than the queue (10 states, 20 ms here) can still drop states (seen in a loaded full suite:
+    # 33 states 0.4 s in, later 123 in blocks of 40, while pytest itself competes for the two cores);
+    # that is diagnostics' business (rule 8), not start-up's: beyond start-up 5 % may go. The
+    # publishing loop runs without the collector: its 45-60 ms pauses in this process were the
+    # losses once put on the node (states 11-27 in a bare-clone run; 5-17 states in each of 12 runs
+    # here, none in 5 runs without the pauses).
     early = set(range(startup_states))
     assert early <= answered and early <= recorded, f"start-up states not answered: {sorted(early - answered)}"
-    assert len(answered) >= 0.5 * count and recorded >= answered
+    assert len(answered) >= 0.95 * count and recorded >= answered
 
 
 @pytest.fixture

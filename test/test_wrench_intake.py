@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from ros_harness import joint_state, status_values
+from ros_harness import joint_state, no_collector_pauses, status_values
 from test_safety_process import NAMES, Q, running_node
 
 from lagrange_dynamics import default_model_path, load_device
@@ -74,10 +74,11 @@ def test_a_wrench_flood_does_not_starve_the_states(tmp_path, peer):
             # when the node published each (its header stamp): the node's timer, not this busy test's receipt
             peer.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: arrivals.append(
                 m.header.stamp.sec + m.header.stamp.nanosec * 1e-9), 10)
-            while time.monotonic() - start < seconds - 0.5:
-                peer.state_pub.publish(joint_state(NAMES, Q, np.zeros(12)))
-                sent += 1
-                peer.spin_for(0.001)
+            with no_collector_pauses():
+                while time.monotonic() - start < seconds - 0.5:
+                    peer.state_pub.publish(joint_state(NAMES, Q, np.zeros(12)))
+                    sent += 1
+                    peer.spin_for(0.001)
             peer.spin_for(0.3)
             answered = len(peer.torques) - replies_before
             rate = float(flooder.communicate(timeout=30)[0].strip())
