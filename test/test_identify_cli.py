@@ -116,3 +116,113 @@ def test_the_shared_iiwa_bags_cannot_identify_and_nothing_is_written(tmp_path, c
     err = capsys.readouterr()
     assert "every effort is zero" in err.err and "/robot_description" in err.out  # its own URDF, said
     assert not out.exists()
+    # their torques as commanded (gravity-free Gazebo, a PD residual, 4.5 s of motion): a fit no better
+    # than the URDF on the held-out bag is refused, saying where, and nothing is written
+    out = tmp_path / "iiwa.urdf"
+    assert identify_main([str(bag), "--effort-topic", "/effort_controller/commands", "--out", str(out),
+                          "--validate", str(bag.parent / "iiwa14_sim_effort_opspace")]) == 2
+    said = capsys.readouterr()
+    assert "torques from /effort_controller/commands (810 messages)" in said.out
+    assert "note: condition number" in said.out
+    assert "the identified model predicts the held out torques worse than the input model (RMS on joint_a1" in said.err
+    assert "nothing written" in said.err
+    assert not out.exists() and not (tmp_path / "iiwa_report.json").exists()
+
+
+def record_commanded(path, seed: int, seconds: float = 20.0, rate: float = 250.0, order=None, silent_s: float = 2.0,
+                     counts=None):
+    """The torques as an effort controller's commands (std_msgs/Float64MultiArray, values in ``order``),
+    each logged 1 ms before the state it produced; the JointStates carry no effort. The first
+    ``silent_s`` have no commands (the controller not yet running)."""
+    from std_msgs.msg import Float64MultiArray
+    order = order or list(PLANT.joint_names)
+    t = np.arange(0.0, seconds, 1.0 / rate)
+    q, qd, qdd = fourier(seed, t)
+    tau = PLANT.inverse_dynamics(q, qd, qdd)
+    columns = [list(PLANT.joint_names).index(name) for name in order]
+    start = 1_700_000_000_000_000_000
+    state = JointState(name=list(PLANT.joint_names))
+    with Ros2McapFile(path) as out:
+        out.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        out.add_topic("/effort_controller/commands", "std_msgs/msg/Float64MultiArray")
+        for k, seconds_k in enumerate(t):
+            stamp = start + int(round(seconds_k * 1e9))
+            if seconds_k >= silent_s:
+                values = tau[k, columns].tolist()
+                command = Float64MultiArray(data=values if counts is None else values[:counts(k)])
+                out.write("/effort_controller/commands", serialize_message(command), stamp - 1_000_000, stamp - 1_000_000)
+            state.header.stamp = ns_to_time(stamp)
+            state.position, state.velocity = q[k].tolist(), qd[k].tolist()
+            out.write("/joint_states", serialize_message(state), stamp, stamp)
+    return path
+
+
+def test_torques_from_an_effort_controllers_commands_identify_like_measured_ones(tmp_path, capsys):
+    """Issue 19 point 5's --effort-topic: each state takes the latest command logged before it, in the
+    order --effort-joints gives; states before the controller ran are dropped and counted."""
+    order = list(PLANT.joint_names)[::-1]  # the controller's joints parameter, not the model's order
+    train = [record_commanded(tmp_path / f"commanded_{k}.mcap", k, order=order) for k in (0, 1)]
+    held_out = record_commanded(tmp_path / "other.mcap", 2, order=order)
+    out = tmp_path / "identified.yaml"
+    args = ["--model", str(default_model_path()), "--effort-topic", "/effort_controller/commands",
+            "--effort-joints", ",".join(order), "--cutoff", "5"]
+    assert identify_main([*map(str, train), *args, "--out", str(out), "--validate", str(held_out)]) == 0
+    said = capsys.readouterr().out
+    print(said)
+    assert ("commanded_0.mcap: arm 'left': torques from /effort_controller/commands (4500 messages), each state "
+            "taking the latest within 12 ms: 4500 of 5000 states in 1 stretch(es)") in said
+    report = json.loads((tmp_path / "identified_report.json").read_text())
+    assert report["torques"] == "/effort_controller/commands"
+    for arm, entry in report["arms"].items():
+        rms = entry["validation_rms"]
+        identified, torque = np.asarray(rms["identified"]), np.asarray(rms["torque"])
+        assert (identified <= 0.01 * torque).all(), (arm, identified / torque)
+    # read in the model's order, each value is taken for another joint (a left torque for a right joint):
+    # the joints whose torques no parameter can explain are named, in the output and the report
+    other = tmp_path / "other_order.yaml"
+    assert identify_main([*map(str, train), *args[:4], "--cutoff", "5", "--out", str(other),
+                          "--validate", str(held_out)]) == 0
+    said = capsys.readouterr().out
+    assert "the identified model's residual is above 30% of the held out RMS torque on left_joint_1 (" in said, said
+    notes = json.loads((tmp_path / "other_order_report.json").read_text())["arms"]["left"]["notes"]
+    assert any("--effort-joints" in note for note in notes)
+
+
+def test_an_effort_topic_that_cannot_serve_is_named(tmp_path, capsys):
+    short = record_commanded(tmp_path / "short.mcap", 0, seconds=4.0, counts=lambda k: 11 if k == 700 else 12)
+    base = [str(short), "--model", str(default_model_path()), "--out", str(tmp_path / "x.yaml")]
+    cases = [(["--effort-topic", "/effort_controller/commands"],
+              "/effort_controller/commands message 200 (log time 1700000002.799000 s): 11 values for the 12 joints"),
+             (["--effort-topic", "/nothing"], "--effort-topic /nothing: no such topic (the bag has: "),
+             (["--effort-topic", "/effort_controller/commands", "--effort-joints", "a,b"],
+              "--effort-joints: ['left_joint_1', 'left_joint_2', 'left_joint_3', 'left_joint_4', 'left_joint_5', "
+              "'left_joint_6'] not among ['a', 'b']")]
+    for extra, message in cases:
+        assert identify_main([*base, *extra]) == 2
+        assert message in capsys.readouterr().err, extra
+    assert not (tmp_path / "x.yaml").exists()
+
+
+def test_a_model_from_a_urdf_is_written_as_urdf_and_reads_back(tmp_path, capsys):
+    """A URDF's frames have no YAML form: --out NAME.urdf writes the identified model as URDF."""
+    from dataclasses import replace
+
+    from lagrange_dynamics.urdf import spec_to_urdf
+    model = tmp_path / "arm.urdf"
+    model.write_text(spec_to_urdf(replace(SPEC, arms=SPEC.arms[:1])))  # the left arm, as a URDF
+    train = record(tmp_path / "excite.mcap", 0)
+    args = [str(train), "--model", str(model), "--cutoff", "5"]
+    assert identify_main([*args, "--out", str(tmp_path / "x.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "the YAML schema cannot describe its frame names" in err and "--out NAME.urdf writes the model as URDF" in err
+    out = tmp_path / "identified.urdf"
+    assert identify_main([*args, "--out", str(out)]) == 0
+    capsys.readouterr()
+    identified = Device(read_device_file(out))
+    assert identified.joint_names == PLANT.joint_names[:6]
+    rng = np.random.default_rng(3)
+    q, qd, qdd = rng.uniform(-1, 1, (3, 50, 6))
+    # the file holds the plant's left arm: it predicts the plant's torques, the nominal model does not
+    truth = PLANT.inverse_dynamics(*(np.concatenate([x, np.zeros((50, 6))], axis=1) for x in (q, qd, qdd)))[:, :6]
+    error = np.sqrt(((identified.inverse_dynamics(q, qd, qdd) - truth) ** 2).mean(axis=0))
+    assert (error <= 0.01 * np.sqrt((truth ** 2).mean(axis=0))).all(), error

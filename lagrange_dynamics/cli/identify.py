@@ -2,14 +2,20 @@
 
     lagrange-identify BAG... --model M --out identified.yaml [--validate BAG...] [--cutoff 10]
                       [--trim 0.5] [--topic /joint_states] [--report report.json] [--plot fit.png]
+                      [--effort-topic /effort_controller/commands [--effort-joints a,b,...]]
 
 Reads each bag's JointStates (an MCAP file, a rosbag2 directory or a ``.db3``): position,
-velocity where there is one, effort (the drives' torque). Per arm, every bag is filtered and
+velocity where there is one, effort (the drives' torque). Where the torques are on another topic
+(a ros2_control effort controller's Float64MultiArray commands, or a second JointState),
+``--effort-topic`` names it: each state takes the latest torque logged before it
+(:mod:`lagrange_dynamics.identification.effort_source`); ``--effort-joints`` says the joint of
+each value of a Float64MultiArray (default: the model's joints in order). A fit that does no
+better than the input model is reported and nothing is written. Per arm, every bag is filtered and
 differentiated on its own (:mod:`lagrange_dynamics.identification.motion`: zero-phase Butterworth
 at ``--cutoff``, q̈ by central differences, ``--trim`` s dropped at each end), the samples are
 stacked and the base parameters fitted (:mod:`lagrange_dynamics.identification.dynamic`:
 weighted least squares, standard errors, a physically consistent model). Writes the model as
-YAML (never over a file), a report (JSON: the base parameters by name with their standard errors,
+YAML, or URDF where ``--out`` ends in ``.urdf`` (a URDF's frames have no YAML form; never over a file), a report (JSON: the base parameters by name with their standard errors,
 the condition number, RMS per joint on the training bags and on ``--validate`` bags, nominal
 against identified) and a plot of measured against predicted torque. Exit 0 written; 2 for
 anything that stops it, named.
@@ -28,6 +34,9 @@ import numpy as np
 from lagrange_dynamics.errors import LagrangeError
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
+WORSE_TOLERANCE = 0.05  # a joint predicted worse by more than this share of its RMS torque: nothing written
+UNEXPLAINED = 0.3  # a joint whose residual is above this share of its RMS torque gets a note
+CONDITION_WARNING = 1e6  # above it, the output says the recordings do not excite every base parameter
 
 __all__ = ["main"]
 
@@ -39,9 +48,13 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("bags", nargs="+", type=Path, help="the training recordings")
     parser.add_argument("--model", help="the model to start from (YAML or URDF; default: the first bag's "
                                         "/robot_description, else config/master_arm.yaml)")
-    parser.add_argument("--out", type=Path, required=True, help="the identified model (YAML) to write; not overwritten")
+    parser.add_argument("--out", type=Path, required=True, help="the identified model to write: YAML, or URDF for NAME.urdf; not overwritten")
     parser.add_argument("--validate", nargs="*", type=Path, default=[], help="held-out recordings to predict")
     parser.add_argument("--topic", default="/joint_states", help="the JointState topic (default %(default)s)")
+    parser.add_argument("--effort-topic", help="the torques from this topic instead of the JointStates' effort "
+                                               "(std_msgs/msg/Float64MultiArray or sensor_msgs/msg/JointState)")
+    parser.add_argument("--effort-joints", help="comma-separated: the joint of each value of a Float64MultiArray "
+                                                "--effort-topic (default: the model's joints in order)")
     parser.add_argument("--cutoff", type=float, default=10.0, help="the filters' cut-off [Hz] (default %(default)g)")
     parser.add_argument("--trim", type=float, default=0.5, help="seconds dropped at each end of a bag (default %(default)g)")
     parser.add_argument("--report", type=Path, help="the report (JSON; default: beside --out, <stem>_report.json)")
@@ -49,11 +62,13 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _load(paths, topic: str, device, cutoff: float, trim: float) -> dict[str, list]:
-    """Per arm, the estimated motion of each bag."""
+def _load(paths, topic: str, device, cutoff: float, trim: float, effort_topic: str | None = None,
+          effort_joints: list[str] | None = None) -> dict[str, list]:
+    """Per arm, the estimated motion of each bag (of each stretch with torques, with ``effort_topic``)."""
     from tqdm import tqdm
 
     from lagrange_dynamics.codecs.bag import BagSource
+    from lagrange_dynamics.identification.effort_source import read_efforts
     from lagrange_dynamics.identification.joint_samples import arm_samples, read_joint_states
     from lagrange_dynamics.identification.motion import estimate_motion
     out: dict[str, list] = {arm: [] for arm in device.arms}
@@ -66,10 +81,12 @@ def _load(paths, topic: str, device, cutoff: float, trim: float) -> dict[str, li
             bar = tqdm(total=info.count or None, unit="msg", desc=path.name, disable=not sys.stderr.isatty())
             decoded = read_joint_states(source, topic, lambda k: bar.update(k - bar.n))
             bar.close()
+            streams = {arm: read_efforts(source, effort_topic, chain.joint_names, effort_joints or device.joint_names)
+                       for arm, chain in device.arms.items()} if effort_topic else {}
         finally:
             source.close()
         for arm, chain in device.arms.items():
-            samples = arm_samples(decoded, chain.joint_names)
+            samples = arm_samples(decoded, chain.joint_names, require_effort=not effort_topic)
             if samples.non_finite:
                 drop = f"{samples.non_finite} messages with a non-finite value dropped (the first: {samples.first_non_finite})"
                 if samples.t.size == 0:
@@ -79,13 +96,50 @@ def _load(paths, topic: str, device, cutoff: float, trim: float) -> dict[str, li
                 why = f"{samples.no_effort} messages name them but carry no efforts" if samples.no_effort \
                     else "no message names all of them"
                 raise LagrangeError(f"{path}: arm '{arm}': joints {list(chain.joint_names)}: {why}")
-            if not np.any(samples.effort):
-                raise LagrangeError(f"{path}: arm '{arm}': every effort is zero: the recording carries no torques")
-            try:
-                out[arm].append(estimate_motion(samples.t, samples.q, samples.qd, samples.effort, cutoff, trim))
-            except LagrangeError as exc:
-                raise LagrangeError(f"{path}: arm '{arm}': {exc}") from None
+            stretches = _with_torques(path, arm, samples, streams[arm]) if effort_topic else [samples]
+            if not any(np.any(s.effort) for s in stretches):
+                where = f"every torque on {effort_topic} is zero" if effort_topic else "every effort is zero"
+                raise LagrangeError(f"{path}: arm '{arm}': {where}: the recording carries no torques")
+            for stretch in stretches:
+                try:
+                    out[arm].append(estimate_motion(stretch.t, stretch.q, stretch.qd, stretch.effort, cutoff, trim))
+                except LagrangeError as exc:
+                    raise LagrangeError(f"{path}: arm '{arm}': {exc}") from None
     return out
+
+
+def _with_torques(path, arm: str, samples, stream) -> list:
+    """The stretches of ``samples`` that have a torque of ``stream`` (each state the latest before it),
+    one per unbroken run of such states; the rest is dropped, and said."""
+    from lagrange_dynamics.identification.effort_source import held_efforts
+    effort, keep, hold = held_efforts(stream, samples.log_t)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], keep.astype(np.int8), [0]])))
+    runs = [(a, b) for a, b in zip(edges[::2], edges[1::2])]
+    dropped = f"; {stream.non_finite} non-finite messages dropped" if stream.non_finite else ""
+    print(f"{path}: arm '{arm}': torques from {stream.topic} ({stream.t.size} messages{dropped}), each state taking "
+          f"the latest within {hold * 1e3:.0f} ms: {int(keep.sum())} of {keep.size} states in {len(runs)} stretch(es)",
+          flush=True)
+    if not runs:
+        raise LagrangeError(f"{path}: arm '{arm}': no state has a torque of {stream.topic} logged within "
+                            f"{hold * 1e3:.0f} ms before it")
+    return [replace(samples, t=samples.t[a:b], log_t=samples.log_t[a:b], q=samples.q[a:b], effort=effort[a:b],
+                    qd=None if samples.qd is None else samples.qd[a:b]) for a, b in runs]
+
+
+def worse_than_input(nominal: np.ndarray, identified: np.ndarray, torque: np.ndarray, names: list[str]) -> str:
+    """Why the identified model is no better than the input one, or "": worse summed over the
+    joints, or on one joint by more than ``WORSE_TOLERANCE`` of that joint's RMS torque.
+
+    Args: nominal, identified, torque: (n,) RMS torque errors of each model and the RMS torque [N m | N].
+    """
+    if identified.sum() > nominal.sum():
+        return f"RMS {identified.sum():.4g} against {nominal.sum():.4g} N m | N summed over the joints"
+    joints = [f"{name} {after:.4g} against {before:.4g}" for name, before, after, scale in
+              zip(names, nominal, identified, torque) if after > before + WORSE_TOLERANCE * scale]
+    if joints:
+        return (f"RMS on {', '.join(joints)} N m | N, more than {WORSE_TOLERANCE:.0%} of the joint's RMS torque "
+                "worse")
+    return ""
 
 
 def _stack(motions) -> tuple[np.ndarray, ...]:
@@ -120,11 +174,14 @@ def main(argv: list[str] | None = None) -> int:
         spec = choice.device.spec
         device = Device(spec)
         print(f"model: {device!r} from {choice.source}")
-        training = _load(args.bags, args.topic, device, args.cutoff, args.trim)
-        held_out = _load(args.validate, args.topic, device, args.cutoff, args.trim) if args.validate else {}
+        effort_joints = [name.strip() for name in args.effort_joints.split(",")] if args.effort_joints else None
+        sources = (args.topic, device, args.cutoff, args.trim, args.effort_topic, effort_joints)
+        training = _load(args.bags, *sources)
+        held_out = _load(args.validate, *sources) if args.validate else {}
     except LagrangeError as exc:
         return fail(str(exc))
-    report = {"model": choice.source, "training": [str(b) for b in args.bags],
+    report = {"model": choice.source, "training": [str(b) for b in args.bags], "torques": args.effort_topic or
+              f"{args.topic} effort",
               "validation": [str(b) for b in args.validate], "cutoff_hz": args.cutoff, "trim_s": args.trim, "arms": {}}
     fitted_arms, plots = [], {}
     for arm_spec in spec.arms:
@@ -159,16 +216,38 @@ def main(argv: list[str] | None = None) -> int:
               f"identified {np.array2string(np.asarray(said['identified']), precision=4)} [N m | N]")
         for note in fit.notes:
             print(f"  note: {note}")
-        if fit.rms_after.sum() > fit.rms_before.sum():
-            return fail(f"arm {arm_spec.name}: the identified model fits the recordings worse than the input model "
-                        f"(RMS {fit.rms_after.sum():.4g} against {fit.rms_before.sum():.4g} N m | N over the joints): "
-                        "nothing written")
+        if fit.condition > CONDITION_WARNING:
+            print(f"  note: condition number {fit.condition:.3g}: the recordings hardly excite some base parameters "
+                  "(their standard errors in the report say which); an excitation run (lagrange-excite) fixes that")
+        torque = np.asarray(_rms(_stack(held_out[arm_spec.name] if held_out else training[arm_spec.name])[3]))
+        unexplained = [f"{name} ({after / scale:.0%})" for name, after, scale in
+                       zip(chain.joint_names, said["identified"], torque) if after > UNEXPLAINED * scale]
+        if unexplained:
+            note = (f"the identified model's residual is above {UNEXPLAINED:.0%} of the {where} RMS torque on "
+                    f"{', '.join(unexplained)}: do these torques belong to these joints (--effort-joints)? does the "
+                    "model miss something (a payload, a spring, a transmission)?")
+            entry["notes"] = [*entry["notes"], note]
+            print(f"  note: {note}")
+        worse = worse_than_input(np.asarray(said["nominal"]), np.asarray(said["identified"]), torque,
+                                 list(chain.joint_names))
+        if worse:
+            return fail(f"arm {arm_spec.name}: the identified model predicts the {where} torques worse than the input "
+                        f"model ({worse}): nothing written")
         fitted_arms.append(fit.spec)
     try:
-        path = write_device_yaml(replace(spec, arms=tuple(fitted_arms)), args.out,
-                                 comment=f"{spec.name}: every dynamic parameter fitted by lagrange-identify to "
-                                         f"{', '.join(str(b) for b in args.bags)}")
-    except (LagrangeError, OSError) as exc:
+        identified_spec = replace(spec, arms=tuple(fitted_arms))
+        comment = (f"{spec.name}: every dynamic parameter fitted by lagrange-identify to "
+                   f"{', '.join(str(b) for b in args.bags)}")
+        if args.out.suffix.lower() == ".urdf":
+            from lagrange_dynamics.urdf import spec_to_urdf
+            text = spec_to_urdf(identified_spec)
+            args.out.write_text(text.replace("?>", f"?>\n<!-- {comment} -->", 1), encoding="utf-8")
+            path = args.out
+        else:
+            path = write_device_yaml(identified_spec, args.out, comment=comment)
+    except LagrangeError as exc:
+        return fail(f"--out {args.out}: {exc}; --out NAME.urdf writes the model as URDF")
+    except OSError as exc:
         return fail(f"--out {args.out}: {exc}")
     report_path.write_text(json.dumps(report, indent=2))
     _plot(plot_path, plots)

@@ -88,10 +88,12 @@ class StateGroup:
 
 @dataclass
 class DecodedStates:
-    """A decoded batch: groups of equal layout, and ``errors``: {row: why it could not be decoded}."""
+    """A decoded batch: groups of equal layout, ``errors``: {row: why it could not be decoded}, and
+    ``log_ns`` (rows,) the bag's log time of each row where a bag reader filled it in, else None."""
 
     groups: list[StateGroup]
     errors: dict[int, str]
+    log_ns: np.ndarray | None = None
 
     def row(self, k: int) -> tuple[tuple[str, ...], int, np.ndarray, np.ndarray, np.ndarray]:
         """(names, stamp_ns, position, velocity, effort) of one row (for tests and errors)."""
