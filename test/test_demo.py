@@ -345,3 +345,40 @@ def test_the_report_names_every_note_and_degrades_runs_that_cannot_be_compared()
     assert "DEGRADED RUN" in text and "did not keep up" not in text
     results["pd_only"]["t"] = np.arange(2100) * 0.004  # within 60 %: comparable
     assert _summary(DemoOptions("m", Path("out")), device, results)["degraded"] == []
+
+
+def test_identify_demo_learns_the_plant_and_tracks_better_and_its_runs_replay_exactly(tmp_path):
+    """Issue 19 point 4: excitation on the simulated device, lagrange-identify on its recording, the
+    closed loop with the nominal and the identified model, all in lock step with the node on
+    simulated time (use_sim_time, /clock). The identified model must track at least 3x better
+    (measured: 69x), and the node's recordings on simulated time must replay to its commands."""
+    from lagrange_dynamics.replay.cli import main as replay_main
+    out = tmp_path / "identify"
+    done = subprocess.run([str(BIN / "lagrange-demo"), "--identify", "--duration", "3", "--out", str(out)],
+                          capture_output=True, text=True, timeout=600)
+    print(done.stdout[-3000:])
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    summary = json.loads((out / "identify_summary.json").read_text())
+    assert summary["factor"] >= 3.0 and "PASS" in done.stdout
+    plant = Device(perturbed_spec(read_device_file(default_model_path()), 0.1, 0.05, (0.0, 0.0, 0.03)))
+    identified = Device(read_device_file(out / "identified_model.yaml"))
+    rng = np.random.default_rng(5)
+    q, qd, qdd = rng.uniform(-1, 1, (3, 200, 12))
+    truth = plant.inverse_dynamics(q, qd, qdd)
+    error = np.sqrt(((identified.inverse_dynamics(q, qd, qdd) - truth) ** 2).mean(axis=0))
+    assert (error <= 0.01 * np.sqrt((truth ** 2).mean(axis=0))).all(), error  # the plant, within 1 % per joint
+    recording = Path(summary["runs"]["identified"]["node_recording"])
+    replayed = tmp_path / "replayed.mcap"
+    assert replay_main([str(recording), "--model", str(out / "identified_model.yaml"), "--mcap", str(replayed),
+                        "--no-progress"]) == 0
+    store = get_typestore(Stores.ROS2_JAZZY)
+
+    def commands(path):
+        with AnyReader([path], default_typestore=store) as reader:
+            chosen = [c for c in reader.connections if c.topic == "/feedforward/effort_commands"]
+            return [(t, reader.deserialize(raw, c.msgtype).data) for c, t, raw in reader.messages(chosen)]
+    sent, again = commands(recording), commands(replayed)
+    assert len(sent) == len(again) >= 1500  # 3.5 s at 500 Hz
+    for (t, node_command), (t_again, replay_command) in zip(sent, again):
+        assert t == t_again
+        np.testing.assert_allclose(replay_command, node_command, rtol=0, atol=1e-9)

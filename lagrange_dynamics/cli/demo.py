@@ -9,6 +9,7 @@ torques for a sample state.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -71,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--calibrate", action="store_true",
                         help="hand scenario: identify the model's gravity on the simulated device first, from "
                              "static holds (doc/demo.md)")
+    parser.add_argument("--identify", action="store_true",
+                        help="identify the simulated device's dynamic parameters first (an excitation run, "
+                             "lagrange-identify), then compare tracking with the nominal and the identified model; "
+                             "every run in lock step on simulated time (default duration 6; doc/demo.md)")
     parser.add_argument("--live", action="store_true",
                         help="serve the run live to the Foxglove app (lagrange-live beside the demo; "
                              "ws://127.0.0.1:8765, its layout in the output folder)")
@@ -83,8 +88,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.print_torques:
         print_torques(device, args.model)
         return 0
+    if args.identify and args.scenario != "closed-loop":
+        print("lagrange-demo: --identify is for the closed-loop scenario", file=sys.stderr)
+        return 2
     if args.duration is None:
-        args.duration = 8.0 if args.scenario == "hand" else 10.0
+        args.duration = 8.0 if args.scenario == "hand" else 6.0 if args.identify else 10.0
     if args.duration <= 1.0:
         print("lagrange-demo: --duration must be more than 1 s", file=sys.stderr)
         return 2
@@ -101,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
         run = lambda: run_hand_demo(HandOptions(model, out, args.duration, mass_error, payload,  # noqa: E731
                                                 args.calibrate))
         describe = hand_report
+    elif args.identify:
+        from lagrange_dynamics.demo.identify_run import identify_report, run_identify_demo
+        run = lambda: run_identify_demo(model, out, args.duration, mass_error, payload)  # noqa: E731
+        describe = identify_report
     else:
         from lagrange_dynamics.demo.run import DemoOptions, report, run_demo
         options = DemoOptions(model, out, args.duration, not args.no_feedforward, mass_error, payload,
@@ -120,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     print(describe(summary))
     for what, path in summary["files"].items():
         print(f"{what}: {path}")
-    return 1 if summary.get("degraded") else 0
+    return 1 if summary.get("degraded") or summary.get("factor", math.inf) < summary.get("target", 0.0) else 0
 
 
 if __name__ == "__main__":
