@@ -61,13 +61,17 @@ static int unpack(const double *p, Py_ssize_t length, Chain *c) {
 }
 
 /* P of one state into out (n). velocity 0: q̇ = 0 and no friction (qd unread); gravity 0: g = 0;
-   known: w->rot holds this q's joint rotations already (the columns of M after the first). */
+   known: w->rot holds this q's joint rotations already (the columns of M after the first);
+   start > 0 (only with velocity 0, gravity 0, known, and qdd zero below start: a column of M): the
+   links below start do not move, so the outward pass begins there and the inward pass ends there,
+   and only out[start..n) is written (the rows on and below M's diagonal: the same operations as the
+   whole pass, less additions of exact zeros). */
 static void rnea(const double *q, const double *qd, const double *qdd, const Chain *c, int velocity, int gravity,
-                 int known, Work *w, double *out) {
+                 int known, Py_ssize_t start, Work *w, double *out) {
     const Py_ssize_t n = c->n;
     double w0 = 0, w1 = 0, w2 = 0, e0 = 0, e1 = 0, e2 = 0, p0 = 0, p1 = 0, p2 = 0;
     if (gravity) { p0 = c->a0[0]; p1 = c->a0[1]; p2 = c->a0[2]; }  /* the base accelerates by −g */
-    for (Py_ssize_t i = 0; i < n; i++) {
+    for (Py_ssize_t i = start; i < n; i++) {
         double *r = w->rot + 9 * i;
         const int revolute = c->revolute[i] > 0.5;
         if (!known) {
@@ -129,7 +133,7 @@ static void rnea(const double *q, const double *qd, const double *qdd, const Cha
         p2 = c2 + (e0 * t1 - e1 * t0) + (w0 * x1 - w1 * x0);
     }
     double f0 = 0, f1 = 0, f2 = 0, n0 = 0, n1 = 0, n2 = 0;  /* the child's f, n in its own frame */
-    for (Py_ssize_t i = n - 1; i >= 0; i--) {
+    for (Py_ssize_t i = n - 1; i >= start; i--) {
         double g0 = w->force[3 * i], g1 = w->force[3 * i + 1], g2 = w->force[3 * i + 2];
         double m0 = w->moment[3 * i], m1 = w->moment[3 * i + 1], m2 = w->moment[3 * i + 2];
         if (i + 1 < n) {
@@ -167,15 +171,16 @@ static void rnea(const double *q, const double *qd, const double *qdd, const Cha
     }
 }
 
-/* M(q) of one state into matrix (n, n), row-major: column k = P(q, 0, e_k) with g = 0 (M is symmetric). */
+/* M(q) of one state into matrix (n, n), row-major: column k = P(q, 0, e_k) with g = 0, its rows k..n
+   from a pass over links k..n only (rnea's start), the rows above by symmetry. */
 static void mass_matrix(const double *q, const Chain *c, Work *w, double *matrix) {
     const Py_ssize_t n = c->n;
     double unit[MAX_JOINTS] = {0}, column[MAX_JOINTS];
     for (Py_ssize_t k = 0; k < n; k++) {
         unit[k] = 1.0;
-        rnea(q, unit, unit, c, 0, 0, k > 0, w, column);
+        rnea(q, unit, unit, c, 0, 0, k > 0, k, w, column);
         unit[k] = 0.0;
-        for (Py_ssize_t r = 0; r < n; r++) matrix[r * n + k] = column[r];
+        for (Py_ssize_t r = k; r < n; r++) matrix[r * n + k] = matrix[k * n + r] = column[r];
     }
 }
 
@@ -233,7 +238,7 @@ static void forward_dynamics(const double *q, const double *qd, const double *ef
     const Py_ssize_t n = c->n;
     double matrix[MAX_JOINTS * MAX_JOINTS], zero[MAX_JOINTS] = {0}, rhs[MAX_JOINTS];
     mass_matrix(q, c, w, matrix);
-    rnea(q, qd, zero, c, 1, 1, 1, w, rhs);  /* U = P(q, q̇, 0) */
+    rnea(q, qd, zero, c, 1, 1, 1, 0, w, rhs);  /* U = P(q, q̇, 0) */
     for (Py_ssize_t r = 0; r < n; r++) rhs[r] = effort[r] - rhs[r];
     if (!cholesky_solve(matrix, rhs, n, out)) {
         mass_matrix(q, c, w, matrix);
@@ -280,8 +285,8 @@ static void *run_span(void *arg) {
     for (Py_ssize_t s = sp->first; s < sp->last; s++) {
         const Py_ssize_t at = s * n;
         switch (sp->kind) {
-            case KIND_P: rnea(sp->q + at, sp->b + at, sp->e + at, sp->c, 1, 1, 0, &w, sp->out + at); break;
-            case KIND_GRAVITY: rnea(sp->q + at, zero, zero, sp->c, 0, 1, 0, &w, sp->out + at); break;
+            case KIND_P: rnea(sp->q + at, sp->b + at, sp->e + at, sp->c, 1, 1, 0, 0, &w, sp->out + at); break;
+            case KIND_GRAVITY: rnea(sp->q + at, zero, zero, sp->c, 0, 1, 0, 0, &w, sp->out + at); break;
             case KIND_MASS: mass_matrix(sp->q + at, sp->c, &w, sp->out + s * n * n); break;
             default: forward_dynamics(sp->q + at, sp->b + at, sp->e + at, sp->c, &w, sp->out + at);
         }
@@ -391,9 +396,9 @@ static PyObject *run_device(PyObject *const *args, Py_ssize_t nargs, int kind) {
         const Py_ssize_t n = (Py_ssize_t)device[1 + a], size = PER_JOINT * n + 3;
         Chain c;
         if (at + size > length || !unpack(device + at, size, &c)) { status = 1; goto done; }
-        if (kind == KIND_P) rnea(q + joint, b + joint, e + joint, &c, 1, 1, 0, &w, out + joint);
+        if (kind == KIND_P) rnea(q + joint, b + joint, e + joint, &c, 1, 1, 0, 0, &w, out + joint);
         else if (kind == KIND_FORWARD) forward_dynamics(q + joint, b + joint, e + joint, &c, &w, out + joint);
-        else rnea(q + joint, zero, zero, &c, 0, 1, 0, &w, out + joint);
+        else rnea(q + joint, zero, zero, &c, 0, 1, 0, 0, &w, out + joint);
         joint += n;
         at += size;
     }
