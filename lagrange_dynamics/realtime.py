@@ -97,9 +97,8 @@ def apply_realtime(priority: int, cores: list[int], lock_memory: bool) -> tuple[
         try:
             for tid in raised:
                 os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-            applied.append(f"SCHED_FIFO priority {priority} on {len(raised)} threads (the cycle, the watchdog and "
-                           f"the middleware that delivers states); {len(set(_threads()) & auxiliary)} auxiliary "
-                           "threads at normal scheduling")
+            applied.append(f"SCHED_FIFO priority {priority} on {len(raised)} threads; {len(set(_threads()) & auxiliary)} "
+                           "auxiliary threads at normal scheduling")
         except (OSError, AttributeError) as exc:
             refused.append(f"thread_priority {priority} (SCHED_FIFO): {exc}; {_HOW}")
     if lock_memory:

@@ -53,7 +53,7 @@ def test_running_the_pieces_separately_as_written(tmp_path):
     the test's folder); each logs its start line and, stopped, the rate it achieved."""
     block = code_after("demo.md", "Run the pieces separately")
     commands = [c.replace("\\\n", " ") for c in re.split(r"\n(?=    \.venv)", block.strip("\n"))]
-    assert len(commands) == 3 and "rate_hz:=250.0" in commands[0]
+    assert len(commands) == 3 and "thread_priority:=30" in commands[0]
     record = tmp_path / "run.mcap"
     pieces = []
     for command in commands:
@@ -69,7 +69,8 @@ def test_running_the_pieces_separately_as_written(tmp_path):
         assert piece.returncode == 0 and "Traceback" not in out, out
     sim, source, node = logs
     print(sim, source, node, sep="\n")
-    assert "simulating 12 joints at 250 Hz" in sim and "states/s of 250 Hz" in sim
+    assert "simulating 12 joints at 1000 Hz" in sim and "states/s of 1000 Hz" in sim
+    assert "real-time: SCHED_FIFO priority 30" in sim or "real-time refused by the OS" in sim
     assert "setpoint windows at 20 Hz" in source and "windows/s of 20 Hz" in source
     assert "from" in node and re.search(r"stopped: \d+ cycles \(\d+ Hz over", node), node
     assert int(re.search(r"stopped: (\d+) cycles", node).group(1)) > 100  # it ran on the simulator's states

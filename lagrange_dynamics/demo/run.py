@@ -36,12 +36,13 @@ __all__ = ["DemoOptions", "RunRecord", "run_demo"]
 LEAD_S = 4.0  # discovery and start-up before the motion starts (a late DDS participant: up to 3 s)
 SETTLE_S = 0.5  # the first half second of motion is not scored (fade-in)
 NO_SETPOINT = "no fresh setpoint"  # the node's diagnostics (feedforward/controller.py): it lacked the motion
-# The simulated device runs at 250 Hz in the demo (plenty for its 4 Hz PD loop). At 500 Hz, inside a full
-# test-suite run on 2 cores, it published 356–409 states/s beside the node (2026-12-17): every run degraded.
-# At its default 1 kHz the Python RK4 simulator alone
-# took 88-99 % of a core on this project's 2-core machine and, with the node beside it, fell to 300-600
-# states a second (measured): the demo then measured the machine, not feedforward.
-DEVICE_RATE_HZ = 250.0
+# The simulated device runs at 1 kHz, the rate haptic devices run at, as a real device's loop does:
+# SCHED_FIFO (DEVICE_PRIORITY; where the OS refuses, it says so in its log and runs at normal
+# priority). Measured beside the node and the recorder on the 2-core machine (2026-12-17, the compiled
+# kernel): 977-989 states/s at priority 30, 938-954 without. Before the compiled kernel the Python RK4
+# took 88-99 % of a core at 1 kHz and the demo ran it at 250 Hz.
+DEVICE_RATE_HZ = 1000.0
+DEVICE_PRIORITY = 30
 COMMAND_TIMEOUT_S = 0.05  # lagrange_device_sim's default command_timeout: older feedforward is dropped
 # No thread_priority for the node here: measured on the 2-core machine, a SCHED_FIFO node starved the
 # simulated device beside it (870 instead of ~2000 device states in 2.5 s): the demo's load is its own.
@@ -96,7 +97,7 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
     trajectory_topic = "/feedforward/joint_trajectory"
     processes = [
         spawn_node("lagrange_device_sim", {**common, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
-                              "rate_hz": DEVICE_RATE_HZ, "diagnostics_period": 0.5},
+                              "rate_hz": DEVICE_RATE_HZ, "thread_priority": DEVICE_PRIORITY, "diagnostics_period": 0.5},
                {"effort_commands": "/feedforward/effort_commands", "joint_trajectory": trajectory_topic}, env,
                options.out / f"{name}_device_sim.log"),
         spawn_node("lagrange_setpoint_source", {**common, "start_ns": start_ns}, {"joint_trajectory": trajectory_topic}, env,

@@ -11,6 +11,11 @@ Honest about its own rate: every ``diagnostics_period`` it publishes a ``device_
 published fewer than 90 % of ``rate_hz`` (a late timer catches up several steps at once, and the
 feedforward it holds is then older than the model assumes) or dropped steps. It logs its start
 and, at the end, the rate it achieved.
+
+``thread_priority`` 1–99 puts its threads under SCHED_FIFO, as a real device's own control loop
+runs (its firmware, not the machine's other work, decides when a step happens); refused by the OS,
+it says so and runs at normal priority. Measured at 1 kHz beside the node and the recorder on the
+2-core development machine: 938 and 954 states/s at normal priority, 977 and 989 at priority 30.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ import math
 import sys
 
 import numpy as np
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -28,6 +33,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
+from lagrange_dynamics import realtime
 from lagrange_dynamics.demo.plant import perturbed_spec
 from lagrange_dynamics.demo.simulator import DeviceSimulator, default_gains
 from lagrange_dynamics.dynamics.device import Device
@@ -77,6 +83,9 @@ class DeviceSimNode(Node):
         self.declare_parameter("diagnostics_period", 1.0, d(read_only=True, floating_point_range=[
             FloatingPointRange(from_value=0.1, to_value=60.0, step=0.0)],
             description="how often the achieved rate is published on /diagnostics [s]"))
+        self.declare_parameter("thread_priority", 0, d(read_only=True, integer_range=[
+            IntegerRange(from_value=0, to_value=99, step=1)],
+            description="0: normal scheduling; 1-99: SCHED_FIFO at this priority (a device's own real-time loop)"))
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         spec = read_device_file(p("model_file"))
         model = Device(spec)
@@ -119,6 +128,12 @@ class DeviceSimNode(Node):
         self.create_timer(p("diagnostics_period"), self._publish_diagnostics)
         self.get_logger().info(f"simulating {model.n} joints at {self._rate_hz:g} Hz "
                                f"(mass_error {p('mass_error'):g}, payload {p('payload_kg'):g} kg)")
+        if p("thread_priority"):
+            applied, refused = realtime.apply_realtime(int(p("thread_priority")), [], False)
+            if applied:
+                self.get_logger().info("real-time: " + "; ".join(applied))
+            if refused:
+                self.get_logger().warning("real-time refused by the OS, running without it: " + "; ".join(refused))
 
     def _publish_diagnostics(self) -> None:
         now = self.get_clock().now().nanoseconds

@@ -407,7 +407,8 @@ def main(argv: list[str] | None = None) -> int:
     settings = node.settings
     applied, refused = realtime.apply_realtime(settings.thread_priority, settings.cpu_affinity, settings.lock_memory)
     if applied:
-        node.get_logger().info("real-time: " + "; ".join(applied))
+        node.get_logger().info("real-time (the cycle, the watchdog and the middleware that delivers states): "
+                               + "; ".join(applied))
     if refused:
         node.get_logger().warning("real-time options refused by the OS, running without them: " + "; ".join(refused))
     # A full garbage collection scans every object start-up made (rclpy, numpy, the generated
