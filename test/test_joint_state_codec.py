@@ -84,3 +84,23 @@ def test_fast_canonical_joint_state_equals_rosbags_byte_for_byte():
                 setattr(msg, field, rng.normal(size=n).tolist())
         for _ in range(2):  # a new layout, then the cached template
             assert canonical_cdr(msg, "sensor_msgs/msg/JointState") == rosbags_cdr(msg, "sensor_msgs/msg/JointState")
+
+
+@pytest.mark.parametrize("n", [1, 6, 7, 12])
+def test_effort_commands_in_bulk_equal_rosbags_byte_for_byte_and_rclpy_reads_them(n):
+    """(Fast CDR leaves the four padding bytes before the doubles as it found them: rclpy's own bytes
+    differ there from message to message, so rclpy is asked to read ours instead.)"""
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray
+
+    from lagrange_dynamics.codecs.float64_array_cdr import EffortCommandEncoder
+    store = get_typestore(Stores.ROS2_JAZZY)
+    rows = np.random.default_rng(n).normal(size=(5, n)) * 50
+    rows[0, 0] = -0.0
+    encoded = EffortCommandEncoder(n).encode(rows)
+    for row, data in zip(rows, encoded):
+        message = store.types["std_msgs/msg/Float64MultiArray"](
+            layout=store.types["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0), data=row)
+        assert data == bytes(store.serialize_cdr(message, "std_msgs/msg/Float64MultiArray"))
+        back = deserialize_message(data, Float64MultiArray)
+        assert list(back.data) == row.tolist() and not back.layout.dim and back.layout.data_offset == 0

@@ -16,7 +16,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from rosbags.typesys import Stores, get_typestore
 
 from lagrange_dynamics.errors import LagrangeError, RecordingError, ReplayError
 from lagrange_dynamics.feedforward import STATE_SOURCES, FeedforwardController
@@ -24,6 +23,7 @@ from lagrange_dynamics.feedforward.compensation import CompensationGains
 from lagrange_dynamics.recording import Ros2McapFile, recover_mcap
 from lagrange_dynamics.codecs.bag import BagSource
 from lagrange_dynamics.replay.engine import ReplayCounts, ReplaySettings, replay_chunks
+from lagrange_dynamics.codecs.float64_array_cdr import EffortCommandEncoder
 from lagrange_dynamics.codecs.joint_state_cdr import JointStateEncoder
 from lagrange_dynamics.replay.model_choice import choose_model
 from lagrange_dynamics.replay.plot import TorquePlot
@@ -41,9 +41,6 @@ the URDF the bag carries on /robot_description, else the default device. Exit st
 
   lagrange-replay BAG.mcap --recover FIXED.mcap   copies the readable part of a killed recording"""
 
-_STORE = get_typestore(Stores.ROS2_JAZZY)
-_COMMAND = _STORE.types["std_msgs/msg/Float64MultiArray"]
-_LAYOUT = _STORE.types["std_msgs/msg/MultiArrayLayout"]
 
 # The node publishes ~/torques and ~/effort_commands reliable, keep-last 10 (rosbag2's spelling of that QoS).
 TORQUES_QOS = """- history: keep_last
@@ -129,6 +126,7 @@ class _Outputs:
             # what the robot received, as the node sends it: ~/effort_commands beside ~/torques
             self.command_topic = f"{args.output_topic.rsplit('/', 1)[0]}/effort_commands"
             self.mcap.add_topic(self.command_topic, "std_msgs/msg/Float64MultiArray", TORQUES_QOS)
+            self.commands = EffortCommandEncoder(len(names))
             self.written.append(args.mcap)
         if args.csv is not None:
             self.csv = _new_file(args.csv, "csv")
@@ -142,10 +140,8 @@ class _Outputs:
             for stamp, data in zip(chunk.stamp_ns.tolist(), self.encoder.encode(chunk.stamp_ns, chunk.q, chunk.qd,
                                                                                   chunk.effort)):
                 self.mcap.write(self.topic, data, stamp, stamp)
-            for stamp, row in zip(chunk.stamp_ns.tolist(), chunk.command):
-                message = _COMMAND(layout=_LAYOUT(dim=[], data_offset=0), data=row)
-                self.mcap.write(self.command_topic, bytes(_STORE.serialize_cdr(message, _COMMAND.__msgtype__)), stamp,
-                                stamp)
+            for stamp, data in zip(chunk.stamp_ns.tolist(), self.commands.encode(chunk.command)):
+                self.mcap.write(self.command_topic, data, stamp, stamp)
         if self.csv is not None:
             table = np.column_stack([(chunk.stamp_ns - t0) * 1e-9, chunk.effort, chunk.q, chunk.qd, chunk.command])
             np.savetxt(self.csv, table, delimiter=",", fmt="%.17g")  # round-trip exact
