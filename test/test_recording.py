@@ -414,3 +414,81 @@ def test_node_bag_directory_matches_what_rosbag2_would_write(tmp_path):
     state_times = {t for t, _ in messages["/joint_states"]}
     answers = [t for t, m in messages["/feedforward/torques"] if any(m.effort)]
     assert len(answers) >= 20 and set(answers) <= state_times
+
+
+def test_both_mcap_engines_write_the_same_messages_schemas_channels_and_rosbag2_record(tmp_path):
+    """engine "foxglove" (foxglove-sdk's Rust writer, replay's output) against "mcap" (the default)."""
+    pytest.importorskip("foxglove")
+    from lagrange_dynamics.errors import RecordingError
+    from lagrange_dynamics.recording import Ros2McapFile
+    from lagrange_dynamics.replay.cli import TORQUES_QOS
+
+    rng = np.random.default_rng(12)
+    payloads = [rng.bytes(int(rng.integers(8, 300))) for _ in range(3000)]
+    stamps = np.cumsum(rng.integers(1, 2_000_000, 3000)).tolist()
+    contents = {}
+    for engine in ("mcap", "foxglove"):
+        (tmp_path / engine).mkdir()
+        path = tmp_path / engine / "run.mcap"  # the same name: the rosbag2 record names the file
+        with Ros2McapFile(path, chunk_size=64 * 1024, engine=engine) as out:
+            assert out.engine == engine
+            out.add_topic("/a", "sensor_msgs/msg/JointState", TORQUES_QOS)
+            out.add_topic("/b", "std_msgs/msg/Float64MultiArray")
+            out.write_many("/a", payloads[:2000], stamps[:2000])
+            for data, stamp in zip(payloads[2000:], stamps[2000:]):
+                out.write("/b", data, stamp, stamp)
+            if engine == "foxglove":
+                with pytest.raises(RecordingError, match="publish"):
+                    out.write("/b", b"x", 5, 6)
+        with path.open("rb") as f:
+            reader = make_reader(f)
+            assert reader.get_header().profile == "ros2"
+            messages = [(c.topic, c.message_encoding, c.metadata, s.name, s.encoding, s.data, m.log_time,
+                         m.publish_time, m.data) for s, c, m in reader.iter_messages(log_time_order=True)]
+            metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        contents[engine] = (messages, metadata)
+        with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as bag:  # as rosbag2 would
+            assert {c.topic: c.msgcount for c in bag.connections} == {"/a": 2000, "/b": 1000}
+    assert contents["foxglove"] == contents["mcap"] and len(contents["mcap"][0]) == 3000
+    assert "rosbag2" in contents["mcap"][1]
+
+
+def test_the_block_writer_process_writes_what_the_file_writer_writes_and_reports_its_failures(tmp_path):
+    """recording/block_writer_process.py (replay's output): the same messages as Ros2McapFile in this
+    process; an existing file refused at once; a child that dies is an error naming it, never silence."""
+    from lagrange_dynamics.errors import RecordingError
+    from lagrange_dynamics.recording import Ros2McapFile
+    from lagrange_dynamics.recording.block_writer_process import BlockWriterProcess
+
+    rng = np.random.default_rng(13)
+    blocks = [rng.integers(0, 256, (int(rng.integers(1, 500)), 40), dtype=np.uint8) for _ in range(12)]
+    stamps = np.cumsum(rng.integers(1, 10**6, sum(len(b) for b in blocks)))
+    paths = {}
+    for kind in ("child", "here"):
+        (tmp_path / kind).mkdir()
+        path = paths[kind] = tmp_path / kind / "out.mcap"
+        with (BlockWriterProcess(path, engine="mcap") if kind == "child" else Ros2McapFile(path)) as out:
+            out.add_topic("/a", "std_msgs/msg/Float64MultiArray")
+            first = 0
+            for block in blocks:
+                times = stamps[first:first + len(block)]
+                if kind == "child":
+                    out.write_block("/a", block, times)
+                else:
+                    out.write_many("/a", [row.tobytes() for row in block], times.tolist())
+                first += len(block)
+    assert out.path == paths["here"]
+    read = {kind: [(m.log_time, m.publish_time, m.sequence, m.data) for _, _, m in
+                   make_reader(path.open("rb")).iter_messages(log_time_order=False)] for kind, path in paths.items()}
+    assert read["child"] == read["here"] and len(read["here"]) == len(stamps)
+
+    with pytest.raises(RecordingError, match="exists|File exists"):
+        BlockWriterProcess(paths["child"])
+    writer = BlockWriterProcess(tmp_path / "killed.mcap", engine="mcap")
+    writer.add_topic("/a", "std_msgs/msg/Float64MultiArray")
+    writer.write_block("/a", blocks[0], stamps[:len(blocks[0])])
+    writer._child.kill()  # the fault: the writing process dies
+    with pytest.raises(RecordingError, match="ended without a word"):
+        for _ in range(200):  # the next calls find it dead
+            writer.write_block("/a", blocks[0], stamps[:len(blocks[0])])
+        writer.finish()

@@ -3,6 +3,8 @@
 Reads rosbag2 directories (``.mcap`` or ``.db3`` storage), bare ``.mcap`` files and bare ``.db3``
 files. Messages stream in log-time order, never the whole bag at once. Every failure becomes a
 :class:`~lagrange_dynamics.errors.ReplayError` that names the file and says how much was read.
+Long reads (more than ``PREFETCH_MESSAGES``) run in a child process ahead of the caller
+(:mod:`.bag_prefetch`): the same messages in the same order, on the other core.
 """
 
 from __future__ import annotations
@@ -14,9 +16,12 @@ from typing import Iterator
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
+from lagrange_dynamics.codecs.bag_prefetch import prefetched_messages
 from lagrange_dynamics.errors import ReplayError
 
-__all__ = ["BagSource", "TopicInfo"]
+__all__ = ["BagSource", "TopicInfo", "PREFETCH_MESSAGES"]
+
+PREFETCH_MESSAGES = 200_000  # below this, starting a reading process (about 0.3 s) costs more than it saves
 
 
 @dataclass(frozen=True)
@@ -69,12 +74,24 @@ class BagSource:
         if info.msgtype != msgtype:
             raise ReplayError(f"{self.path}: topic {topic} is {info.msgtype}, expected {msgtype}")
 
-    def messages(self, topics: list[str]) -> Iterator[tuple[str, int, bytes]]:
+    def messages(self, topics: list[str], prefetch: bool | None = None) -> Iterator[tuple[str, int, bytes]]:
         """(topic, log time [ns], raw CDR) in log-time order.
+
+        ``prefetch``: read in a child process (None: when ``topics`` hold more than
+        ``PREFETCH_MESSAGES`` messages).
 
         Raises:
             ReplayError: the bag is truncated or corrupt (after yielding what could be read).
         """
+        if prefetch is None:
+            prefetch = sum(self.topics[t].count for t in topics if t in self.topics) > PREFETCH_MESSAGES
+        if prefetch:
+            counter = [self.messages_read]
+            try:
+                yield from prefetched_messages(self.path, [t for t in topics if t in self.topics], counter)
+            finally:
+                self.messages_read = counter[0]
+            return
         connections = [c for c in self._reader.connections if c.topic in topics]
         try:
             for connection, log_time, raw in self._reader.messages(connections=connections):

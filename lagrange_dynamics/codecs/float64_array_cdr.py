@@ -31,10 +31,15 @@ class EffortCommandEncoder:
 
     def encode(self, rows: np.ndarray) -> list[bytes]:
         """Messages for ``rows`` (N, n) [N m | N], as bytes each."""
+        block = self.encode_block(rows)
+        width = block.shape[1]
+        flat = block.tobytes()
+        return [flat[k * width:(k + 1) * width] for k in range(block.shape[0])]
+
+    def encode_block(self, rows: np.ndarray) -> np.ndarray:
+        """The messages of :meth:`encode` as the rows of one (N, message bytes) uint8 array."""
         rows = np.ascontiguousarray(rows, dtype="<f8")
         count = rows.shape[0]
         block = np.tile(self._template, (count, 1))
         block[:, self._offset:] = rows.view(np.uint8).reshape(count, 8 * self.n)
-        width = block.shape[1]
-        flat = block.tobytes()
-        return [flat[k * width:(k + 1) * width] for k in range(count)]
+        return block

@@ -212,6 +212,14 @@ class JointStateEncoder:
     def encode(self, stamp_ns: np.ndarray, position: np.ndarray, velocity: np.ndarray,
                effort: np.ndarray) -> list[bytes]:
         """Messages for stamps (N,) and (N, count) arrays, as bytes each."""
+        block = self.encode_block(stamp_ns, position, velocity, effort)
+        width = block.shape[1]
+        flat = block.tobytes()
+        return [flat[k * width:(k + 1) * width] for k in range(block.shape[0])]
+
+    def encode_block(self, stamp_ns: np.ndarray, position: np.ndarray, velocity: np.ndarray,
+                     effort: np.ndarray) -> np.ndarray:
+        """The messages of :meth:`encode` as the rows of one (N, message bytes) uint8 array."""
         count = stamp_ns.shape[0]
         block = np.tile(self._template, (count, 1))
         sec, nanosec = np.divmod(np.asarray(stamp_ns, dtype=np.int64), 1_000_000_000)
@@ -220,9 +228,7 @@ class JointStateEncoder:
         for values, offset, width in zip((position, velocity, effort), self.layout.data_offsets, self.counts):
             if width:
                 block[:, offset:offset + 8 * width] = np.ascontiguousarray(values, dtype="<f8").view(np.uint8)
-        width = block.shape[1]
-        flat = block.tobytes()
-        return [flat[k * width:(k + 1) * width] for k in range(count)]
+        return block
 
     def encode_one(self, sec: int, nanosec: int, position: Sequence[float], velocity: Sequence[float],
                    effort: Sequence[float]) -> bytes:

@@ -54,6 +54,14 @@ class FileSummary:
         self.message_count += 1
         self.topic_counts[topic] = self.topic_counts.get(topic, 0) + 1
 
+    def add_many(self, topic: str, first_ns: int, last_ns: int, count: int) -> None:
+        """``count`` messages of ``topic`` logged between ``first_ns`` and ``last_ns`` (inclusive)."""
+        if count:
+            self.add(topic, first_ns)
+            self.add(topic, last_ns)
+            self.message_count += count - 2
+            self.topic_counts[topic] += count - 2
+
 
 def _qos_list(text: str) -> list:
     return yaml.safe_load(text) or [] if text else []

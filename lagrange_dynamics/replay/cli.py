@@ -20,7 +20,8 @@ import numpy as np
 from lagrange_dynamics.errors import LagrangeError, RecordingError, ReplayError
 from lagrange_dynamics.feedforward import STATE_SOURCES, FeedforwardController
 from lagrange_dynamics.feedforward.compensation import CompensationGains
-from lagrange_dynamics.recording import Ros2McapFile, recover_mcap
+from lagrange_dynamics.recording import recover_mcap
+from lagrange_dynamics.recording.block_writer_process import BlockWriterProcess
 from lagrange_dynamics.codecs.bag import BagSource
 from lagrange_dynamics.replay.engine import ReplayCounts, ReplaySettings, replay_chunks
 from lagrange_dynamics.codecs.float64_array_cdr import EffortCommandEncoder
@@ -117,8 +118,8 @@ class _Outputs:
         if args.mcap is not None:
             if args.mcap.exists():
                 raise ReplayError(f"{args.mcap}: exists, not overwritten (choose another --mcap)")
-            try:
-                self.mcap = Ros2McapFile(args.mcap)
+            try:  # on the other core: writing is the largest stage of a long replay
+                self.mcap = BlockWriterProcess(args.mcap, engine="fastest")  # published at its log time
             except RecordingError as exc:
                 raise ReplayError(str(exc)) from None
             self.mcap.add_topic(args.output_topic, "sensor_msgs/msg/JointState", TORQUES_QOS)
@@ -136,21 +137,27 @@ class _Outputs:
             self.written.append(args.csv)
 
     def add(self, chunk, t0: int) -> None:
+        """Raises: ReplayError: an output could not be written."""
         if self.mcap is not None:
-            for stamp, data in zip(chunk.stamp_ns.tolist(), self.encoder.encode(chunk.stamp_ns, chunk.q, chunk.qd,
-                                                                                  chunk.effort)):
-                self.mcap.write(self.topic, data, stamp, stamp)
-            for stamp, data in zip(chunk.stamp_ns.tolist(), self.commands.encode(chunk.command)):
-                self.mcap.write(self.command_topic, data, stamp, stamp)
+            try:
+                self.mcap.write_block(self.topic, self.encoder.encode_block(chunk.stamp_ns, chunk.q, chunk.qd,
+                                                                            chunk.effort), chunk.stamp_ns)
+                self.mcap.write_block(self.command_topic, self.commands.encode_block(chunk.command), chunk.stamp_ns)
+            except RecordingError as exc:
+                raise ReplayError(str(exc)) from None
         if self.csv is not None:
             table = np.column_stack([(chunk.stamp_ns - t0) * 1e-9, chunk.effort, chunk.q, chunk.qd, chunk.command])
             np.savetxt(self.csv, table, delimiter=",", fmt="%.17g")  # round-trip exact
 
     def close(self) -> None:
-        if self.mcap is not None:
-            self.mcap.finish()
+        """Close every output. Raises: ReplayError: the MCAP file could not be finished."""
         if self.csv is not None:
             self.csv.close()
+        if self.mcap is not None:
+            try:
+                self.mcap.finish()
+            except RecordingError as exc:
+                raise ReplayError(str(exc)) from None
 
 
 def _arm(text: str) -> tuple[str, str, str]:
@@ -242,7 +249,10 @@ def main(argv: list[str] | None = None) -> int:
         failure = exc
     finally:
         progress.close()
-        outputs.close()
+        try:
+            outputs.close()
+        except ReplayError as exc:
+            failure = failure or exc
         source.close()
     if stats.count and plot is not None:
         outputs.written.append(plot.save(args.plot, stats, f"{Path(args.bag).name}: {args.state_source} mode, "
