@@ -162,6 +162,16 @@ def measure(name: str, ours: dict, models: list, count: int) -> list:
     rows.append((f"{name}: P, trajectory of {count} (per sample, one arm)",
                  {b: batch_us(lambda c=c: arm(c).inverse_dynamics(Q[:, :k0], QD[:, :k0], QDD[:, :k0]), count)
                   for b, c in ours.items()}, "Python loop of rnea", batch_us(pin_loop, count, repeats=1)))
+    few = min(count, 10_000)  # Y is (n, 12 n) a sample: 10,000 of them are 35 MB for 6 joints
+
+    def pin_regressor_loop():
+        for k in range(few):
+            pin.computeJointTorqueRegressor(m0, d0, Q[k, :k0], QD[k, :k0], QDD[k, :k0])
+
+    rows.append((f"{name}: regressor Y, trajectory of {few} (per sample, one arm)",
+                 {b: batch_us(lambda c=c: arm(c).regressor(Q[:few, :k0], QD[:few, :k0], QDD[:few, :k0]), few)
+                  for b, c in ours.items()}, "Python loop of computeJointTorqueRegressor",
+                 batch_us(pin_regressor_loop, few, repeats=1)))
     return rows
 
 

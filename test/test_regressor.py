@@ -81,3 +81,27 @@ def test_the_gravity_regressor_is_the_case_at_rest():
                                chain.gravity_forces(q), rtol=0, atol=1e-10)
     others = [c for c in range(60) if c not in first]
     assert not np.any(full[..., others])  # inertias and friction do not enter G
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_compiled_regressor_equals_the_python_one(seed):
+    """Issue 20: the kernel's one-pass regressor against the Python path's P(π + e_k) − P(π), on random
+    chains with prismatic joints, full inertias and arbitrary axes, and on the device's arm."""
+    from lagrange_dynamics.dynamics.compiled import compiled_backend
+    from lagrange_dynamics.dynamics.regressor import _compiled_chain, stepped_regressor
+    if compiled_backend() is None:
+        pytest.skip("the compiled kernel is not built here")
+    rng = np.random.default_rng(300 + seed)
+    n = int(rng.integers(1, 9))
+    spec = (load_device(default_model_path()).arms["left"].spec if seed == 0
+            else Chain.from_dict(random_arm(rng, n), random_gravity(rng)).spec)
+    n = len(spec.links)
+    assert _compiled_chain(spec) is not None
+    q, qd, qdd = rng.uniform(-1.5, 1.5, (3, 30, n))
+    qd[0, 0] = 0.0  # sign(0) = 0 in the Coulomb column
+    compiled, python = regressor(spec, q, qd, qdd), stepped_regressor(spec, q, qd, qdd)
+    scale = max(1.0, np.abs(python).max())
+    np.testing.assert_allclose(compiled, python, rtol=0, atol=1e-9 * scale)
+    columns = [3, 10 * n - 1, 12 * n - 1, 0]
+    np.testing.assert_allclose(regressor(spec, q[4], qd[4], qdd[4], columns=columns),
+                               stepped_regressor(spec, q[4], qd[4], qdd[4], columns=columns), rtol=0, atol=1e-9 * scale)

@@ -37,6 +37,7 @@ typedef struct {
 
 typedef struct {
     double rot[MAX_JOINTS * 9], force[MAX_JOINTS * 3], moment[MAX_JOINTS * 3], slide[MAX_JOINTS * 3];
+    double motion[MAX_JOINTS * 9];  /* per link: ω, ω̇, the acceleration of its joint point (frame i; the regressor) */
 } Work;
 
 static int unpack(const double *p, Py_ssize_t length, Chain *c) {
@@ -110,6 +111,9 @@ static void rnea(const double *q, const double *qd, const double *qdd, const Cha
             o2 += (e0 * d1 - e1 * d0) + (w0 * x1 - w1 * x0) + 2.0 * (w0 * v1 - w1 * v0) + u2 * acc;
             d[0] = d0; d[1] = d1; d[2] = d2;
         }
+        double *motion = w->motion + 9 * i;
+        motion[0] = w0; motion[1] = w1; motion[2] = w2; motion[3] = e0; motion[4] = e1; motion[5] = e2;
+        motion[6] = o0; motion[7] = o1; motion[8] = o2;
         /* a(COM_i), −r̄_a the COM's offset from O_i */
         double t0 = -c->r_a[3 * i], t1 = -c->r_a[3 * i + 1], t2 = -c->r_a[3 * i + 2];
         double x0 = w1 * t2 - w2 * t1, x1 = w2 * t0 - w0 * t2, x2 = w0 * t1 - w1 * t0;
@@ -181,6 +185,79 @@ static void mass_matrix(const double *q, const Chain *c, Work *w, double *matrix
         rnea(q, unit, unit, c, 0, 0, k > 0, k, w, column);
         unit[k] = 0.0;
         for (Py_ssize_t r = k; r < n; r++) matrix[r * n + k] = matrix[k * n + r] = column[r];
+    }
+}
+
+static void cross(const double *a, const double *b, double *out) {
+    out[0] = a[1] * b[2] - a[2] * b[1];
+    out[1] = a[2] * b[0] - a[0] * b[2];
+    out[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* Y(q, q̇, q̈) of one state into out (n, 12 n), row-major: P = Y π in dynamics/regressor.py's
+   convention (per link m, m c, the inertia about the joint point in Pinocchio's order; then viscous,
+   then Coulomb). rnea's outward pass gives each link's ω, ω̇ and joint-point acceleration a (gravity
+   in: the base accelerates by −g); link i's wrench about its joint point is linear in its π_i,
+       F = m a + ω̇ × (m c) + ω × (ω × (m c)),   N = I ω̇ + ω × (I ω) + (m c) × a,
+   ten unit wrenches, each carried inward as rnea carries a child's (F' = E F, N' = E N + L × F', L
+   the parent's joint point to the child's) and read on each joint's axis (N: revolute, F: prismatic). */
+static void regressor(const double *q, const double *qd, const double *qdd, const Chain *c, Work *w, double *out) {
+    const Py_ssize_t n = c->n, p = 12 * n;
+    double tau[MAX_JOINTS];
+    rnea(q, qd, qdd, c, 1, 1, 0, 0, w, tau);
+    memset(out, 0, (size_t)(n * p) * sizeof(double));
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double *om = w->motion + 9 * i, *al = om + 3, *a = om + 6;
+        double f[10][3] = {{0}}, m[10][3] = {{0}};
+        f[0][0] = a[0]; f[0][1] = a[1]; f[0][2] = a[2];
+        for (int d = 0; d < 3; d++) {  /* m c along axis d */
+            double u[3] = {0, 0, 0}, x[3], y[3];
+            u[d] = 1.0;
+            cross(al, u, f[1 + d]);
+            cross(om, u, x);
+            cross(om, x, y);
+            f[1 + d][0] += y[0]; f[1 + d][1] += y[1]; f[1 + d][2] += y[2];
+            cross(u, a, m[1 + d]);
+        }
+        /* I v = K(v) (Ixx, Ixy, Iyy, Ixz, Iyz, Izz): the column of each entry, for v = ω̇ and v = ω */
+        static const int row_of[6][2] = {{0, 0}, {0, 1}, {1, 1}, {0, 2}, {1, 2}, {2, 2}};
+        for (int k = 0; k < 6; k++) {
+            const int r = row_of[k][0], s = row_of[k][1];
+            double ka[3] = {0, 0, 0}, kw[3] = {0, 0, 0}, x[3];
+            ka[r] += al[s]; kw[r] += om[s];
+            if (r != s) { ka[s] += al[r]; kw[s] += om[r]; }
+            cross(om, kw, x);
+            m[4 + k][0] = ka[0] + x[0]; m[4 + k][1] = ka[1] + x[1]; m[4 + k][2] = ka[2] + x[2];
+        }
+        for (Py_ssize_t k = i; k >= 0; k--) {
+            const double *u = c->axis + 3 * k;
+            const int revolute = c->revolute[k] > 0.5;
+            for (int col = 0; col < 10; col++) {
+                const double *v = revolute ? m[col] : f[col];
+                out[k * p + 10 * i + col] = u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
+            }
+            if (k == 0) break;
+            const double *r = w->rot + 9 * k;  /* frame k → frame k − 1 */
+            double lever[3];
+            for (int d = 0; d < 3; d++) lever[d] = c->r_e[3 * (k - 1) + d] - c->r_a[3 * (k - 1) + d];
+            if (!revolute) {  /* a prismatic child: its joint point slides along its axis */
+                const double *o = c->origin + 9 * k, *sl = w->slide + 3 * k;
+                for (int d = 0; d < 3; d++) lever[d] += o[3 * d] * sl[0] + o[3 * d + 1] * sl[1] + o[3 * d + 2] * sl[2];
+            }
+            for (int col = 0; col < 10; col++) {
+                double fe[3], me[3], x[3];
+                for (int d = 0; d < 3; d++) {
+                    fe[d] = r[3 * d] * f[col][0] + r[3 * d + 1] * f[col][1] + r[3 * d + 2] * f[col][2];
+                    me[d] = r[3 * d] * m[col][0] + r[3 * d + 1] * m[col][1] + r[3 * d + 2] * m[col][2];
+                }
+                cross(lever, fe, x);
+                for (int d = 0; d < 3; d++) { f[col][d] = fe[d]; m[col][d] = me[d] + x[d]; }
+            }
+        }
+    }
+    for (Py_ssize_t j = 0; j < n; j++) {
+        out[j * p + 10 * n + j] = qd[j];
+        out[j * p + 11 * n + j] = qd[j] > 0.0 ? 1.0 : (qd[j] < 0.0 ? -1.0 : (qd[j] == 0.0 ? 0.0 : qd[j]));
     }
 }
 
@@ -267,7 +344,7 @@ static int all_finite_values(const double *x, Py_ssize_t count) {
     return 1;
 }
 
-enum { KIND_P, KIND_GRAVITY, KIND_MASS, KIND_FORWARD };
+enum { KIND_P, KIND_GRAVITY, KIND_MASS, KIND_FORWARD, KIND_REGRESSOR };
 
 typedef struct {
     int kind;
@@ -288,6 +365,7 @@ static void *run_span(void *arg) {
             case KIND_P: rnea(sp->q + at, sp->b + at, sp->e + at, sp->c, 1, 1, 0, 0, &w, sp->out + at); break;
             case KIND_GRAVITY: rnea(sp->q + at, zero, zero, sp->c, 0, 1, 0, 0, &w, sp->out + at); break;
             case KIND_MASS: mass_matrix(sp->q + at, sp->c, &w, sp->out + s * n * n); break;
+            case KIND_REGRESSOR: regressor(sp->q + at, sp->b + at, sp->e + at, sp->c, &w, sp->out + s * n * 12 * n); break;
             default: forward_dynamics(sp->q + at, sp->b + at, sp->e + at, sp->c, &w, sp->out + at);
         }
     }
@@ -339,7 +417,7 @@ static int take(PyObject *const *args, Py_ssize_t nargs, int inputs, Py_buffer *
 
 /* kind(inputs…, params, out): the states (1 or 3 buffers of N·n), then the chain, then out. */
 static PyObject *run(PyObject *const *args, Py_ssize_t nargs, int kind) {
-    const int inputs = (kind == KIND_P || kind == KIND_FORWARD) ? 3 : 1;
+    const int inputs = (kind == KIND_P || kind == KIND_FORWARD || kind == KIND_REGRESSOR) ? 3 : 1;
     Py_buffer views[5];
     int status = 0;
     const int got = take(args, nargs, inputs, views);
@@ -353,8 +431,10 @@ static PyObject *run(PyObject *const *args, Py_ssize_t nargs, int kind) {
         if (!((v->ndim == 1 && v->shape[0] == n) || (v->ndim == 2 && v->shape[1] == n)) || v->len != views[0].len ||
             v->ndim != views[0].ndim) { status = 1; goto done; }
     }
-    if (views[inputs + 1].len / 8 != (kind == KIND_MASS ? count * n * n : values) ||
-        views[inputs + 1].ndim != views[0].ndim + (kind == KIND_MASS)) { status = 1; goto done; }  /* out: its shape */
+    const Py_ssize_t per_sample = kind == KIND_MASS ? n * n : (kind == KIND_REGRESSOR ? 12 * n * n : n);
+    const int matrix_out = kind == KIND_MASS || kind == KIND_REGRESSOR;
+    if (views[inputs + 1].len / 8 != count * per_sample ||
+        views[inputs + 1].ndim != views[0].ndim + matrix_out) { status = 1; goto done; }  /* out: its shape */
     int all_finite = 1;
     for (int k = 0; k < inputs; k++) all_finite &= all_finite_values(views[k].buf, values);
     const double *q = views[0].buf, *b = inputs > 1 ? views[1].buf : NULL, *e = inputs > 1 ? views[2].buf : NULL;
@@ -417,6 +497,7 @@ ENTRY(inverse_dynamics, run, KIND_P)
 ENTRY(gravity, run, KIND_GRAVITY)
 ENTRY(mass_matrix, run, KIND_MASS)
 ENTRY(forward_dynamics, run, KIND_FORWARD)
+ENTRY(regressor, run, KIND_REGRESSOR)
 ENTRY(device_inverse_dynamics, run_device, KIND_P)
 ENTRY(device_gravity, run_device, KIND_GRAVITY)
 ENTRY(device_forward_dynamics, run_device, KIND_FORWARD)
@@ -430,6 +511,8 @@ static PyMethodDef methods[] = {
      "mass_matrix(q, params, out) -> status: M(q), N·n·n doubles (row-major)."},
     {"forward_dynamics", (PyCFunction)(void (*)(void))py_forward_dynamics, METH_FASTCALL,
      "forward_dynamics(q, qd, effort, params, out) -> status: q̈ = M⁻¹ (P − U)."},
+    {"regressor", (PyCFunction)(void (*)(void))py_regressor, METH_FASTCALL,
+     "regressor(q, qd, qdd, params, out) -> status: Y with P = Y pi, N·n·12n doubles (row-major)."},
     {"device_inverse_dynamics", (PyCFunction)(void (*)(void))py_device_inverse_dynamics, METH_FASTCALL,
      "device_inverse_dynamics(q, qd, qdd, device, out) -> status: P of every arm, one state."},
     {"device_gravity", (PyCFunction)(void (*)(void))py_device_gravity, METH_FASTCALL,

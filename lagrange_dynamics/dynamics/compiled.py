@@ -18,7 +18,9 @@ chain's constants packed into one array (:func:`pack`), built once when the pack
   Python runs, with the same results (tested to 1e-12);
 * ``git clone`` + pytest from the source tree: ``test/conftest.py`` builds it in place first.
 
-Arrays: q, q̇, q̈ (n,) or (N, n) float64, C-contiguous; P out the same shape [N m | N].
+Entry points: P, gravity, M (its columns by the recursion), forward dynamics, and the regressor Y
+(one pass, :mod:`~.regressor`'s convention). Arrays: q, q̇, q̈ (n,) or (N, n) float64,
+C-contiguous; P out the same shape [N m | N], M (N, n, n), Y (N, n, 12 n).
 """
 
 from __future__ import annotations
@@ -144,6 +146,12 @@ class CompiledDynamics:
     def mass_matrix_batch(self, q: np.ndarray) -> np.ndarray:
         out = np.empty((np.shape(q)[0], self.n, self.n))
         _check(self._k.mass_matrix(_c(q), self.packed, out))
+        return out
+
+    def regressor_batch(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """Y (N, n, 12 n) for states (N, n) (dynamics/regressor.py's convention)."""
+        out = np.empty(np.shape(q) + (12 * self.n,))
+        _check(self._k.regressor(_c(q), _c(qd), _c(qdd), self.packed, out))
         return out
 
     def forward_dynamics_batch(self, q: np.ndarray, qd: np.ndarray, effort: np.ndarray) -> np.ndarray:

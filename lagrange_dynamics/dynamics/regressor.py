@@ -13,9 +13,14 @@ coefficients, viscous_1 … viscous_n, coulomb_1 … coulomb_n, as the model's f
 coulomb sign(q̇) has them. Y has p = 12 n columns: (n, p) for one state, (N, n, p) for N.
 
 How. The Lagrangian's kinetic and potential energies are linear in π (eq. 5 through the paper's
-A, B, C matrices, eqs. 9–20), so P is too, and column k of Y is P(π + e_k) − P(π) of the same
-generated, Pinocchio-checked recursion, exact up to rounding (a unit step; the stepped models
-need not be physical, only computable). The friction columns are written out. numpy only.
+A, B, C matrices, eqs. 9–20), so P is too. With the compiled kernel (dynamics/_rnea.c,
+``regressor``) Y comes from one pass: each link's wrench about its joint point is linear in its
+π_i (F = m a + ω̇ × m c + ω × (ω × m c), N = I ω̇ + ω × I ω + m c × a), carried inward to every
+joint as the recursion carries forces. The Python path, the reference and the fallback, takes
+column k of Y as P(π + e_k) − P(π) of the same generated, Pinocchio-checked recursion, exact up
+to rounding (a unit step; the stepped models need not be physical, only computable); the two
+agree to 1e-9 (tested), and both with Pinocchio's ``computeJointTorqueRegressor``. The friction
+columns are written out. numpy only.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from lagrange_dynamics.errors import ModelError
 from lagrange_dynamics.model import ArmSpec
 
 __all__ = ["INERTIAL_NAMES", "inertial_parameters", "parameter_names", "parameters", "regressor",
-           "with_inertial_parameters"]
+           "stepped_regressor", "with_inertial_parameters"]
 
 INERTIAL_NAMES = ("m", "mx", "my", "mz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
 _UPPER = ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))  # I_xx, I_xy, I_yy, I_xz, I_yz, I_zz
@@ -88,9 +93,18 @@ def with_inertial_parameters(spec: ArmSpec, pi: Any, *, check: bool = True) -> A
 
 
 @lru_cache(maxsize=32)
+def _compiled_chain(spec: ArmSpec):
+    """The compiled kernel's dynamics of the chain (geometry and axes are all Y needs), or None."""
+    from lagrange_dynamics.dynamics.chain import Chain
+    chain = Chain(spec)
+    return chain.dynamics if hasattr(chain.dynamics, "regressor_batch") else None
+
+
+@lru_cache(maxsize=32)
 def _stepped_chains(spec: ArmSpec, columns: tuple[int, ...]):
     """The chain and, for each inertial column, the chain with that parameter one unit larger
-    (friction off in all: its columns are written out)."""
+    (friction off in all: its columns are written out), on the generated Python backend: this path
+    is the reference the compiled regressor is tested against, and needs nothing compiled."""
     from lagrange_dynamics.dynamics.chain import Chain
     frictionless = replace(spec, links=tuple(replace(link, viscous_friction=0.0, coulomb_friction=0.0)
                                              for link in spec.links))
@@ -99,8 +113,8 @@ def _stepped_chains(spec: ArmSpec, columns: tuple[int, ...]):
     for column in columns:
         bumped = pi.copy()
         bumped.flat[column] += 1.0
-        stepped.append(Chain(with_inertial_parameters(frictionless, bumped, check=False)))
-    return Chain(frictionless), stepped
+        stepped.append(Chain(with_inertial_parameters(frictionless, bumped, check=False), backend="python"))
+    return Chain(frictionless, backend="python"), stepped
 
 
 def regressor(spec: ArmSpec, q: Any, qd: Any, qdd: Any, columns: Any = None) -> np.ndarray:
@@ -110,6 +124,22 @@ def regressor(spec: ArmSpec, q: Any, qd: Any, qdd: Any, columns: Any = None) -> 
         columns: the columns wanted (indices into the 12 n; None: all), in that order. The chains
             they need are built once per arm and column set and kept (``functools.lru_cache``).
     """
+    n = len(spec.links)
+    compiled = _compiled_chain(spec)
+    if compiled is not None:
+        single = np.ndim(q) == 1
+        qs, qds, qdds = (np.atleast_2d(np.asarray(v, float)) for v in (q, qd, qdd))
+        if qs.shape[-1] == n and qs.shape == qds.shape == qdds.shape:
+            out = compiled.regressor_batch(qs, qds, qdds)
+            if columns is not None:
+                out = out[..., [int(c) for c in columns]]
+            return out[0] if single else out
+    return stepped_regressor(spec, q, qd, qdd, columns)
+
+
+def stepped_regressor(spec: ArmSpec, q: Any, qd: Any, qdd: Any, columns: Any = None) -> np.ndarray:
+    """:func:`regressor` by the Python path, P(π + e_k) − P(π) column by column (module docstring):
+    the reference and the fallback."""
     n = len(spec.links)
     columns = tuple(range(12 * n)) if columns is None else tuple(int(c) for c in columns)
     inertial = tuple(c for c in columns if c < 10 * n)
