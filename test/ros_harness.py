@@ -26,6 +26,9 @@ _names = itertools.count()
 _shared: dict[str, tuple[Context, object]] = {}
 
 
+SETTLE_BEFORE_TEARDOWN = 0.25  # s: see InProcess.close
+
+
 def shared_context(kind: str = "side") -> Context:
     """One rclpy context per ``kind`` for the whole test session, kept on the DDS graph by a node
     of its own: the in-process nodes' side participants (``FeedforwardNode(side_context=...)``).
@@ -232,6 +235,13 @@ class InProcess:
     def close(self) -> None:
         self.peer.destroy()
         self.ff.close()
+        # The node's last destroy_node ends this context's DDS participant. ff.close() has just ended
+        # the node's intake process and its node on the shared side participant, whose goodbyes
+        # (participant and ros_discovery_info) are now arriving here: every crash seen (a segfault
+        # in destroy_node, about once in five full runs; doc/ecosystem_notes.md) was such a teardown,
+        # and rmw_fastrtps#478/#717 describe participants or listeners destroyed while discovery
+        # events arrive. So they are let in first.
+        time.sleep(SETTLE_BEFORE_TEARDOWN)
         self.ff.destroy_node()
         rclpy.try_shutdown(context=self.context)
 
