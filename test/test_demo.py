@@ -244,14 +244,24 @@ def test_demo_runs_end_to_end_and_feedforward_cuts_tracking_error(tmp_path):
     assert {"/joint_states", "/feedforward/torques", "/feedforward/effort_commands"} <= topics
 
 
-def test_hand_scenario_over_dds_compensation_relieves_the_hand_and_renders_the_wall(tmp_path):
-    """A short hand run (lock step with the node as its own process): compensation must cut the
-    hand's force clearly and the wall must be felt close to what was commanded. The 5x and 5 %
-    targets are benchmark figures of the full-length run (doc/demo.md), not asserted here."""
+@pytest.fixture(scope="module")
+def hand_run(tmp_path_factory):
+    """One short hand scenario with --calibrate (lock step with the node as its own process; about
+    75 s here), shared by the two tests below: the three runs are the same with or without the
+    calibration before them, on another model file."""
     from lagrange_dynamics.demo.hand_run import HandOptions, hand_report, run_hand_demo
 
-    summary = run_hand_demo(HandOptions(str(default_model_path()), tmp_path, duration=4.0))
+    folder = tmp_path_factory.mktemp("hand")
+    summary = run_hand_demo(HandOptions(str(default_model_path()), folder, duration=4.0, calibrate=True))
     print(hand_report(summary))
+    return summary, folder
+
+
+def test_hand_scenario_over_dds_compensation_relieves_the_hand_and_renders_the_wall(hand_run):
+    """A short hand run: compensation must cut the hand's force clearly and the wall must be felt
+    close to what was commanded. The 5x target is a benchmark figure of the full-length run
+    (doc/demo.md), not asserted here."""
+    summary, tmp_path = hand_run
     runs = summary["runs"]
     for arm in ("left", "right"):
         assert runs["none"]["forces"][arm]["rms_n"] > 10.0  # holding the device up takes real force
@@ -283,23 +293,21 @@ def test_hand_scenario_over_dds_compensation_relieves_the_hand_and_renders_the_w
             {c.topic for c in reader.connections}
 
 
-def test_hand_scenario_with_gravity_calibration_renders_the_wall_within_five_percent(tmp_path):
+def test_hand_scenario_with_gravity_calibration_renders_the_wall_within_five_percent(hand_run, tmp_path):
     """--calibrate: the model's gravity identified on the plant from static holds; the node runs on the
     written calibrated_model.yaml and the wall is felt within the issue's 5 % (uncalibrated: ~8 %)."""
-    from lagrange_dynamics.demo.hand_run import HandOptions, hand_report, run_hand_demo
     from lagrange_dynamics.model_files import read_device_file
 
-    summary = run_hand_demo(HandOptions(str(default_model_path()), tmp_path, duration=4.0, calibrate=True))
-    print(hand_report(summary))
+    summary, folder = hand_run
     calibration = summary["calibration"]
-    assert calibration["model_file"] == str(tmp_path / "calibrated_model.yaml")
+    assert calibration["model_file"] == str(folder / "calibrated_model.yaml")
     read_device_file(calibration["model_file"])  # a valid model file
     for fit in calibration["arms"].values():
         assert fit["holding_rms_before"] > 0.5 and fit["holding_rms_after"] < 1e-9
     for name in ("gravity", "dynamic"):
         contact = summary["runs"][name]["contact"]
         assert contact["commanded_n"] > 5.0 and contact["error_percent"] < 5.0, contact
-    command = (tmp_path / "hand_gravity_node.log").read_text().splitlines()[0]
+    command = (folder / "hand_gravity_node.log").read_text().splitlines()[0]
     assert f"model_file:={calibration['model_file']}" in command  # the node ran on the calibrated model
     # the holds as a recording (issue 18 point 4): lagrange-calibrate on it gives the demo's calibration
     from lagrange_dynamics.cli.calibrate import main as calibrate_main

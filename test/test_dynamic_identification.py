@@ -126,3 +126,16 @@ def test_the_fit_in_blocks_is_the_weighted_least_squares_of_the_whole_stacked_sy
     assert abs(fit.condition / (singular[0] / singular[-1]) - 1) < 1e-9
     np.testing.assert_allclose(fit.rms_before, np.sqrt(((tau - y @ base.of(parameters(MODEL.spec))) ** 2).mean(axis=0)),
                                rtol=1e-9)
+
+
+def test_the_consistent_fits_jacobian_is_the_derivative_of_its_parametrisation():
+    """The analytic dπ/dx handed to least_squares against central differences."""
+    from lagrange_dynamics.identification.dynamic import _unpack, _unpack_jacobian
+    rng = np.random.default_rng(21)
+    n = 3
+    x = rng.normal(size=12 * n) * 0.5
+    analytic = _unpack_jacobian(x, n)
+    step = 1e-6
+    numeric = np.column_stack([(_unpack(x + step * e, n) - _unpack(x - step * e, n)) / (2 * step)
+                               for e in np.eye(x.size)])
+    np.testing.assert_allclose(analytic, numeric, rtol=0, atol=1e-7 * max(1.0, np.abs(numeric).max()))

@@ -178,14 +178,16 @@ def test_torques_from_an_effort_controllers_commands_identify_like_measured_ones
         identified, torque = np.asarray(rms["identified"]), np.asarray(rms["torque"])
         assert (identified <= 0.01 * torque).all(), (arm, identified / torque)
     # read in the model's order, each value is taken for another joint (a left torque for a right joint):
-    # the joints whose torques no parameter can explain are named, in the output and the report
+    # the joints whose torques no parameter can explain are named with the --effort-joints hint, and
+    # the fit, worse than the input model on the held-out motion, is refused: nothing written
     other = tmp_path / "other_order.yaml"
     assert identify_main([*map(str, train), *args[:4], "--cutoff", "5", "--out", str(other),
-                          "--validate", str(held_out)]) == 0
-    said = capsys.readouterr().out
-    assert "the identified model's residual is above 30% of the held out RMS torque on left_joint_1 (" in said, said
-    notes = json.loads((tmp_path / "other_order_report.json").read_text())["arms"]["left"]["notes"]
-    assert any("--effort-joints" in note for note in notes)
+                          "--validate", str(held_out)]) == 2
+    said = capsys.readouterr()
+    assert "the identified model's residual is above 30% of the held out RMS torque on left_joint_1 (" in said.out
+    assert "(--effort-joints)?" in said.out, said.out
+    assert "predicts the held out torques worse than the input model" in said.err and "nothing written" in said.err
+    assert not other.exists() and not (tmp_path / "other_order_report.json").exists()
 
 
 def test_an_effort_topic_that_cannot_serve_is_named(tmp_path, capsys):

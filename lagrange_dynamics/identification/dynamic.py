@@ -38,8 +38,9 @@ from lagrange_dynamics.model import ArmSpec
 __all__ = ["DynamicFit", "fit_dynamics", "pseudo_inertia", "physically_consistent"]
 
 _UPPER = ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))
-#: the consistent fit's budget of residual evaluations (each one a finite-difference Jacobian): on
-#: the master arm with noisy data the cost was within 3 % of its value after 3,000 (5 s against 60 s)
+#: the consistent fit's budget of residual evaluations (the Jacobian is analytic: _unpack_jacobian;
+#: with a finite-difference one, on the master arm with noisy data the cost was within 3 % of its
+#: value after 3,000, 5 s against 60 s)
 MAX_EVALUATIONS = 300
 #: samples per regressor block folded into the per-joint QR factors (about 70 MB of regressor on a 6-joint arm)
 CHUNK = 20_000
@@ -220,17 +221,47 @@ def _constrained(spec: ArmSpec, base: BaseParameters, weighted: np.ndarray, beta
     scale = np.maximum(np.abs(pi0), 1e-3 * max(np.abs(pi0).max(), 1e-300))
 
     def unpack(x: np.ndarray) -> np.ndarray:
-        pi = np.empty_like(pi0)
-        for i in range(n):
-            u = np.zeros((4, 4))
-            u[rows] = x[10 * i:10 * i + 10]
-            u[np.diag_indices(4)] = np.exp(np.diag(u))
-            pi[10 * i:10 * i + 10] = _from_pseudo_inertia(u @ u.T)
-        pi[10 * n:] = x[10 * n:] ** 2
-        return pi
+        return _unpack(x, n)
 
     def residuals(x: np.ndarray) -> np.ndarray:
         pi = unpack(x)
         return np.concatenate([r @ (a @ pi - beta), prior_weight * (pi - pi0) / scale])
 
-    return unpack(least_squares(residuals, x0, method="trf", max_nfev=MAX_EVALUATIONS).x)
+    fitted = r @ a
+
+    def jacobian(x: np.ndarray) -> np.ndarray:
+        return np.vstack([fitted @ (d := _unpack_jacobian(x, n)), prior_weight * d / scale[:, None]])
+
+    return unpack(least_squares(residuals, x0, jac=jacobian, method="trf", max_nfev=MAX_EVALUATIONS).x)
+
+
+def _unpack(x: np.ndarray, n: int) -> np.ndarray:
+    """π (12 n,) of _constrained's parametrisation x (12 n,): per link J = U Uᵀ, U upper triangular
+    from x (its diagonal as logarithms); friction x²."""
+    rows = np.triu_indices(4)
+    pi = np.empty(x.size)
+    for i in range(n):
+        u = np.zeros((4, 4))
+        u[rows] = x[10 * i:10 * i + 10]
+        u[np.diag_indices(4)] = np.exp(np.diag(u))
+        pi[10 * i:10 * i + 10] = _from_pseudo_inertia(u @ u.T)
+    pi[10 * n:] = x[10 * n:] ** 2
+    return pi
+
+
+def _unpack_jacobian(x: np.ndarray, n: int) -> np.ndarray:
+    """dπ/dx of _constrained's parametrisation, (12 n, 12 n): per link J = U Uᵀ with U's upper
+    triangle x (its diagonal as logarithms), π linear in J; friction x²."""
+    rows, cols = np.triu_indices(4)
+    out = np.zeros((12 * n, x.size))
+    for i in range(n):
+        u = np.zeros((4, 4))
+        u[rows, cols] = x[10 * i:10 * i + 10]
+        u[np.diag_indices(4)] = np.exp(np.diag(u))
+        for k, (p, q) in enumerate(zip(rows, cols)):
+            e = np.zeros((4, 4))
+            e[p, q] = u[p, q] if p == q else 1.0  # d exp(x)/dx = exp(x) on the diagonal
+            out[10 * i:10 * i + 10, 10 * i + k] = _from_pseudo_inertia(e @ u.T + u @ e.T)
+    friction = x[10 * n:]
+    out[10 * n + np.arange(friction.size), 10 * n + np.arange(friction.size)] = 2.0 * friction
+    return out
