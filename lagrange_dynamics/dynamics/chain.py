@@ -227,13 +227,9 @@ class Chain:
     def regressor(self, q: Any, qd: Any, qdd: Any) -> np.ndarray:
         """Y(q, q̇, q̈) with P = Y π, π the arm's 12 n dynamic parameters: (n, 12 n) or (N, n, 12 n)
         (:mod:`lagrange_dynamics.dynamics.regressor`: the convention, names, the mapping back)."""
-        if self._compiled and np.ndim(q) in (1, 2) and np.shape(q)[-1] == self.n and \
-                np.shape(q) == np.shape(qd) == np.shape(qdd):
-            single = np.ndim(q) == 1
-            out = self.dynamics.regressor_batch(*(np.atleast_2d(np.asarray(v, float)) for v in (q, qd, qdd)))
-            return out[0] if single else out
-        from lagrange_dynamics.dynamics.regressor import regressor, stepped_regressor
-        return (regressor if self._compiled else stepped_regressor)(self.spec, q, qd, qdd)
+        from lagrange_dynamics.dynamics.regressor import compiled_regressor, stepped_regressor
+        out = compiled_regressor(self.dynamics, q, qd, qdd) if self._compiled else None
+        return out if out is not None else stepped_regressor(self.spec, q, qd, qdd)
 
     def gravity_forces(self, q: Any) -> np.ndarray:
         """U(q, 0) = −Y(q, 0): the torque that holds the arm still, (n,) or (N, n) [N m | N]."""

@@ -35,7 +35,7 @@ from lagrange_dynamics.errors import ModelError
 from lagrange_dynamics.model import ArmSpec
 
 __all__ = ["INERTIAL_NAMES", "inertial_parameters", "parameter_names", "parameters", "regressor",
-           "stepped_regressor", "with_inertial_parameters"]
+           "compiled_regressor", "stepped_regressor", "with_inertial_parameters"]
 
 INERTIAL_NAMES = ("m", "mx", "my", "mz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
 _UPPER = ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))  # I_xx, I_xy, I_yy, I_xz, I_yz, I_zz
@@ -124,17 +124,21 @@ def regressor(spec: ArmSpec, q: Any, qd: Any, qdd: Any, columns: Any = None) -> 
         columns: the columns wanted (indices into the 12 n; None: all), in that order. The chains
             they need are built once per arm and column set and kept (``functools.lru_cache``).
     """
-    n = len(spec.links)
     compiled = _compiled_chain(spec)
-    if compiled is not None:
-        single = np.ndim(q) == 1
-        qs, qds, qdds = (np.atleast_2d(np.asarray(v, float)) for v in (q, qd, qdd))
-        if qs.shape[-1] == n and qs.shape == qds.shape == qdds.shape:
-            out = compiled.regressor_batch(qs, qds, qdds)
-            if columns is not None:
-                out = out[..., [int(c) for c in columns]]
-            return out[0] if single else out
-    return stepped_regressor(spec, q, qd, qdd, columns)
+    out = compiled_regressor(compiled, q, qd, qdd) if compiled is not None else None
+    if out is None:
+        return stepped_regressor(spec, q, qd, qdd, columns)
+    return out if columns is None else out[..., [int(c) for c in columns]]
+
+
+def compiled_regressor(dynamics, q: Any, qd: Any, qdd: Any) -> np.ndarray | None:
+    """Y by the compiled kernel's ``dynamics`` (a chain's CompiledDynamics) for states (n,) or
+    (N, n) of one shape, else None (the caller takes the Python path, which names what is wrong)."""
+    shape = np.shape(q)
+    if not (len(shape) in (1, 2) and shape[-1] == dynamics.n and shape == np.shape(qd) == np.shape(qdd)):
+        return None
+    out = dynamics.regressor_batch(*(np.atleast_2d(np.asarray(v, float)) for v in (q, qd, qdd)))
+    return out[0] if len(shape) == 1 else out
 
 
 def stepped_regressor(spec: ArmSpec, q: Any, qd: Any, qdd: Any, columns: Any = None) -> np.ndarray:
