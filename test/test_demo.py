@@ -204,8 +204,17 @@ def test_a_run_whose_node_lacked_setpoints_is_degraded_not_a_factor():
     assert run_health(record, start, duration, [(start + 2_000_000_000, 1, "compute time p99 above half")])[0] == []
 
 
+SUITE_DEVICE_RATE_HZ = 500.0
+"""The demo's simulated device inside the suite. At its default 1 kHz it held 977-989 states/s on an
+idle machine here, and that is measured by ``benchmarks/demo_rate.py``, not asserted; in one CI run
+of the suite, on a machine busier than this one, every attempt fell behind at 1 kHz (496-842 states/s
+with SCHED_FIFO), so the suite checks the loop end to end at half the rate, with the headroom a test
+needs (2026-12-18)."""
+
+
 def run_demo_healthy(tmp_path, *args, attempts: int = 3):
-    """Run lagrange-demo until a run is healthy; a degraded run must say so (exit 1, reasons, no factor).
+    """Run lagrange-demo (its device at SUITE_DEVICE_RATE_HZ) until a run is healthy; a degraded run
+    must say so (exit 1, reasons, no factor).
 
     Returns (completed process, out dir); fails, quoting the demo's own reasons, when no run in
     ``attempts`` was healthy: a change that degrades every run is a regression, not a skip (issue 17
@@ -214,19 +223,18 @@ def run_demo_healthy(tmp_path, *args, attempts: int = 3):
     reasons = []
     for attempt in range(attempts):
         out = tmp_path / f"demo_{attempt}"
-        done = subprocess.run([str(BIN / "lagrange-demo"), *args, "--out", str(out)], capture_output=True,
-                              text=True, timeout=300)
+        done = subprocess.run([str(BIN / "lagrange-demo"), *args, "--device-rate", f"{SUITE_DEVICE_RATE_HZ:g}",
+                               "--out", str(out)], capture_output=True, text=True, timeout=300)
         summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else None
         if done.returncode == 0:
             assert summary is not None and not summary["degraded"], done.stdout
+            assert summary["device_rate_hz"] == SUITE_DEVICE_RATE_HZ
+            print(f"ready after {summary['ready_s']} s; device {summary['device_rate_achieved_hz']} states/s")
             return done, out
         assert done.returncode == 1 and summary is not None and summary["degraded"], done.stdout + done.stderr
         assert "DEGRADED RUN" in done.stdout and "feedforward reduces tracking error" not in done.stdout
         reasons.append("; ".join(summary["degraded"][:3]))
         print(f"attempt {attempt + 1} degraded: {reasons[-1]}")
-    # This skipped until the simulator's dynamics were compiled: before, inside the suite, it fell behind
-    # in every attempt of 2 of 4 clean-clone runs (34-65 steps dropped); since, every one of 3
-    # clean-clone runs had a healthy attempt (2026-12-17).
     pytest.fail(f"no healthy demo run in {attempts} attempts (the demo said why): {reasons}")
 
 
@@ -318,21 +326,43 @@ def test_hand_scenario_with_gravity_calibration_renders_the_wall_within_five_per
     np.testing.assert_allclose(bag_fit.gravity_forces(q), demo_fit.gravity_forces(q), rtol=0, atol=1e-9)
 
 
-def test_the_monitor_ignores_a_malformed_device_status():
-    """A device_sim status missing a key, with a non-number or a NaN rate is ignored, not a crash."""
+def test_the_monitor_ignores_a_malformed_device_status_and_waits_for_everyone_to_have_setpoints():
+    """A device_sim status missing a key, with a non-number or a NaN rate is ignored, not a crash.
+    The motion starts only once the device and the node have reported the source's windows (their
+    ``setpoint_age_s`` and, for the node, a state): a fixed lead lost the motion's start on a busy machine."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from lagrange_dynamics.demo.run import RunRecord, _device_rate
+    from lagrange_dynamics.demo.run import RunRecord, _on_diagnostics
     context = Context()
     rclpy.init(context=context)
     node = rclpy.create_node("monitor_probe", context=context)
+
+    def send(name, values):
+        status = DiagnosticStatus(name=name, values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        _on_diagnostics(node, record, DiagnosticArray(status=[status]))
+
     try:
-        record = RunRecord("probe")
-        good = {"window_s": "0.5", "publish_rate_hz": "250.0", "steps_dropped": "0"}
+        record = RunRecord("probe", ready={"device": False, "node": False})
+        good = {"window_s": "0.5", "publish_rate_hz": "250.0", "steps_dropped": "0", "setpoint_age_s": "never",
+                "rate_hz": "250"}
         for values in ({"window_s": "0.5"}, {**good, "publish_rate_hz": "fast"}, {**good, "publish_rate_hz": "nan"},
                        good):
-            status = DiagnosticStatus(name="device_sim", values=[KeyValue(key=k, value=v) for k, v in values.items()])
-            _device_rate(node, record, DiagnosticArray(status=[status]))
+            send("device_sim", values)
         assert [r[1:] for r in record.device_rates] == [(0.5, 250.0, 0)]
+        assert record.ready == {"device": False, "node": False}
+        healthy_since = record.device_healthy_since
+        assert healthy_since is not None  # a held rate: the device is settled from that window's start
+        send("device_sim", {**good, "steps_dropped": "3"})
+        assert record.device_healthy_since is None  # a start-up stall: settled again only after it
+        send("device_sim", good)
+        assert record.device_healthy_since > healthy_since
+        send("device_sim", {**good, "setpoint_age_s": "0.0213"})
+        send("feedforward: feedforward", {"state_age_s": "never", "setpoint_age_s": "0.01"})
+        assert record.ready == {"device": True, "node": False}
+        send("feedforward: feedforward", {"state_age_s": "0.001", "setpoint_age_s": "never"})
+        assert record.ready == {"device": True, "node": False}
+        send("feedforward: feedforward", {"state_age_s": "0.001", "setpoint_age_s": "0.02"})
+        send("device_sim", good)  # once ready, a later status does not undo it
+        assert record.ready == {"device": True, "node": True}
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
@@ -390,3 +420,35 @@ def test_identify_demo_learns_the_plant_and_tracks_better_and_its_runs_replay_ex
     for (t, node_command), (t_again, replay_command) in zip(sent, again):
         assert t == t_again
         np.testing.assert_allclose(replay_command, node_command, rtol=0, atol=1e-9)
+
+
+def test_the_setpoint_source_holds_until_its_start_is_set_and_refuses_a_bad_one():
+    """``start_ns: -1`` holds q0 (every window at rest) until the demo sets the start at run time; a
+    bad start is refused with a reason that names the field, and the held start stays."""
+    from rclpy.parameter import Parameter
+    from trajectory_msgs.msg import JointTrajectory
+    from lagrange_dynamics.demo.setpoint_node import SetpointSourceNode
+    context = Context()
+    rclpy.init(context=context)
+    source = SetpointSourceNode(context=context, parameter_overrides=[Parameter("start_ns", value=-1)])
+    sent = []
+    try:
+        assert source.start_ns == -1
+        sent.append(source.window(source.get_clock().now()))
+        device = load_device(default_model_path())
+        q0 = HOME(device)
+        assert all(np.allclose(point.positions, q0) and not any(point.velocities) for point in sent[-1].points)
+        result = source.set_parameters([Parameter("start_ns", value=-5)])[0]
+        assert not result.successful and "start_ns" in result.reason
+        for bad in (1.5, "soon"):  # refused by rclpy's type check of the declared integer
+            assert not source.set_parameters([Parameter("start_ns", value=bad)])[0].successful, bad
+        assert source.start_ns == -1
+        start = source.get_clock().now().nanoseconds - int(2e9)  # the motion began 2 s ago
+        assert source.set_parameters([Parameter("start_ns", value=start)])[0].successful
+        sent.append(source.window(source.get_clock().now()))
+        assert isinstance(sent[-1], JointTrajectory) and not np.allclose(sent[-1].points[0].positions, q0)
+        q, _, _ = source.motion(2.0)
+        np.testing.assert_allclose(sent[-1].points[0].positions, q, atol=0.02)  # 2 s in (and the call's own time)
+    finally:
+        source.destroy_node()
+        rclpy.try_shutdown(context=context)

@@ -65,6 +65,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--payload", type=float, help="unmodelled point mass on each end link [kg] "
                         "(default 0.05; hand scenario 0.02)")
     parser.add_argument("--state-source", choices=("setpoint", "measured"), default="setpoint")
+    parser.add_argument("--device-rate", type=float, default=1000.0,
+                        help="the simulated device's rate [Hz] (default %(default)g, a haptic device's; closed-loop "
+                             "scenario: a machine that cannot hold it gets a degraded run, and 500 holds there)")
     parser.add_argument("--print-torques", action="store_true", help="print the model's torques for a sample state")
     parser.add_argument("--scenario", choices=("closed-loop", "hand"), default="closed-loop",
                         help="closed-loop: setpoints, PD and feedforward (default); hand: an operator's hand drives "
@@ -96,6 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.duration <= 1.0:
         print("lagrange-demo: --duration must be more than 1 s", file=sys.stderr)
         return 2
+    if not 10.0 <= args.device_rate <= 20000.0:
+        print("lagrange-demo: --device-rate must be in [10, 20000] Hz", file=sys.stderr)
+        return 2
     if args.calibrate and args.scenario != "hand":
         print("lagrange-demo: --calibrate is for --scenario hand", file=sys.stderr)
         return 2
@@ -116,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from lagrange_dynamics.demo.run import DemoOptions, report, run_demo
         options = DemoOptions(model, out, args.duration, not args.no_feedforward, mass_error, payload,
-                              args.state_source)
+                              args.state_source, args.device_rate)
         run = lambda: run_demo(options, device)  # noqa: E731
         describe = report
     live = _start_live(model, out) if args.live else None

@@ -3,7 +3,11 @@
 Run A: ``lagrange_device_sim``, ``lagrange_setpoint_source`` and ``lagrange_feedforward_node`` (recording an MCAP) as
 processes; run B: the same without the feedforward node (the device's PD loop alone). A monitor
 in this process records the device's joint states; the tracking error is q − q_d(t) against the
-analytic motion. Then a report per joint (RMS and max error, both runs, the factor), a JSON
+analytic motion. The motion starts only once every process is ready: the setpoint source holds
+q0 (``start_ns: -1``) until the device and the node report its windows (their diagnostics'
+``setpoint_age_s``) and the device has held its rate for SETTLED_S; then the monitor sets the start
+LEAD_S ahead (a parameter call), so a slow start-up or a late DDS match delays the run instead of
+spoiling it (READY_TIMEOUT_S at most). Then a report per joint (RMS and max error, both runs, the factor), a JSON
 summary and a PNG (tracking error and torque per joint).
 
 A factor is only a measurement when both runs were healthy: :func:`run_health` checks each run
@@ -33,7 +37,12 @@ from lagrange_dynamics.dynamics.device import Device
 
 __all__ = ["DemoOptions", "RunRecord", "run_demo"]
 
-LEAD_S = 4.0  # discovery and start-up before the motion starts (a late DDS participant: up to 3 s)
+READY_TIMEOUT_S = 60.0  # processes started and matched over DDS (2-3 s idle; a busy machine: 10 s and more)
+LEAD_S = 2.0  # from "ready" to the motion's start: the PD loop rests at q0 (health is judged from 1 s before it)
+SETTLED_S = 1.0  # ready also needs the device's windows healthy for this long (start-up transients are over)
+# A start-up transient seen here (2026-12-18): about 3 s after the node starts, the device's reliable
+# joint_states publish blocked once for 333 ms in 4 of 12 runs (Fast DDS; its writer waits for a reader
+# while the node's other participants come up), and the device then dropped ~150 steps.
 SETTLE_S = 0.5  # the first half second of motion is not scored (fade-in)
 NO_SETPOINT = "no fresh setpoint"  # the node's diagnostics (feedforward/controller.py): it lacked the motion
 # The simulated device runs at 1 kHz, the rate haptic devices run at, as a real device's loop does:
@@ -59,6 +68,7 @@ class DemoOptions:
     mass_error: float = 0.1
     payload_kg: float = 0.05
     state_source: str = "setpoint"
+    device_rate_hz: float = DEVICE_RATE_HZ
 
 
 @dataclass
@@ -72,12 +82,20 @@ class RunRecord:
     commands: list[tuple[int, list[float]]] = field(default_factory=list)
     device_rates: list[tuple[int, float, float, int]] = field(default_factory=list)
     """The simulator's diagnostics: (receipt time [ns], window [s], states/s published, steps dropped)."""
+    ready: dict[str, bool] = field(default_factory=dict)
+    """Who has reported the setpoint source's windows: "device" (its PD target), "node" (states and setpoints)."""
+    ready_s: float = math.nan
+    """Seconds from spawning the processes until every one of them was ready."""
+    device_healthy_since: int | None = None
+    """Receipt time [ns] of the first of the device's latest run of healthy windows (None: the last was not)."""
 
 
 def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict) -> tuple[RunRecord, int, Path | None]:
     import rclpy
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
+    from rclpy.parameter import Parameter
+    from rcl_interfaces.srv import SetParameters
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
@@ -86,21 +104,23 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
     context = Context()
     rclpy.init(context=context)
     node = rclpy.create_node(f"demo_monitor_{name}", context=context)
-    start_ns = node.get_clock().now().nanoseconds + int(LEAD_S * 1e9)
-    record = RunRecord(name)
+    record = RunRecord(name, ready={"device": False, **({"node": False} if with_feedforward else {})})
 
     raws: list[bytes] = []  # the bytes only: the monitor must keep up with the device (decoded in bulk later)
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     node.create_subscription(JointState, "/joint_states", raws.append, qos, raw=True)
-    node.create_subscription(DiagnosticArray, "/diagnostics", lambda msg: _device_rate(node, record, msg), 50)
+    node.create_subscription(DiagnosticArray, "/diagnostics", lambda msg: _on_diagnostics(node, record, msg), 50)
+    set_start = node.create_client(SetParameters, "/setpoint_source/set_parameters")
     common = {"model_file": options.model_file}
     trajectory_topic = "/feedforward/joint_trajectory"
+    spawned = time.monotonic()
     processes = [
         spawn_node("lagrange_device_sim", {**common, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
-                              "rate_hz": DEVICE_RATE_HZ, "thread_priority": DEVICE_PRIORITY, "diagnostics_period": 0.5},
+                              "rate_hz": options.device_rate_hz, "thread_priority": DEVICE_PRIORITY,
+                              "diagnostics_period": 0.5},
                {"effort_commands": "/feedforward/effort_commands", "joint_trajectory": trajectory_topic}, env,
                options.out / f"{name}_device_sim.log"),
-        spawn_node("lagrange_setpoint_source", {**common, "start_ns": start_ns}, {"joint_trajectory": trajectory_topic}, env,
+        spawn_node("lagrange_setpoint_source", {**common, "start_ns": -1}, {"joint_trajectory": trajectory_topic}, env,
                options.out / f"{name}_setpoint_source.log"),
     ]
     recording = None
@@ -111,7 +131,8 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
                                 {}, env, options.out / f"{name}_feedforward.log"))
     executor = EventsExecutor(context=context)
     executor.add_node(node)
-    end_ns = start_ns + int(options.duration * 1e9)
+    start_ns = end_ns = pending_start = None
+    started = None  # the SetParameters call that starts the motion
     try:
         next_check = 0.0
         while True:
@@ -120,7 +141,32 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
             if now < next_check:  # the monitor takes 500–1000 states a second: check the rest rarely
                 continue
             next_check = now + 0.1
-            if node.get_clock().now().nanoseconds >= end_ns or any(p.poll() is not None for p in processes):
+            if any(p.poll() is not None for p in processes):
+                break
+            if start_ns is None:
+                settled = (record.device_healthy_since is not None
+                           and node.get_clock().now().nanoseconds - record.device_healthy_since >= SETTLED_S * 1e9)
+                if started is None and all(record.ready.values()) and settled and raws and set_start.service_is_ready():
+                    # Everyone follows the source's (resting) windows: the motion starts LEAD_S from now.
+                    record.ready_s = now - spawned
+                    pending_start = node.get_clock().now().nanoseconds + int(LEAD_S * 1e9)
+                    started = set_start.call_async(SetParameters.Request(parameters=[
+                        Parameter("start_ns", Parameter.Type.INTEGER, pending_start).to_parameter_msg()]))
+                elif started is not None and started.done():
+                    result = started.result().results[0]
+                    if not result.successful:
+                        raise RuntimeError(f"the setpoint source refused its start: {result.reason}")
+                    start_ns, end_ns = pending_start, pending_start + int(options.duration * 1e9)
+                elif now - spawned > READY_TIMEOUT_S:
+                    waiting = [f"the {who} to report the setpoint source's windows"
+                               for who, ready in record.ready.items() if not ready]
+                    if not settled:
+                        waiting.append(f"the simulated device to hold {options.device_rate_hz:g} Hz for "
+                                       f"{SETTLED_S:g} s (this machine is too busy: try --device-rate 500)")
+                    raise RuntimeError(f"run {name}: after {READY_TIMEOUT_S:g} s, still waiting for "
+                                       f"{' and '.join(waiting) or 'the setpoint source parameter service'} (see "
+                                       f"{options.out}/{name}_*.log)")
+            elif node.get_clock().now().nanoseconds >= end_ns:
                 break
     finally:
         failed = [p for p in processes if p.poll() is not None]
@@ -147,11 +193,12 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
     return record, start_ns, recording
 
 
-def _device_rate(node, record: RunRecord, msg) -> None:
-    """Keep the simulated device's own account of its rate (sim_node.py's ``device_sim`` status)."""
+def _on_diagnostics(node, record: RunRecord, msg) -> None:
+    """Keep the simulated device's own account of its rate (sim_node.py's ``device_sim`` status), and
+    note who has the setpoint source's windows (the device's and the node's ``setpoint_age_s``)."""
     for status in msg.status:
+        values = {kv.key: kv.value for kv in status.values}
         if status.name == "device_sim":
-            values = {kv.key: kv.value for kv in status.values}
             try:
                 entry = (node.get_clock().now().nanoseconds, float(values["window_s"]),
                          float(values["publish_rate_hz"]), int(values["steps_dropped"]))
@@ -159,6 +206,18 @@ def _device_rate(node, record: RunRecord, msg) -> None:
                 continue  # not our simulator's status (a foreign or malformed one): no crash, not counted
             if all(math.isfinite(v) for v in entry[1:3]):
                 record.device_rates.append(entry)
+                try:
+                    healthy = entry[2] >= RATE_HELD * float(values["rate_hz"]) and entry[3] == 0
+                except (KeyError, ValueError):
+                    healthy = False
+                if not healthy:
+                    record.device_healthy_since = None
+                elif record.device_healthy_since is None:
+                    record.device_healthy_since = entry[0] - int(entry[1] * 1e9)
+            record.ready["device"] = record.ready["device"] or values.get("setpoint_age_s", "never") != "never"
+        elif status.name.endswith(": feedforward") and "node" in record.ready:
+            record.ready["node"] = record.ready["node"] or (values.get("state_age_s", "never") != "never"
+                                                            and values.get("setpoint_age_s", "never") != "never")
 
 
 def _recorded_commands(path: Path) -> tuple[list[tuple[int, list[float]]], list[tuple[int, int, str]]]:
@@ -182,8 +241,11 @@ def _recorded_commands(path: Path) -> tuple[list[tuple[int, list[float]]], list[
 RUNS_COMPARABLE = 0.6  # the fewer device states one run saw, as a fraction of the other's: below, not comparable
 
 
-def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()) -> tuple[list[str], list[str]]:
+def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=(),
+               rate_hz: float = DEVICE_RATE_HZ) -> tuple[list[str], list[str]]:
     """(why the run is not a measurement, what else went wrong) over the scored window.
+
+    ``rate_hz``: the simulated device's nominal rate [Hz].
 
     Degraded: fewer than 30 % of the device's nominal states seen, the simulated device below 90 %
     of its rate or dropping steps from a second before the motion to its end (its own diagnostics: a late timer integrates
@@ -199,13 +261,13 @@ def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()
     stamp = np.asarray(record.stamp_ns, dtype=np.int64)
     inside = stamp[(stamp >= first) & (stamp <= last)]
     problems, notes = [], []
-    expected = window_s * DEVICE_RATE_HZ
+    expected = window_s * rate_hz
     # The monitor may miss states (a Python subscriber on a loaded machine: half of them in some runs
     # here, while the node got ~90 %); fewer samples do not bias the RMS, a stalled device does.
     if inside.size < 0.3 * expected:
         problems.append(f"{record.name}: {inside.size} device states in the scored window, expected about "
                         f"{expected:.0f}")
-    problems += _device_rate_problems(record, first, last)
+    problems += _device_rate_problems(record, first, last, rate_hz)
     if inside.size > 1 and float(np.diff(inside).max()) * 1e-9 > COMMAND_TIMEOUT_S:
         problems.append(f"{record.name}: the device published nothing for {float(np.diff(inside).max()) * 1e-6:.0f} ms "
                         "(the simulation stalled)")
@@ -229,24 +291,32 @@ def run_health(record: RunRecord, start_ns: int, duration: float, diagnostics=()
     return problems, notes
 
 
-def _device_rate_problems(record: RunRecord, first: int, last: int) -> list[str]:
-    """The simulator's windows that overlap the motion, from a second before it starts (a stall
-    leaves a transient the PD loop needs about that long to settle) to the end of the scored
-    window: below RATE_HELD of its rate, or its simulated time jumped (dropped steps) by more than 5 %
-    of the scored window in all (the budget the feedforward's gaps get too)."""
+def device_rate_during(record: RunRecord, first: int, last: int) -> tuple[float, int] | None:
+    """(states/s published, steps dropped) by the simulated device over its diagnostics windows that
+    overlap [first − 1 s − SETTLE_S, last] [ns]; None when it reported none there."""
     lo = first - int((SETTLE_S + 1.0) * 1e9)
     within = [(w, rate, dropped) for t, w, rate, dropped in record.device_rates
               if t >= lo and t - int(w * 1e9) <= last]
     if not within:
+        return None
+    span = sum(w for w, _, _ in within)
+    return sum(w * r for w, r, _ in within) / span, sum(d for _, _, d in within)
+
+
+def _device_rate_problems(record: RunRecord, first: int, last: int, rate_hz: float) -> list[str]:
+    """The simulator's windows that overlap the motion, from a second before it starts (a stall
+    leaves a transient the PD loop needs about that long to settle) to the end of the scored
+    window: below RATE_HELD of its rate, or its simulated time jumped (dropped steps) by more than 5 %
+    of the scored window in all (the budget the feedforward's gaps get too)."""
+    during = device_rate_during(record, first, last)
+    if during is None:
         return [f"{record.name}: the simulated device reported no rate during the motion (its diagnostics did not "
                 "arrive): the run cannot be checked"]
-    span = sum(w for w, _, _ in within)
-    rate = sum(w * r for w, r, _ in within) / span
-    dropped = sum(d for _, _, d in within)
-    jump_s = dropped / DEVICE_RATE_HZ
-    if rate < RATE_HELD * DEVICE_RATE_HZ or jump_s > 0.05 * (last - first) * 1e-9:
+    rate, dropped = during
+    jump_s = dropped / rate_hz
+    if rate < RATE_HELD * rate_hz or jump_s > 0.05 * (last - first) * 1e-9:
         lost = f" and dropped {dropped} steps ({jump_s * 1e3:.0f} ms of simulated time skipped)" if dropped else ""
-        return [f"{record.name}: the simulated device published {rate:.0f} states/s of {DEVICE_RATE_HZ:g} Hz during "
+        return [f"{record.name}: the simulated device published {rate:.0f} states/s of {rate_hz:g} Hz during "
                 f"the motion{lost} (it fell behind: this machine was busy; a late step integrates under a command "
                 "older than the model assumes)"]
     return []
@@ -281,7 +351,8 @@ def run_demo(options: DemoOptions, device: Device) -> dict:
             record.commands, diagnostics = _recorded_commands(recording)
         t, error = _errors(record, start_ns, motion, options.duration)
         results[name] = {"record": record, "start_ns": start_ns, "t": t, "error": error, "recording": recording,
-                         "health": run_health(record, start_ns, options.duration, diagnostics)}
+                         "health": run_health(record, start_ns, options.duration, diagnostics,
+                                              options.device_rate_hz)}
     summary = _summary(options, device, results)
     (options.out / "summary.json").write_text(json.dumps(summary, indent=2))
     png = _plot(options, device, results, motion)
@@ -291,6 +362,13 @@ def run_demo(options: DemoOptions, device: Device) -> dict:
             summary["files"]["recording"] = str(result["recording"])
     (options.out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _achieved(result: dict, options: DemoOptions) -> float | None:
+    """The device's published states/s around the motion (:func:`device_rate_during`), None if unknown."""
+    first = result["start_ns"] + int(SETTLE_S * 1e9)
+    during = device_rate_during(result["record"], first, result["start_ns"] + int(options.duration * 1e9))
+    return None if during is None else round(during[0], 1)
 
 
 def _summary(options: DemoOptions, device: Device, results: dict) -> dict:
@@ -305,7 +383,10 @@ def _summary(options: DemoOptions, device: Device, results: dict) -> dict:
         joints[joint] = entry
     overall = {name: float(np.sqrt((r["error"] ** 2).mean())) for name, r in results.items()}
     summary = {"duration_s": options.duration, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
-               "state_source": options.state_source, "samples": {n: int(len(r["t"])) for n, r in results.items()},
+               "state_source": options.state_source, "device_rate_hz": options.device_rate_hz,
+               "ready_s": {n: round(r["record"].ready_s, 2) for n, r in results.items() if "record" in r},
+               "device_rate_achieved_hz": {n: _achieved(r, options) for n, r in results.items() if "record" in r},
+               "samples": {n: int(len(r["t"])) for n, r in results.items()},
                "joints": joints, "overall_rms": overall}
     if "feedforward" in overall:
         summary["overall_factor"] = overall["pd_only"] / overall["feedforward"]

@@ -7,7 +7,8 @@ setpoints for its own PD loop on ``joint_trajectory``, sampled each step exactly
 node samples them (the same trajectory code). The plant differs from the model by ``mass_error`` and a ``payload_kg`` on each end link.
 
 Honest about its own rate: every ``diagnostics_period`` it publishes a ``device_sim`` status on
-``/diagnostics`` with the states it published per second and the steps it had to drop; WARN when it
+``/diagnostics`` with the states it published per second, the steps it had to drop and the age of
+its last setpoint (``setpoint_age_s``, "never" before the first); WARN when it
 published fewer than 90 % of ``rate_hz`` (a late timer catches up several steps at once, and the
 feedforward it holds is then older than the model assumes) or dropped steps. It logs its start
 and, at the end, the rate it achieved.
@@ -140,6 +141,7 @@ class DeviceSimNode(Node):
         span = max((now - self._window_start) * 1e-9, 1e-9)
         rate = self._published / span
         behind = rate < RATE_HELD * self._rate_hz or self._dropped > 0
+        setpoint_age = self.setpoints.setpoint_age(now)  # seconds since its last trajectory (PD target)
         status = DiagnosticStatus(name="device_sim", hardware_id=self.get_fully_qualified_name())
         status.level = DiagnosticStatus.WARN if behind else DiagnosticStatus.OK
         status.message = (f"fell behind: published {rate:.0f} states/s of {self._rate_hz:g} Hz, dropped "
@@ -147,7 +149,8 @@ class DeviceSimNode(Node):
         status.values = [KeyValue(key="publish_rate_hz", value=f"{rate:.1f}"),
                          KeyValue(key="rate_hz", value=f"{self._rate_hz:g}"),
                          KeyValue(key="steps_dropped", value=str(self._dropped)),
-                         KeyValue(key="window_s", value=f"{span:.3f}")]
+                         KeyValue(key="window_s", value=f"{span:.3f}"),
+                         KeyValue(key="setpoint_age_s", value="never" if setpoint_age is None else f"{setpoint_age:.4f}")]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics.publish(msg)
