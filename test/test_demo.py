@@ -424,7 +424,8 @@ def test_identify_demo_learns_the_plant_and_tracks_better_and_its_runs_replay_ex
 
 def test_the_setpoint_source_holds_until_its_start_is_set_and_refuses_a_bad_one():
     """``start_ns: -1`` holds q0 (every window at rest) until the demo sets the start at run time; a
-    bad start is refused with a reason that names the field, and the held start stays."""
+    bad start, or any new start once the motion runs (the setpoint would jump), is refused with a
+    reason that names the field, and the start in force stays."""
     from rclpy.parameter import Parameter
     from trajectory_msgs.msg import JointTrajectory
     from lagrange_dynamics.demo.setpoint_node import SetpointSourceNode
@@ -447,6 +448,9 @@ def test_the_setpoint_source_holds_until_its_start_is_set_and_refuses_a_bad_one(
         assert source.set_parameters([Parameter("start_ns", value=start)])[0].successful
         sent.append(source.window(source.get_clock().now()))
         assert isinstance(sent[-1], JointTrajectory) and not np.allclose(sent[-1].points[0].positions, q0)
+        result = source.set_parameters([Parameter("start_ns", value=-1)])[0]  # mid-motion: no jump back to q0
+        assert not result.successful and "start_ns" in result.reason and "jump" in result.reason
+        assert source.start_ns == start
         q, _, _ = source.motion(2.0)
         np.testing.assert_allclose(sent[-1].points[0].positions, q, atol=0.02)  # 2 s in (and the call's own time)
     finally:

@@ -41,7 +41,8 @@ class SetpointSourceNode(Node):
                                                                            "a stalled consumer still has setpoints)"))
         self.declare_parameter("spacing", 0.01, d(read_only=True, description="time between points [s]"))
         self.declare_parameter("start_ns", 0, d(description="when the motion starts [ns, node time]; 0: when this "
-                                                    "node starts; -1: hold q0 until set at run time"))
+                                                    "node starts; -1: hold q0 until set at run time (refused once the "
+                                                    "motion has started: the setpoint would jump)"))
         self.declare_parameter("amplitude", 0.5, d(read_only=True, description="revolute amplitude [rad]"))
         self.declare_parameter("seed", 0, d(read_only=True, description="random phases and frequencies of the sines"))
         p = lambda name: self.get_parameter(name).value  # noqa: E731
@@ -72,6 +73,9 @@ class SetpointSourceNode(Node):
             checked = [self._checked_start(value) for value in starts]
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+        if checked and 0 <= self.start_ns <= self.get_clock().now().nanoseconds:
+            return SetParametersResult(successful=False, reason=(
+                f"start_ns: the motion started at {self.start_ns} ns; a new start would make the setpoint jump"))
         if checked:
             self.start_ns = checked[-1]
             self.get_logger().info(f"motion starts at {self.start_ns} ns" if self.start_ns >= 0 else "holding q0")
