@@ -33,6 +33,7 @@ from typing import Iterator
 
 import numpy as np
 
+from lagrange_dynamics.child_process import module_command
 from lagrange_dynamics.errors import ReplayError
 
 __all__ = ["prefetched_messages"]
@@ -55,7 +56,7 @@ def prefetched_messages(path: Path, topics: list[str], counter: list[int],
     """
     request = json.dumps({"path": str(path), "topics": list(topics), "block_bytes": int(block_bytes)})
     last_words = tempfile.TemporaryFile()  # not a pipe: a chatty child never waits on it
-    child = subprocess.Popen([sys.executable, "-m", "lagrange_dynamics.codecs.bag_prefetch", request],
+    child = subprocess.Popen(module_command("lagrange_dynamics.codecs.bag_prefetch", request),
                              stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=last_words,
                              bufsize=1024 * 1024)
     blocks: queue.Queue = queue.Queue(maxsize=QUEUED_BLOCKS)

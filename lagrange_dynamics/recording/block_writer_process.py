@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lagrange_dynamics.child_process import module_command
 from lagrange_dynamics.errors import RecordingError
 
 __all__ = ["BlockWriterProcess"]
@@ -54,8 +55,8 @@ class BlockWriterProcess:
         self.path = Path(path)
         self._last_words = tempfile.TemporaryFile()
         request = json.dumps({"path": str(self.path), "engine": engine})
-        self._child = subprocess.Popen([sys.executable, "-m", "lagrange_dynamics.recording.block_writer_process",
-                                        request], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        self._child = subprocess.Popen(module_command("lagrange_dynamics.recording.block_writer_process", request),
+                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                        stderr=self._last_words, bufsize=1024 * 1024)
         self._blocks: queue.Queue = queue.Queue(maxsize=QUEUED_BLOCKS)
         self._failure: str | None = None

@@ -45,6 +45,7 @@ import threading
 from pathlib import Path
 from typing import Callable
 
+from lagrange_dynamics.child_process import module_command
 from lagrange_dynamics.errors import RecordingError
 from lagrange_dynamics.realtime import mark_auxiliary
 from lagrange_dynamics.recording.recorder import RecorderStats
@@ -71,7 +72,7 @@ class RecorderProcess:
     def __init__(self, path: str | Path, *, split_bytes: int = 0, split_seconds: float = 0.0,
                  queue_size: int = 100_000, batch_period: float = 0.01, start_timeout: float = 30.0) -> None:
         config = {"path": str(path), "split_bytes": int(split_bytes), "split_seconds": float(split_seconds)}
-        self._child = subprocess.Popen([sys.executable, "-m", __name__, json.dumps(config)],
+        self._child = subprocess.Popen(module_command(__name__, json.dumps(config)),
                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=None, bufsize=0)
         first = self._read_line(start_timeout)
         if "ready" not in first:

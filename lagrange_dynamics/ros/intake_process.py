@@ -36,6 +36,7 @@ from typing import Callable
 
 import numpy as np
 
+from lagrange_dynamics.child_process import module_command
 from lagrange_dynamics.realtime import mark_auxiliary
 
 __all__ = ["IntakeProcess"]
@@ -75,7 +76,7 @@ class IntakeProcess:
     def _start_child(self) -> None:
         # stderr is the node's own: the child's log lines show where the node's do (and a pipe that
         # nobody drains could block it)
-        self._child = subprocess.Popen([sys.executable, "-m", "lagrange_dynamics.ros.intake_process", self._config],
+        self._child = subprocess.Popen(module_command("lagrange_dynamics.ros.intake_process", self._config),
                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=dict(os.environ))
         try:  # fewer, larger reads of a long trajectory (Linux; up to pipe-max-size, 1 MB)
             import fcntl
