@@ -149,6 +149,9 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
                 if started is None and all(record.ready.values()) and settled and raws and set_start.service_is_ready():
                     # Everyone follows the source's (resting) windows: the motion starts LEAD_S from now.
                     record.ready_s = now - spawned
+                    who = "the device and the node follow" if with_feedforward else "the device follows"
+                    print(f"  ready after {record.ready_s:.1f} s ({who} the setpoint source, the device holds its "
+                          f"rate): the motion starts in {LEAD_S:g} s", flush=True)
                     pending_start = node.get_clock().now().nanoseconds + int(LEAD_S * 1e9)
                     started = set_start.call_async(SetParameters.Request(parameters=[
                         Parameter("start_ns", Parameter.Type.INTEGER, pending_start).to_parameter_msg()]))
@@ -414,6 +417,10 @@ def report(summary: dict) -> str:
         if both:
             line += f" {entry['feedforward']['rms']:12.5f} {entry['feedforward']['max']:10.5f} {entry['factor']:7.1f}x"
         lines.append(line)
+    achieved = {name: rate for name, rate in (summary.get("device_rate_achieved_hz") or {}).items() if rate is not None}
+    if achieved:
+        lines.append("simulated device: " + ", ".join(f"{rate:.0f} states/s ({name})" for name, rate in achieved.items())
+                     + f" of {summary['device_rate_hz']:g} Hz around the motion")
     degraded = summary.get("degraded") or []
     notes = summary.get("notes") or []
     if notes:
