@@ -336,8 +336,8 @@ def test_the_monitor_ignores_a_malformed_device_status_and_waits_for_everyone_to
     rclpy.init(context=context)
     node = rclpy.create_node("monitor_probe", context=context)
 
-    def send(name, values):
-        status = DiagnosticStatus(name=name, values=[KeyValue(key=k, value=v) for k, v in values.items()])
+    def send(name, values, level=DiagnosticStatus.OK):  # the simulator says WARN when it fell behind or dropped steps
+        status = DiagnosticStatus(name=name, level=level, values=[KeyValue(key=k, value=v) for k, v in values.items()])
         _on_diagnostics(node, record, DiagnosticArray(status=[status]))
 
     try:
@@ -351,7 +351,7 @@ def test_the_monitor_ignores_a_malformed_device_status_and_waits_for_everyone_to
         assert record.ready == {"device": False, "node": False}
         healthy_since = record.device_healthy_since
         assert healthy_since is not None  # a held rate: the device is settled from that window's start
-        send("device_sim", {**good, "steps_dropped": "3"})
+        send("device_sim", {**good, "steps_dropped": "3"}, DiagnosticStatus.WARN)
         assert record.device_healthy_since is None  # a start-up stall: settled again only after it
         send("device_sim", good)
         assert record.device_healthy_since > healthy_since

@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--state-source", choices=("setpoint", "measured"), default="setpoint")
     parser.add_argument("--device-rate", type=float, default=1000.0,
                         help="the simulated device's rate [Hz] (default %(default)g, a haptic device's; closed-loop "
-                             "scenario: a machine that cannot hold it gets a degraded run, and 500 holds there)")
+                             "scenario: a machine that cannot hold it gets a degraded run; the test suite runs it at 500)")
     parser.add_argument("--print-torques", action="store_true", help="print the model's torques for a sample state")
     parser.add_argument("--scenario", choices=("closed-loop", "hand"), default="closed-loop",
                         help="closed-loop: setpoints, PD and feedforward (default); hand: an operator's hand drives "

@@ -41,8 +41,8 @@ READY_TIMEOUT_S = 60.0  # processes started and matched over DDS (2-3 s idle; a 
 LEAD_S = 2.0  # from "ready" to the motion's start: the PD loop rests at q0 (health is judged from 1 s before it)
 SETTLED_S = 1.0  # ready also needs the device's windows healthy for this long (start-up transients are over)
 # A start-up transient seen here (2026-12-18): about 3 s after the node starts, the device's reliable
-# joint_states publish blocked once for 333 ms in 4 of 12 runs (Fast DDS; its writer waits for a reader
-# while the node's other participants come up), and the device then dropped ~150 steps.
+# joint_states publish waited 333 ms inside Fast DDS in 12 of 40 runs (cause not isolated:
+# doc/ecosystem_notes.md), and the device then dropped ~150 steps.
 SETTLE_S = 0.5  # the first half second of motion is not scored (fade-in)
 NO_SETPOINT = "no fresh setpoint"  # the node's diagnostics (feedforward/controller.py): it lacked the motion
 # The simulated device runs at 1 kHz, the rate haptic devices run at, as a real device's loop does:
@@ -199,6 +199,7 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
 def _on_diagnostics(node, record: RunRecord, msg) -> None:
     """Keep the simulated device's own account of its rate (sim_node.py's ``device_sim`` status), and
     note who has the setpoint source's windows (the device's and the node's ``setpoint_age_s``)."""
+    from diagnostic_msgs.msg import DiagnosticStatus
     for status in msg.status:
         values = {kv.key: kv.value for kv in status.values}
         if status.name == "device_sim":
@@ -209,11 +210,7 @@ def _on_diagnostics(node, record: RunRecord, msg) -> None:
                 continue  # not our simulator's status (a foreign or malformed one): no crash, not counted
             if all(math.isfinite(v) for v in entry[1:3]):
                 record.device_rates.append(entry)
-                try:
-                    healthy = entry[2] >= RATE_HELD * float(values["rate_hz"]) and entry[3] == 0
-                except (KeyError, ValueError):
-                    healthy = False
-                if not healthy:
+                if status.level != DiagnosticStatus.OK:  # the simulator's own rule: fell behind or dropped steps
                     record.device_healthy_since = None
                 elif record.device_healthy_since is None:
                     record.device_healthy_since = entry[0] - int(entry[1] * 1e9)

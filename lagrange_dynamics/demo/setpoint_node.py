@@ -40,8 +40,8 @@ class SetpointSourceNode(Node):
         self.declare_parameter("points", 51, d(read_only=True, description="points per window (0.5 s look-ahead: "
                                                                            "a stalled consumer still has setpoints)"))
         self.declare_parameter("spacing", 0.01, d(read_only=True, description="time between points [s]"))
-        self.declare_parameter("start_ns", 0, d(description="when the motion starts [ns, node time]; 0: when this "
-                                                    "node starts; -1: hold q0 until set at run time (refused once the "
+        self.declare_parameter("start_ns", 0, d(description="when the motion starts [ns, node time]; 0: now (at "
+                                                    "start-up: when this node starts); -1: hold q0 until set at run time (refused once the "
                                                     "motion has started: the setpoint would jump)"))
         self.declare_parameter("amplitude", 0.5, d(read_only=True, description="revolute amplitude [rad]"))
         self.declare_parameter("seed", 0, d(read_only=True, description="random phases and frequencies of the sines"))
