@@ -26,7 +26,7 @@ _names = itertools.count()
 _shared: dict[str, tuple[Context, object]] = {}
 
 
-SETTLE_BEFORE_TEARDOWN = 0.25  # s: see InProcess.close
+GONE_BEFORE_TEARDOWN_S = 2.0  # s: see InProcess.close
 
 
 def shared_context(kind: str = "side") -> Context:
@@ -234,14 +234,17 @@ class InProcess:
 
     def close(self) -> None:
         self.peer.destroy()
+        helpers = {f"{self.ff.get_name()}_trajectory_intake", f"{self.ff.get_name()}_trajectory_intake_take"}
         self.ff.close()
-        # The node's last destroy_node ends this context's DDS participant. ff.close() has just ended
-        # the node's intake process and its node on the shared side participant, whose goodbyes
-        # (participant and ros_discovery_info) are now arriving here: every crash seen (a segfault
-        # in destroy_node, about once in five full runs; doc/ecosystem_notes.md) was such a teardown,
-        # and rmw_fastrtps#478/#717 describe participants or listeners destroyed while discovery
-        # events arrive. So they are let in first.
-        time.sleep(SETTLE_BEFORE_TEARDOWN)
+        # The node's destroy_node ends this context's DDS participant. ff.close() has just ended the
+        # node's intake process and its node on the shared side participant: every crash seen (a
+        # segfault in destroy_node, about once in five full runs; doc/ecosystem_notes.md) was this
+        # teardown, and rmw_fastrtps#478/#717 describe participants or listeners destroyed while
+        # discovery events arrive. The intake child now leaves the graph saying goodbye, so the
+        # teardown waits until this participant has seen both leave (bounded), not a fixed time.
+        deadline = time.monotonic() + GONE_BEFORE_TEARDOWN_S
+        while time.monotonic() < deadline and helpers & {name for name, _ in self.ff.get_node_names_and_namespaces()}:
+            time.sleep(0.01)
         self.ff.destroy_node()
         rclpy.try_shutdown(context=self.context)
 

@@ -158,7 +158,24 @@ def test_close_is_prompt_with_or_without_a_subscription(graph):
         assert time.monotonic() - started < 2.0
         assert not any(t.name.startswith(f"intake_{int(subscribe)}") and t.is_alive() for t in threading.enumerate())
         if subscribe:
-            assert side.intake._child.poll() is not None  # the child is gone too
+            assert side.intake._child.poll() == 0  # the child is gone too, by its own orderly exit
+
+
+def test_a_closed_intake_process_leaves_the_graph_at_once(graph):
+    """The child says goodbye when it is closed: the owner's participant drops its node within a
+    second, not at the end of its lease (20 s later, at a moment nobody chose)."""
+    side = SideParticipant(graph, "intake")
+    side.subscribe(JointTrajectory, "~/joint_trajectory", lambda raw: None, RELIABLE, raw=True)
+    on_graph = lambda: "intake_owner_intake_take" in {n for n, _ in graph.get_node_names_and_namespaces()}  # noqa: E731
+    deadline = time.monotonic() + 10
+    while not on_graph() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert on_graph(), "the intake child never joined the graph"
+    side.close()
+    closed = time.monotonic()
+    while on_graph() and time.monotonic() < closed + 5:
+        time.sleep(0.01)
+    assert not on_graph() and time.monotonic() - closed < 1.0
 
 
 def test_a_killed_intake_process_is_counted_and_restarted(graph):

@@ -43,6 +43,7 @@ __all__ = ["IntakeProcess"]
 
 HEADER = struct.Struct("<5q")
 RESTART_PERIOD_S = 1.0
+LEAVE_TIMEOUT_S = 2.0  # the child's orderly leave after its stdin closes; then it exits regardless
 
 
 class IntakeProcess:
@@ -192,18 +193,30 @@ def _child_main(config_text: str) -> int:
     msg_type = getattr(importlib.import_module(f"{package}.msg"), name)
     node.create_subscription(msg_type, config["topic"], forward, qos, raw=True)
 
-    def watch_stdin() -> None:  # the parent closed our stdin (or died): leave at once
+    leaving = threading.Event()
+
+    def watch_stdin() -> None:  # the parent closed our stdin (or died): leave the graph, then exit
         sys.stdin.buffer.read()
+        leaving.set()
+        time.sleep(LEAVE_TIMEOUT_S)  # the orderly leave below is stuck: exit regardless
         os._exit(0)
 
     threading.Thread(target=watch_stdin, daemon=True).start()
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
+        while not leaving.is_set():
+            executor.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException, BrokenPipeError):
         pass
-    return 0
+    # Leave in rclpy's order (no spinning, then the node, then the context): the participant says
+    # goodbye, so its peers drop it at once instead of at the end of its lease (20 s later, at an
+    # arbitrary moment of theirs), and Fast DDS unlinks its shared-memory segment (os._exit left one
+    # of 0.5 MB in /dev/shm per run of the node).
+    executor.shutdown(timeout_sec=1.0)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    os._exit(0)  # no interpreter teardown: nothing else here needs it
 
 
 if __name__ == "__main__":
