@@ -31,15 +31,13 @@ GONE_BEFORE_TEARDOWN_S = 2.0  # s: see InProcess.close
 
 def shared_context(kind: str = "side") -> Context:
     """One rclpy context per ``kind`` for the whole test session, kept on the DDS graph by a node
-    of its own: ``"main"`` holds each in-process node with its test peer (:class:`InProcess`),
-    ``"side"`` their side participants (``FeedforwardNode(side_context=...)``). Fast DDS destroys a
-    participant with the last node of its context, and that teardown crashed rcl, rarely (a
-    segfault in destroy_node, about once in five full runs that made and ended hundreds of
-    participants; doc/ecosystem_notes.md), so in-process nodes come and go as nodes inside two
-    participants and no test ends one; :func:`close_shared_contexts` ends them after the session.
-    (A shared main participant once broke the trajectory tests: the previous test's intake child
-    vanished without a goodbye and was matched for 20 s more. The child now leaves in order, and
-    :meth:`InProcess.close` waits until it is gone.)"""
+    of its own: the in-process nodes' side participants (``FeedforwardNode(side_context=...)``).
+    Fast DDS destroys a participant with the last node of its context; that teardown crashed rcl,
+    rarely (a segfault in destroy_node, about once in five full runs that made and ended hundreds
+    of participants), so the side participants, one per in-process node, now come and go as nodes
+    inside one participant; :func:`close_shared_contexts` ends it at the end of the session.
+    (Peers keep a context each: a peer participant shared across tests kept the previous test's
+    intake child matched and its trajectories then missed the new one's.)"""
     if kind not in _shared:
         context = Context()
         rclpy.init(context=context)
@@ -196,18 +194,24 @@ def status_values(status) -> dict[str, str]:
 
 
 class InProcess:
-    """FeedforwardNode(**params) + Peer, nodes of the session's shared main context."""
+    """FeedforwardNode(**params) + Peer in a private context."""
 
     def __init__(self, **params) -> None:
-        self.context = shared_context("main")
+        self.context = Context()
+        rclpy.init(context=self.context)
         overrides = [Parameter(k, value=v) for k, v in params.items()]
-        self.ff = FeedforwardNode(context=self.context, side_context=shared_context("side"),
-                                  parameter_overrides=overrides)
+        try:
+            self.ff = FeedforwardNode(context=self.context, side_context=shared_context("side"),
+                                      parameter_overrides=overrides)
+        except Exception:
+            rclpy.try_shutdown(context=self.context)
+            raise
         try:
             self.ff.start()
         except Exception:
             self.ff.close()
             self.ff.destroy_node()
+            rclpy.try_shutdown(context=self.context)
             raise
         self.peer = Peer(self.context, extra_nodes=[self.ff])
         self.peer.wait_connected()
@@ -232,13 +236,17 @@ class InProcess:
         self.peer.destroy()
         helpers = {f"{self.ff.get_name()}_trajectory_intake", f"{self.ff.get_name()}_trajectory_intake_take"}
         self.ff.close()
-        # The next test's node takes the same names on the same participant: the intake child's node
-        # and the side node must have left its graph first (the child says goodbye as it exits;
-        # 70-110 ms here, bounded).
+        # The node's destroy_node ends this context's DDS participant. ff.close() has just ended the
+        # node's intake process and its node on the shared side participant: every crash seen (a
+        # segfault in destroy_node, about once in five full runs; doc/ecosystem_notes.md) was this
+        # teardown, and rmw_fastrtps#478/#717 describe participants or listeners destroyed while
+        # discovery events arrive. The intake child now leaves the graph saying goodbye, so the
+        # teardown waits until this participant has seen both leave (bounded), not a fixed time.
         deadline = time.monotonic() + GONE_BEFORE_TEARDOWN_S
         while time.monotonic() < deadline and helpers & {name for name, _ in self.ff.get_node_names_and_namespaces()}:
             time.sleep(0.01)
         self.ff.destroy_node()
+        rclpy.try_shutdown(context=self.context)
 
 
 def interpolation_reference(t: float, T: float, start, end, order: int) -> np.ndarray:
