@@ -36,8 +36,10 @@ def shared_context(kind: str = "side") -> Context:
     rarely (a segfault in destroy_node, about once in five full runs that made and ended hundreds
     of participants), so the side participants, one per in-process node, now come and go as nodes
     inside one participant; :func:`close_shared_contexts` ends it at the end of the session.
-    (Peers keep a context each: a peer participant shared across tests kept the previous test's
-    intake child matched and its trajectories then missed the new one's.)"""
+    (Peers and in-process nodes keep a context each, so that every test's intake child meets fresh
+    participants: a long-lived participant and a new child's matched each other ~2 s late, in 10
+    of 12 tries here, against ~0.1 s between fresh ones, and a test's first trajectory went
+    missing; doc/ecosystem_notes.md.)"""
     if kind not in _shared:
         context = Context()
         rclpy.init(context=context)
