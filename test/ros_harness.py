@@ -236,7 +236,8 @@ class InProcess:
 
     def close(self) -> None:
         self.peer.destroy()
-        helpers = {f"{self.ff.get_name()}_trajectory_intake", f"{self.ff.get_name()}_trajectory_intake_take"}
+        side = self.ff.side
+        helpers = {side.node.get_name(), *([side.intake.node_name] if side.intake is not None else [])}
         self.ff.close()
         # The node's destroy_node ends this context's DDS participant. ff.close() has just ended the
         # node's intake process and its node on the shared side participant: every crash seen (a

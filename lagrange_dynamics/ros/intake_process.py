@@ -32,7 +32,7 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Callable
+from typing import Callable, NoReturn
 
 import numpy as np
 
@@ -61,6 +61,7 @@ class IntakeProcess:
     def __init__(self, node_name: str, namespace: str, msg_type: str, topic: str, qos: dict,
                  callback: Callable[[memoryview, dict], None], logger, ros_arguments: list[str] | None = None) -> None:
         self.topic_name = topic
+        self.node_name = node_name  #: the child's node, on the graph while the child runs
         self._config = json.dumps({"node": node_name, "namespace": namespace, "type": msg_type, "topic": topic,
                                    "qos": qos, "ros_arguments": list(ros_arguments or [])})
         self._callback = callback
@@ -157,7 +158,7 @@ class IntakeProcess:
             child.stdout.close()
 
 
-def _child_main(config_text: str) -> int:
+def _child_main(config_text: str) -> NoReturn:
     """The child: subscribe raw, write each message as a frame to stdout; end when stdin closes."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -221,4 +222,4 @@ def _child_main(config_text: str) -> int:
 
 if __name__ == "__main__":
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent's terminal Ctrl-C: the parent stops us
-    sys.exit(_child_main(sys.argv[1]))
+    _child_main(sys.argv[1])
