@@ -59,11 +59,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"lagrange-live: {exc}", file=sys.stderr)
         return 2
     from lagrange_dynamics.live.bridge import LiveBridge, live_topics
-    from lagrange_dynamics.live.layout import device_layout, write_layout
+    from lagrange_dynamics.live.layout import device_layout, device_points, write_layout
 
     arms = {arm: list(chain.joint_names) for arm, chain in device.arms.items()}
     limits = dict(zip(device.joint_names, (float(v) for v in device.effort_limit)))
-    layout = write_layout(args.layout, device_layout(arms, limits, args.node, args.joint_states))
+    layout = write_layout(args.layout, device_layout(arms, limits, args.node, args.joint_states,
+                                                       points=device_points(device)))
     if not init_ros(argv, "lagrange-live"):
         return 2
     stop = stop_on_signals()
