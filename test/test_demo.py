@@ -456,3 +456,76 @@ def test_the_setpoint_source_holds_until_its_start_is_set_and_refuses_a_bad_one(
     finally:
         source.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def descendants(pid: int) -> set[int]:
+    """Every live process below ``pid`` (from /proc/<pid>/task/*/children)."""
+    found, todo = set(), [pid]
+    while todo:
+        for children in Path(f"/proc/{todo.pop()}/task").glob("*/children"):
+            try:
+                new = {int(c) for c in children.read_text().split()} - found
+            except OSError:
+                continue
+            found |= new
+            todo += list(new)
+    return found
+
+
+def running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+@pytest.mark.parametrize("signum, extra", [(signal.SIGTERM, ["--live"]), (signal.SIGINT, [])],
+                         ids=["SIGTERM-with-live-view", "SIGINT"])
+def test_a_signal_to_the_demo_alone_stops_every_process_it_started(tmp_path, signum, extra):
+    """A SIGTERM (systemd, kill) or SIGINT sent to the demo process alone, not its group, ends it
+    with a line saying so and exit 128 + the signal, and nothing it started runs on. Before, SIGTERM
+    ended the demo at once (rclpy's handler, then the default action) and left the simulated device
+    (SCHED_FIFO), the setpoint source, the node and the live view running under init; SIGINT ended
+    it with a KeyboardInterrupt traceback (exit -2)."""
+    import queue
+    import threading
+    import time
+
+    errors = (tmp_path / "stderr").open("w+")  # not a pipe: a process left behind would hold it open
+    demo = subprocess.Popen([str(BIN / "lagrange-demo"), "--duration", "60", "--device-rate",
+                             f"{SUITE_DEVICE_RATE_HZ:g}", "--out", str(tmp_path / "demo"), *extra],
+                            stdout=subprocess.PIPE, stderr=errors, text=True)
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(line) for line in demo.stdout], daemon=True).start()
+    started: set[int] = set()
+    try:
+        deadline, seen = time.monotonic() + 90, []
+        while not any("ready after" in line for line in seen):
+            assert time.monotonic() < deadline and demo.poll() is None, "".join(seen)
+            try:
+                seen.append(lines.get(timeout=1.0))
+            except queue.Empty:
+                pass
+        started = descendants(demo.pid)
+        names = {Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[1].decode().rsplit("/", 1)[-1]
+                 for pid in started if running(pid)}
+        assert {"lagrange_device_sim", "lagrange_setpoint_source", "lagrange_feedforward_node"} <= names, names
+        if extra:
+            assert "lagrange-live" in names, names
+        demo.send_signal(signum)
+        code = demo.wait(timeout=60)
+        deadline = time.monotonic() + 5
+        while any(running(pid) for pid in started) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        left = [pid for pid in started if running(pid)]
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+        for pid in started:  # nothing of this test outlives it, whatever failed
+            if running(pid):
+                os.kill(pid, signal.SIGKILL)
+    errors.seek(0)
+    stderr = errors.read()
+    assert code == 128 + signum, stderr
+    assert f"stopped by {signal.Signals(signum).name}" in stderr
+    assert not left, f"still running after the demo ended: {left}"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -45,13 +46,38 @@ def _start_live(model: str, out: Path):
     """lagrange-live beside the demo, on the demo's ROS domain; its start line (the URL) is printed."""
     import subprocess
 
-    from lagrange_dynamics.demo.processes import demo_env, find_executable
+    from lagrange_dynamics.demo.processes import demo_env, find_executable, track
     out.mkdir(parents=True, exist_ok=True)
-    live = subprocess.Popen([find_executable("lagrange-live"), "--model", model, "--layout",
-                             str(out / "foxglove_layout.json"), "--report", "0"], env=demo_env(),
-                            stdout=subprocess.PIPE, text=True)
+    live = track(subprocess.Popen([find_executable("lagrange-live"), "--model", model, "--layout",
+                                   str(out / "foxglove_layout.json"), "--report", "0"], env=demo_env(),
+                                  stdout=subprocess.PIPE, text=True))
     print(live.stdout.readline().rstrip(), flush=True)
     return live
+
+
+class Stopped(BaseException):
+    """The demo was told to stop (SIGINT, SIGTERM or SIGHUP); ``signum`` says which. A BaseException,
+    as KeyboardInterrupt is: no ``except Exception`` on the way takes it for an error."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _stop_on_signals() -> None:
+    """SIGINT, SIGTERM and SIGHUP raise :class:`Stopped` in the main thread, once: the run's own
+    ``finally`` stops its processes, and further signals are ignored until they are stopped (the
+    demo's rclpy contexts install no handlers of their own). A signal the demo was started with
+    ignored stays ignored (``nohup`` ignores SIGHUP; a shell's background job, SIGINT)."""
+    signals = [sig for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+               if signal.getsignal(sig) is not signal.SIG_IGN]
+
+    def stop(signum: int, _frame) -> None:
+        for sig in signals:
+            signal.signal(sig, signal.SIG_IGN)
+        raise Stopped(signum)
+    for sig in signals:
+        signal.signal(sig, stop)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,16 +151,21 @@ def main(argv: list[str] | None = None) -> int:
                               args.state_source, args.device_rate)
         run = lambda: run_demo(options, device)  # noqa: E731
         describe = report
-    live = _start_live(model, out) if args.live else None
+    from lagrange_dynamics.demo.processes import stop_started
+    _stop_on_signals()
     try:
+        if args.live:
+            _start_live(model, out)
         summary = run()
     except RuntimeError as exc:
         print(f"lagrange-demo: {exc}", file=sys.stderr)
         return 1
+    except Stopped as stopped:
+        print(f"lagrange-demo: stopped by {stopped}; the processes it started are stopped (their logs and what "
+              f"was recorded are in {out})", file=sys.stderr)
+        return 128 + stopped.signum
     finally:
-        if live is not None:
-            live.terminate()
-            live.wait(timeout=10)
+        stop_started()
     print(describe(summary))
     for what, path in summary["files"].items():
         print(f"{what}: {path}")

@@ -83,6 +83,7 @@ def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gain
     import rclpy
     from geometry_msgs.msg import WrenchStamped
     from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
@@ -103,7 +104,7 @@ def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gain
         process = spawn_node("lagrange_feedforward_node", params, {}, env, options.out / f"hand_{name}_node.log")
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
     context = Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)  # the demo's own: cli/demo.py
     node = rclpy.create_node("hand_demo", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)

@@ -36,6 +36,7 @@ class LockStepNode:
     def __init__(self, params: dict, names: list[str], log: Path, start_ns: int = 1_000_000_000) -> None:
         import rclpy
         from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
@@ -47,7 +48,7 @@ class LockStepNode:
         self.process = spawn_node("lagrange_feedforward_node", {**params, "use_sim_time": "true"}, {}, env, log)
         os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
         self._context = Context()
-        rclpy.init(context=self._context)
+        rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)  # cli/demo.py's
         self.node = rclpy.create_node("lockstep_demo", context=self._context)
         self._executor = SingleThreadedExecutor(context=self._context)
         self._executor.add_node(self.node)

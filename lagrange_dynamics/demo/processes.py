@@ -1,17 +1,30 @@
-"""Starting the demo's nodes as processes: where this package's executables are, and the
-environment that keeps the demo's DDS traffic on this machine and on a domain of its own."""
+"""Starting the demo's nodes as processes: where this package's executables are, the environment
+that keeps the demo's DDS traffic on this machine and on a domain of its own, and stopping what
+was started when the demo ends, however it ends.
+
+Every process started here is kept (:func:`track`); :func:`stop_started` stops those still
+running: SIGINT first (a node finishes its recording), SIGKILL after a grace period. The demo's
+``main`` calls it last, so an error or a signal in any run leaves nothing behind. Before, a
+SIGTERM to the demo ended it at once (rclpy's handler, then the default action) and left the
+simulated device, the setpoint source and the node running, reparented to init: a device
+simulator at SCHED_FIFO priority that nobody stops. A SIGKILL still leaves them: no process can
+act on its own SIGKILL."""
 
 from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from lagrange_dynamics.resources import PACKAGE
 
-__all__ = ["demo_env", "find_executable", "spawn_node"]
+__all__ = ["demo_env", "find_executable", "spawn_node", "stop_started", "track"]
+
+_STARTED: list[subprocess.Popen] = []  # every process this demo started, in order
 
 
 def demo_env() -> dict[str, str]:
@@ -50,4 +63,30 @@ def spawn_node(name: str, params: dict, remaps: dict, env: dict, log: Path) -> s
     stream = log.open("w")
     stream.write(f"# {' '.join(args)}\n")  # which install ran, first line of each node's log
     stream.flush()
-    return subprocess.Popen(args, stdout=stream, stderr=subprocess.STDOUT, env=env)
+    return track(subprocess.Popen(args, stdout=stream, stderr=subprocess.STDOUT, env=env))
+
+
+def track(process: subprocess.Popen) -> subprocess.Popen:
+    """Keep ``process`` for :func:`stop_started`; returns it."""
+    _STARTED.append(process)
+    return process
+
+
+def stop_started(grace_s: float = 10.0) -> int:
+    """Stop every tracked process still running: SIGINT, then SIGKILL for any still running after
+    ``grace_s`` [s]. Returns how many were running."""
+    running = [p for p in _STARTED if p.poll() is None]
+    for process in running:
+        try:
+            process.send_signal(signal.SIGINT)
+        except ProcessLookupError:
+            pass
+    deadline = time.monotonic() + grace_s
+    for process in running:
+        try:
+            process.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+    _STARTED.clear()
+    return len(running)

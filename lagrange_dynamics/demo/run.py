@@ -93,6 +93,7 @@ class RunRecord:
 def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict) -> tuple[RunRecord, int, Path | None]:
     import rclpy
     from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
     from rclpy.experimental import EventsExecutor
     from rclpy.parameter import Parameter
     from rcl_interfaces.srv import SetParameters
@@ -102,7 +103,7 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
 
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
     context = Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)  # the demo's own: cli/demo.py
     node = rclpy.create_node(f"demo_monitor_{name}", context=context)
     record = RunRecord(name, ready={"device": False, **({"node": False} if with_feedforward else {})})
 
