@@ -56,6 +56,9 @@ def test_a_foxglove_client_receives_what_the_node_published(tmp_path, peer):
                 elif frame["op"] == "advertise":
                     channels.update({c["topic"]: c for c in frame["channels"]})
             assert info is not None and info["name"] == "lagrange-live"
+            # view only: no client publish, services, parameters or assets; nothing a browser sends
+            # reaches the node (the bridge has no DDS publisher at all)
+            assert info["capabilities"] == []
             torques = channels["/feedforward/torques"]
             assert (torques["encoding"], torques["schemaName"], torques["schemaEncoding"]) == \
                 ("cdr", "sensor_msgs/msg/JointState", "ros2msg")
