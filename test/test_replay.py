@@ -1,5 +1,10 @@
 """Offline replay: the node's own recording gives back its torques; foreign bags; outputs; bad input."""
 
+import re
+import signal
+import subprocess
+import sys
+
 import matplotlib.image
 import numpy as np
 import pytest
@@ -554,3 +559,60 @@ def test_replay_reconstructs_the_watchdogs_zero_commands_and_writes_the_commands
               f"{(replay_t - before) * 1e-6:.2f} ms")
     for t in state_times:
         np.testing.assert_allclose(replayed[t], sent[t], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_stopped_replay_ends_after_a_whole_chunk_and_every_output_holds_the_same_states(tmp_path, signum):
+    """Ctrl-C or SIGTERM in the middle of a long replay: exit 128 + the signal, a line saying how far
+    it got, the MCAP complete (summary and all) and the CSV holding the same states, a whole number
+    of chunks, and neither the reading nor the writing process left running. Before, Ctrl-C ended it
+    with a traceback (the CSV a chunk behind the MCAP, possibly cut mid-row) and SIGTERM silently."""
+    import time
+    from test_demo import descendants, running
+
+    from lagrange_dynamics.codecs.joint_state_cdr import JointStateEncoder
+    from lagrange_dynamics.recording.mcap_file import Ros2McapFile
+
+    total, chunk = 300_000, 5_000
+    bag, t0 = tmp_path / "long.mcap", 1_700_000_000_000_000_000
+    encoder = JointStateEncoder(NAMES)
+    with Ros2McapFile(bag) as writer:
+        writer.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        for first in range(0, total, 50_000):
+            stamps = t0 + np.arange(first, first + 50_000) * 1_000_000
+            q = 0.3 * np.sin(1e-3 * (stamps - t0)[:, None] * 1e-6 + np.arange(12))
+            for stamp, data in zip(stamps.tolist(), encoder.encode(stamps, q, np.zeros_like(q), np.zeros_like(q))):
+                writer.write("/joint_states", data, stamp, stamp)
+    out, csv = tmp_path / "torques.mcap", tmp_path / "torques.csv"
+    errors = (tmp_path / "stderr").open("w+")
+    from pathlib import Path
+    replay = subprocess.Popen([str(Path(sys.executable).parent / "lagrange-replay"), str(bag), "--state-source",
+                               "measured", "--chunk", str(chunk), "--mcap", str(out), "--csv", str(csv),
+                               "--no-progress"], stdout=subprocess.DEVNULL, stderr=errors)
+    children: set[int] = set()
+    try:
+        deadline = time.monotonic() + 60
+        while not (csv.exists() and csv.stat().st_size > 100_000):  # a few chunks are in
+            assert replay.poll() is None and time.monotonic() < deadline
+            time.sleep(0.02)
+        children = descendants(replay.pid)
+        replay.send_signal(signum)
+        code = replay.wait(timeout=60)
+    finally:
+        if replay.poll() is None:
+            replay.kill()
+    errors.seek(0)
+    stderr = errors.read()
+    assert code == 128 + signum, stderr
+    found = re.search(rf"stopped by {signal.Signals(signum).name} after (\d+) joint states", stderr)
+    assert found, stderr
+    states = int(found.group(1))
+    assert 0 < states < total and states % chunk == 0, stderr
+    assert sum(1 for _ in csv.open()) == 1 + states
+    torques, commands = read(out, "/feedforward/torques"), read(out, "/feedforward/effort_commands")
+    assert len(torques) == len(commands) == states
+    assert [t for t, _ in torques] == (t0 + np.arange(states) * 1_000_000).tolist()
+    deadline = time.monotonic() + 5
+    while any(running(pid) for pid in children) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [pid for pid in children if running(pid)]

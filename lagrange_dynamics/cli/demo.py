@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
 import time
 from pathlib import Path
@@ -18,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from lagrange_dynamics import LagrangeError, default_model_path, load_device
+from lagrange_dynamics.stopping import Stopped, stop_on_signals_once
 
 PLAIN_HELP = ("The closed-loop demo of the dual-arm master device, no robot needed: a simulated device, a "
               "setpoint source and the feedforward node over DDS, then the same motion without feedforward; "
@@ -53,31 +53,6 @@ def _start_live(model: str, out: Path):
                                   stdout=subprocess.PIPE, text=True))
     print(live.stdout.readline().rstrip(), flush=True)
     return live
-
-
-class Stopped(BaseException):
-    """The demo was told to stop (SIGINT, SIGTERM or SIGHUP); ``signum`` says which. A BaseException,
-    as KeyboardInterrupt is: no ``except Exception`` on the way takes it for an error."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
-
-
-def _stop_on_signals() -> None:
-    """SIGINT, SIGTERM and SIGHUP raise :class:`Stopped` in the main thread, once: the run's own
-    ``finally`` stops its processes, and further signals are ignored until they are stopped (the
-    demo's rclpy contexts install no handlers of their own). A signal the demo was started with
-    ignored stays ignored (``nohup`` ignores SIGHUP; a shell's background job, SIGINT)."""
-    signals = [sig for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-               if signal.getsignal(sig) is not signal.SIG_IGN]
-
-    def stop(signum: int, _frame) -> None:
-        for sig in signals:
-            signal.signal(sig, signal.SIG_IGN)
-        raise Stopped(signum)
-    for sig in signals:
-        signal.signal(sig, stop)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -152,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         run = lambda: run_demo(options, device)  # noqa: E731
         describe = report
     from lagrange_dynamics.demo.processes import stop_started
-    _stop_on_signals()
+    stop_on_signals_once()  # the demo's rclpy contexts install no handlers of their own
     try:
         if args.live:
             _start_live(model, out)

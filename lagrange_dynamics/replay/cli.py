@@ -6,12 +6,14 @@
 
 BAG is a rosbag2 directory (.mcap or .db3), a bare .mcap or a bare .db3. The model: --model,
 else the URDF the bag carries on /robot_description, else the default device. Exit status: 0 done;
-1 the bag broke off (what was read is reported and written); 2 bad input.
+1 the bag broke off (what was read is reported and written); 2 bad input; 128 + the signal when
+stopped by SIGINT, SIGTERM or SIGHUP (what was replayed is reported and written, the files complete).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -30,6 +32,7 @@ from lagrange_dynamics.replay.model_choice import choose_model
 from lagrange_dynamics.replay.plot import TorquePlot
 from lagrange_dynamics.replay.report import TorqueStatistics
 from lagrange_dynamics.resources import default_model_path
+from lagrange_dynamics.stopping import stop_on_signals_once
 from lagrange_dynamics.urdf import locked_joints_line, parse_locked_joints
 
 __all__ = ["main"]
@@ -38,7 +41,8 @@ PLAIN_HELP = """Torques for every joint state of a recorded bag, as tables, file
 
 BAG is a rosbag2 directory (.mcap or .db3), a bare .mcap or a bare .db3. The model: --model, else
 the URDF the bag carries on /robot_description, else the default device. Exit status: 0 done;
-1 the bag broke off (what was read is reported and written); 2 bad input.
+1 the bag broke off (what was read is reported and written); 2 bad input; 128 + the signal when
+stopped (Ctrl-C, SIGTERM, SIGHUP: what was replayed is reported and written, the files complete).
 
   lagrange-replay BAG.mcap --recover FIXED.mcap   copies the readable part of a killed recording"""
 
@@ -238,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
     progress = tqdm(total=total.count if total else None, unit="states", disable=args.no_progress or not sys.stderr.isatty(),
                     file=sys.stderr)
+    stopped = stop_on_signals_once(raise_stopped=False)  # a signal ends the loop after a whole chunk
     try:
         for chunk in replay_chunks(source, device, settings, counts):
             stats.add(chunk.stamp_ns, chunk.effort)
@@ -245,6 +250,8 @@ def main(argv: list[str] | None = None) -> int:
             if plot is not None:
                 plot.add(chunk.stamp_ns, chunk.effort)
             progress.update(len(chunk.stamp_ns))
+            if stopped() is not None:
+                break
     except ReplayError as exc:
         failure = exc
     finally:
@@ -258,6 +265,11 @@ def main(argv: list[str] | None = None) -> int:
         outputs.written.append(plot.save(args.plot, stats, f"{Path(args.bag).name}: {args.state_source} mode, "
                                                            f"model {device.name}"))
     _report(args, source, counts, stats, outputs.written)
+    if stopped() is not None:
+        done = (f"after {counts.states} joint states ({(stats.last_ns - stats.first_ns) * 1e-9:.3f} s); every "
+                "output holds them, complete" if stats.count else "before the first joint state")
+        print(f"lagrange-replay: stopped by {signal.Signals(stopped()).name} {done}", file=sys.stderr)
+        return 128 + stopped()
     if failure is not None:
         print(f"lagrange-replay: {failure}", file=sys.stderr)
         if stats.count:
