@@ -479,14 +479,16 @@ def running(pid: int) -> bool:
         return False
 
 
-@pytest.mark.parametrize("signum, extra", [(signal.SIGTERM, ["--live"]), (signal.SIGINT, [])],
-                         ids=["SIGTERM-with-live-view", "SIGINT"])
+@pytest.mark.parametrize("signum, extra", [(signal.SIGTERM, ["--live"]), (signal.SIGINT, []),
+                                           (signal.SIGKILL, ["--live"])],
+                         ids=["SIGTERM-with-live-view", "SIGINT", "SIGKILL-with-live-view"])
 def test_a_signal_to_the_demo_alone_stops_every_process_it_started(tmp_path, signum, extra):
     """A SIGTERM (systemd, kill) or SIGINT sent to the demo process alone, not its group, ends it
     with a line saying so and exit 128 + the signal, and nothing it started runs on. Before, SIGTERM
     ended the demo at once (rclpy's handler, then the default action) and left the simulated device
     (SCHED_FIFO), the setpoint source, the node and the live view running under init; SIGINT ended
-    it with a KeyboardInterrupt traceback (exit -2)."""
+    it with a KeyboardInterrupt traceback (exit -2). A SIGKILL the demo cannot act on: its processes
+    see their parent gone and stop themselves (LAGRANGE_PARENT_PID)."""
     import queue
     import threading
     import time
@@ -514,7 +516,7 @@ def test_a_signal_to_the_demo_alone_stops_every_process_it_started(tmp_path, sig
             assert "lagrange-live" in names, names
         demo.send_signal(signum)
         code = demo.wait(timeout=60)
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 15  # the node finishes its recording first
         while any(running(pid) for pid in started) and time.monotonic() < deadline:
             time.sleep(0.1)
         left = [pid for pid in started if running(pid)]
@@ -526,6 +528,9 @@ def test_a_signal_to_the_demo_alone_stops_every_process_it_started(tmp_path, sig
                 os.kill(pid, signal.SIGKILL)
     errors.seek(0)
     stderr = errors.read()
-    assert code == 128 + signum, stderr
-    assert f"stopped by {signal.Signals(signum).name}" in stderr
+    if signum == signal.SIGKILL:
+        assert code == -signal.SIGKILL
+    else:
+        assert code == 128 + signum, stderr
+        assert f"stopped by {signal.Signals(signum).name}" in stderr
     assert not left, f"still running after the demo ended: {left}"

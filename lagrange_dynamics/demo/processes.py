@@ -7,8 +7,9 @@ running: SIGINT first (a node finishes its recording), SIGKILL after a grace per
 ``main`` calls it last, so an error or a signal in any run leaves nothing behind. Before, a
 SIGTERM to the demo ended it at once (rclpy's handler, then the default action) and left the
 simulated device, the setpoint source and the node running, reparented to init: a device
-simulator at SCHED_FIFO priority that nobody stops. A SIGKILL still leaves them: no process can
-act on its own SIGKILL."""
+simulator at SCHED_FIFO priority that nobody stops. A SIGKILL of the demo is beyond the demo
+itself: its nodes then stop themselves within 0.2 s of seeing their parent gone (the demo's pid in
+``LAGRANGE_PARENT_PID``, :func:`lagrange_dynamics.ros.process.stop_on_signals`)."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ import time
 from pathlib import Path
 
 from lagrange_dynamics.resources import PACKAGE
+from lagrange_dynamics.ros.process import PARENT_PID_ENV
 
 __all__ = ["demo_env", "find_executable", "spawn_node", "stop_started", "track"]
 
@@ -32,6 +34,7 @@ def demo_env() -> dict[str, str]:
     env = dict(os.environ)
     env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))  # apart from other runs on this machine
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env[PARENT_PID_ENV] = str(os.getpid())  # the nodes stop themselves if the demo is killed (SIGKILL)
     return env
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import sys
@@ -24,11 +25,31 @@ def parse_error(exc: Exception) -> str:
     return " ".join(line.strip() for line in text if line.strip()) or type(exc).__name__
 
 
+PARENT_PID_ENV = "LAGRANGE_PARENT_PID"  # set by a parent that wants its nodes gone with it (the demo)
+PARENT_CHECK_S = 0.2
+
+
 def stop_on_signals() -> threading.Event:
-    """An event that SIGINT and SIGTERM set (rclpy's own handlers are off: the node finishes cleanly)."""
+    """An event that SIGINT and SIGTERM set (rclpy's own handlers are off: the node finishes cleanly).
+
+    Also set when the process that started this one is gone, if it asked for that: its pid in
+    ``LAGRANGE_PARENT_PID`` and that pid this process's parent at start (a grandchild that
+    inherited the variable is not watched). A parent killed with SIGKILL cannot stop its children;
+    this way they stop themselves within ``PARENT_CHECK_S`` (the demo's simulated device runs at
+    SCHED_FIFO: left running, it would hold a core until someone noticed).
+    """
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    parent = os.environ.get(PARENT_PID_ENV, "")
+    if parent.isdigit() and int(parent) == os.getppid():
+        def watch() -> None:
+            while not stop.wait(PARENT_CHECK_S):
+                if os.getppid() != int(parent):
+                    print(f"{os.path.basename(sys.argv[0])}: the process that started it (pid {parent}) is gone; "
+                          "stopping", file=sys.stderr, flush=True)
+                    stop.set()
+        threading.Thread(target=watch, name="lagrange_parent_watch", daemon=True).start()
     return stop
 
 
