@@ -21,6 +21,9 @@ def need_shared_bags() -> Path:
 # pid: 1…100) and discovery limited to localhost. Set before any rclpy import initialises.
 os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+# A node this process starts stops itself if pytest dies (a crash, a CI timeout's SIGKILL) instead
+# of running on under init and loading the machine (lagrange_dynamics.ros.process.stop_on_signals).
+os.environ["LAGRANGE_PARENT_PID"] = str(os.getpid())
 
 
 @pytest.fixture
