@@ -92,7 +92,7 @@ def test_the_lichtblick_file_is_what_lichtblick_validates_and_holds_the_same_pan
     assert view["cameraState"] == source["ThreeDee"]["cameraState"]
     assert view["layers"] == source["ThreeDee"]["layers"]
     plots = [c for i, c in data["configById"].items() if i.startswith("Plot!")]
-    assert [c["foxglovePanelTitle"] for c in plots] == [f"{arm}: torque [N m | N] and effort limits" for arm in ARMS]
+    assert [c["lichtblickPanelTitle"] for c in plots] == [f"{arm}: torque [N m | N] and effort limits" for arm in ARMS]
     # the split proportions survive: plots 3 : side 2, then 3D 2 : diagnostics 1
     assert data["layout"]["splitPercentage"] == pytest.approx(60.0)
     assert data["layout"]["second"]["splitPercentage"] == pytest.approx(100 * 2 / 3)

@@ -113,7 +113,7 @@ _LICHTBLICK_PANELS = {"ThreeDee": "3D", "DiagnosticsSummary": "DiagnosticSummary
 
 def lichtblick_layout(layout: fl.Layout) -> dict:
     """``layout`` in Lichtblick's format: ``configById`` (panel id ``<type>!<k>`` → its config,
-    the title as ``foxglovePanelTitle``), ``layout`` (a binary mosaic: ``first``, ``second``,
+    the title as ``lichtblickPanelTitle``), ``layout`` (a binary mosaic: ``first``, ``second``,
     ``direction``, ``splitPercentage``), ``globalVariables``, ``userNodes``, ``playbackConfig``."""
     counter = itertools.count(1)
     config_by_id: dict[str, dict] = {}
@@ -126,7 +126,7 @@ def lichtblick_layout(layout: fl.Layout) -> dict:
             if "axisSize" in transforms:
                 transforms["axisScale"] = transforms.pop("axisSize")
             if "title" in item:
-                config["foxglovePanelTitle"] = item["title"]
+                config["lichtblickPanelTitle"] = item["title"]  # Studio 1.x: foxglovePanelTitle
             config_by_id[panel_id] = config
             return panel_id
         return split(item["direction"], item["items"])
