@@ -489,7 +489,6 @@ def test_a_signal_to_the_demo_alone_stops_every_process_it_started(tmp_path, sig
     (SCHED_FIFO), the setpoint source, the node and the live view running under init; SIGINT ended
     it with a KeyboardInterrupt traceback (exit -2). A SIGKILL the demo cannot act on: its processes
     see their parent gone and stop themselves (LAGRANGE_PARENT_PID)."""
-    import queue
     import threading
     import time
 
@@ -497,23 +496,25 @@ def test_a_signal_to_the_demo_alone_stops_every_process_it_started(tmp_path, sig
     demo = subprocess.Popen([str(BIN / "lagrange-demo"), "--duration", "60", "--device-rate",
                              f"{SUITE_DEVICE_RATE_HZ:g}", "--out", str(tmp_path / "demo"), *extra],
                             stdout=subprocess.PIPE, stderr=errors, text=True)
-    lines: queue.Queue = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(line) for line in demo.stdout], daemon=True).start()
+    threading.Thread(target=lambda: [None for _ in demo.stdout], daemon=True).start()  # keep the pipe flowing
+    expected = {"lagrange_device_sim", "lagrange_setpoint_source", "lagrange_feedforward_node"}
+    expected |= {"lagrange-live"} if extra else set()
     started: set[int] = set()
+
+    def program(pid: int) -> str:
+        try:
+            return Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[1].decode().rsplit("/", 1)[-1]
+        except (OSError, IndexError):
+            return ""
     try:
-        deadline, seen = time.monotonic() + 90, []
-        while not any("ready after" in line for line in seen):
-            assert time.monotonic() < deadline and demo.poll() is None, "".join(seen)
-            try:
-                seen.append(lines.get(timeout=1.0))
-            except queue.Empty:
-                pass
-        started = descendants(demo.pid)
-        names = {Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[1].decode().rsplit("/", 1)[-1]
-                 for pid in started if running(pid)}
-        assert {"lagrange_device_sim", "lagrange_setpoint_source", "lagrange_feedforward_node"} <= names, names
-        if extra:
-            assert "lagrange-live" in names, names
+        # every process up (not the run's readiness, which a busy machine may not reach), then settled
+        deadline = time.monotonic() + 60
+        while not expected <= {program(pid) for pid in descendants(demo.pid)}:
+            assert time.monotonic() < deadline and demo.poll() is None, (tmp_path / "stderr").read_text()
+            time.sleep(0.1)
+        time.sleep(3.0)
+        started = {pid for pid in descendants(demo.pid) if running(pid)}
+        assert demo.poll() is None and expected <= {program(pid) for pid in started}
         demo.send_signal(signum)
         code = demo.wait(timeout=60)
         deadline = time.monotonic() + 15  # the node finishes its recording first
