@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from lagrange_dynamics.errors import LagrangeError
+from lagrange_dynamics.stopping import stop_on_signals_once, stopped_before_writing
 from lagrange_dynamics.identification.gravity import fit_gravity
 from lagrange_dynamics.identification.holds import find_holds
 
@@ -46,6 +47,10 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    return stopped_before_writing("lagrange-calibrate", lambda: _run(args))
+
+
+def _run(args) -> int:
 
     def fail(message: str) -> int:
         print(f"lagrange-calibrate: {message}", file=sys.stderr)
@@ -99,15 +104,16 @@ def main(argv: list[str] | None = None) -> int:
               f"RMS holding-torque error per joint before {np.array2string(fit.residual_before, precision=4)}, "
               f"after {np.array2string(fit.residual_after, precision=4)} [N m | N]")
         fitted_arms.append(fit.spec)
-    from dataclasses import replace
-    spec = replace(device.spec, arms=tuple(fitted_arms))
-    try:
-        path = write_device_yaml(spec, args.out, comment=f"{device.spec.name}: gravity fitted by lagrange-calibrate "
-                                                          f"to the holds in {args.bag}")
-    except (LagrangeError, OSError) as exc:
-        return fail(f"--out {args.out}: {exc}")
-    print(f"written: {path}")
-    return 0
+    with stop_on_signals_once(raise_stopped=False) as late:  # from here the files are written whole
+        from dataclasses import replace
+        spec = replace(device.spec, arms=tuple(fitted_arms))
+        try:
+            path = write_device_yaml(spec, args.out, comment=f"{device.spec.name}: gravity fitted by lagrange-calibrate "
+                                                              f"to the holds in {args.bag}")
+        except (LagrangeError, OSError) as exc:
+            return fail(f"--out {args.out}: {exc}")
+        print(f"written: {path}")
+        return 128 + late() if late() is not None else 0
 
 
 if __name__ == "__main__":

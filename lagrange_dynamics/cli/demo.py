@@ -127,20 +127,20 @@ def main(argv: list[str] | None = None) -> int:
         run = lambda: run_demo(options, device)  # noqa: E731
         describe = report
     from lagrange_dynamics.demo.processes import stop_started
-    stop_on_signals_once()  # the demo's rclpy contexts install no handlers of their own
-    try:
-        if args.live:
-            _start_live(model, out)
-        summary = run()
-    except RuntimeError as exc:
-        print(f"lagrange-demo: {exc}", file=sys.stderr)
-        return 1
-    except Stopped as stopped:
-        print(f"lagrange-demo: stopped by {stopped}; the processes it started are stopped (their logs and what "
-              f"was recorded are in {out})", file=sys.stderr)
-        return 128 + stopped.signum
-    finally:
-        stop_started()
+    with stop_on_signals_once():  # the demo's rclpy contexts install no handlers of their own
+        try:
+            if args.live:
+                _start_live(model, out)
+            summary = run()
+        except RuntimeError as exc:
+            print(f"lagrange-demo: {exc}", file=sys.stderr)
+            return 1
+        except Stopped as stopped:
+            print(f"lagrange-demo: stopped by {stopped}; the processes it started are stopped (their logs and "
+                  f"what was recorded are in {out})", file=sys.stderr)
+            return 128 + stopped.signum
+        finally:
+            stop_started()
     print(describe(summary))
     for what, path in summary["files"].items():
         print(f"{what}: {path}")

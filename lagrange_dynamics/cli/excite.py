@@ -25,6 +25,7 @@ import numpy as np
 import yaml
 
 from lagrange_dynamics.errors import LagrangeError
+from lagrange_dynamics.stopping import stop_on_signals_once, stopped_before_writing
 from lagrange_dynamics.resources import default_model_path
 
 __all__ = ["main"]
@@ -49,6 +50,10 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    return stopped_before_writing("lagrange-excite", lambda: _run(args))
+
+
+def _run(args) -> int:
 
     def fail(message: str) -> int:
         print(f"lagrange-excite: {message}", file=sys.stderr)
@@ -62,14 +67,24 @@ def main(argv: list[str] | None = None) -> int:
             return fail(f"{flag} must be > 0, got {value}")
     if not 0 < args.fraction <= 1:
         return fail(f"--fraction must be in (0, 1], got {args.fraction}")
-    from lagrange_dynamics.identification.excitation import optimise_excitation
     from lagrange_dynamics.model_files import read_device_file
     try:
         spec = read_device_file(args.model)
     except LagrangeError as exc:
         return fail(str(exc))
-    args.out.mkdir(parents=True)
     report, motions = {"model": str(args.model), "fraction": args.fraction, "arms": {}}, []
+    _optimise(spec, args, report, motions)
+    with stop_on_signals_once(raise_stopped=False) as late:  # the files are written whole
+        args.out.mkdir(parents=True)
+        (args.out / "excitation.yaml").write_text(yaml.safe_dump(report, sort_keys=False))
+        path = _write_trajectory(args.out / "excitation_trajectory.mcap", spec, motions, args)
+        print(f"written: {args.out / 'excitation.yaml'}, {path}")
+    return 128 + late() if late() is not None else 0
+
+
+def _optimise(spec, args, report: dict, motions: list) -> None:
+    """Each arm's excitation, optimised: into ``report`` and ``motions``."""
+    from lagrange_dynamics.identification.excitation import optimise_excitation
     for arm in spec.arms:
         motion, condition, random_condition = optimise_excitation(
             arm, args.harmonics, args.base_hz, args.fraction, iterations=args.iterations)
@@ -78,10 +93,6 @@ def main(argv: list[str] | None = None) -> int:
         report["arms"][arm.name] = {"joints": list(arm.joint_names), "condition_number": condition,
                                     "random_multisine_condition_number": random_condition, **motion.to_dict()}
         motions.append(motion)
-    (args.out / "excitation.yaml").write_text(yaml.safe_dump(report, sort_keys=False))
-    path = _write_trajectory(args.out / "excitation_trajectory.mcap", spec, motions, args)
-    print(f"written: {args.out / 'excitation.yaml'}, {path}")
-    return 0
 
 
 def excitation_message(spec, motions, periods: int, rate: float, lead: float):

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from lagrange_dynamics.errors import LagrangeError
+from lagrange_dynamics.stopping import stop_on_signals_once, stopped_before_writing
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 WORSE_TOLERANCE = 0.05  # a joint predicted worse by more than this share of its RMS torque: nothing written
@@ -152,6 +153,10 @@ def _rms(error: np.ndarray) -> list[float]:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    return stopped_before_writing("lagrange-identify", lambda: _run(args))
+
+
+def _run(args) -> int:
 
     def fail(message: str) -> int:
         print(f"lagrange-identify: {message}", file=sys.stderr)
@@ -234,25 +239,26 @@ def main(argv: list[str] | None = None) -> int:
             return fail(f"arm {arm_spec.name}: the identified model predicts the {where} torques worse than the input "
                         f"model ({worse}): nothing written")
         fitted_arms.append(fit.spec)
-    try:
-        identified_spec = replace(spec, arms=tuple(fitted_arms))
-        comment = (f"{spec.name}: every dynamic parameter fitted by lagrange-identify to "
-                   f"{', '.join(str(b) for b in args.bags)}")
-        if args.out.suffix.lower() == ".urdf":
-            from lagrange_dynamics.urdf import spec_to_urdf
-            text = spec_to_urdf(identified_spec)
-            args.out.write_text(text.replace("?>", f"?>\n<!-- {comment} -->", 1), encoding="utf-8")
-            path = args.out
-        else:
-            path = write_device_yaml(identified_spec, args.out, comment=comment)
-    except LagrangeError as exc:
-        return fail(f"--out {args.out}: {exc}; --out NAME.urdf writes the model as URDF")
-    except OSError as exc:
-        return fail(f"--out {args.out}: {exc}")
-    report_path.write_text(json.dumps(report, indent=2))
-    _plot(plot_path, plots)
-    print(f"written: {path}, {report_path}, {plot_path}")
-    return 0
+    with stop_on_signals_once(raise_stopped=False) as late:  # from here the files are written whole
+        try:
+            identified_spec = replace(spec, arms=tuple(fitted_arms))
+            comment = (f"{spec.name}: every dynamic parameter fitted by lagrange-identify to "
+                       f"{', '.join(str(b) for b in args.bags)}")
+            if args.out.suffix.lower() == ".urdf":
+                from lagrange_dynamics.urdf import spec_to_urdf
+                text = spec_to_urdf(identified_spec)
+                args.out.write_text(text.replace("?>", f"?>\n<!-- {comment} -->", 1), encoding="utf-8")
+                path = args.out
+            else:
+                path = write_device_yaml(identified_spec, args.out, comment=comment)
+        except LagrangeError as exc:
+            return fail(f"--out {args.out}: {exc}; --out NAME.urdf writes the model as URDF")
+        except OSError as exc:
+            return fail(f"--out {args.out}: {exc}")
+        report_path.write_text(json.dumps(report, indent=2))
+        _plot(plot_path, plots)
+        print(f"written: {path}, {report_path}, {plot_path}")
+        return 128 + late() if late() is not None else 0
 
 
 def _plot(path: Path, plots: dict) -> None:

@@ -16,6 +16,7 @@ import argparse
 import signal
 import sys
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -190,6 +191,11 @@ def _recover(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    with stop_on_signals_once(raise_stopped=False) as stopped:  # the loop ends after a whole chunk
+        return _main(argv, stopped)
+
+
+def _main(argv: list[str] | None, stopped: Callable[[], int | None]) -> int:
     args = _parser().parse_args(argv)
     if args.recover is not None:
         return _recover(args)
@@ -242,7 +248,6 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
     progress = tqdm(total=total.count if total else None, unit="states", disable=args.no_progress or not sys.stderr.isatty(),
                     file=sys.stderr)
-    stopped = stop_on_signals_once(raise_stopped=False)  # a signal ends the loop after a whole chunk
     try:
         for chunk in replay_chunks(source, device, settings, counts):
             stats.add(chunk.stamp_ns, chunk.effort)
