@@ -72,19 +72,8 @@ def _run(args) -> int:
         spec = read_device_file(args.model)
     except LagrangeError as exc:
         return fail(str(exc))
-    report, motions = {"model": str(args.model), "fraction": args.fraction, "arms": {}}, []
-    _optimise(spec, args, report, motions)
-    with stop_on_signals_once(raise_stopped=False) as late:  # the files are written whole
-        args.out.mkdir(parents=True)
-        (args.out / "excitation.yaml").write_text(yaml.safe_dump(report, sort_keys=False))
-        path = _write_trajectory(args.out / "excitation_trajectory.mcap", spec, motions, args)
-        print(f"written: {args.out / 'excitation.yaml'}, {path}")
-    return 128 + late() if late() is not None else 0
-
-
-def _optimise(spec, args, report: dict, motions: list) -> None:
-    """Each arm's excitation, optimised: into ``report`` and ``motions``."""
     from lagrange_dynamics.identification.excitation import optimise_excitation
+    report, motions = {"model": str(args.model), "fraction": args.fraction, "arms": {}}, []
     for arm in spec.arms:
         motion, condition, random_condition = optimise_excitation(
             arm, args.harmonics, args.base_hz, args.fraction, iterations=args.iterations)
@@ -93,6 +82,12 @@ def _optimise(spec, args, report: dict, motions: list) -> None:
         report["arms"][arm.name] = {"joints": list(arm.joint_names), "condition_number": condition,
                                     "random_multisine_condition_number": random_condition, **motion.to_dict()}
         motions.append(motion)
+    with stop_on_signals_once(raise_stopped=False) as late:  # the files are written whole
+        args.out.mkdir(parents=True)
+        (args.out / "excitation.yaml").write_text(yaml.safe_dump(report, sort_keys=False))
+        path = _write_trajectory(args.out / "excitation_trajectory.mcap", spec, motions, args)
+        print(f"written: {args.out / 'excitation.yaml'}, {path}")
+    return 128 + late() if late() is not None else 0
 
 
 def excitation_message(spec, motions, periods: int, rate: float, lead: float):

@@ -89,13 +89,14 @@ def device_layout(arms: dict[str, list[str]], effort_limits: dict[str, float], n
         layer_id="foxglove.Urdf", instance_id=URDF_LAYER, label="device", visible=True, source_type="topic",
         topic=DESCRIPTION_TOPIC, control_mode="jointStates", joint_states_topic=joint_states, display_mode="visual",
         show_axis=False)
-    camera, scene, axis = None, None, 0.5
+    camera, scene, pose_scale = None, None, 0.5
     if points is not None:
         camera, radius = _camera(np.asarray(points, float).reshape(-1, 3))
         axis = 0.1 * radius / 0.2  # the apps' axes are 0.2 m long at scale 1
         scene = fl.BaseRendererSceneSettings(transforms=fl.BaseRendererTransforms(show_label=False, axis_size=axis))
+        pose_scale = 2.0 * axis  # the tool poses twice the frames' size
     poses = {f"{node_base}/{arm}/tool_pose": fl.BaseRendererPoseTopicSettings(visible=True, type="axis",
-                                                                               axis_scale=2.0 * axis)
+                                                                               axis_scale=pose_scale)
              for arm in arms}
     view = fl.ThreeDeePanel(title="device", config=fl.ThreeDeeConfig(
         layers={URDF_LAYER: urdf}, topics=poses, follow_tf="world", follow_mode="follow-pose", camera_state=camera,
