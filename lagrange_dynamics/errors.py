@@ -1,6 +1,6 @@
 """Exceptions of lagrange_dynamics: one root, one subclass per kind of failure."""
 
-__all__ = ["LagrangeError", "ModelError", "RecordingError", "ReplayError", "StateError"]
+__all__ = ["LagrangeError", "ModelError", "RecordingError", "ReplayError", "SetpointLimitError", "StateError"]
 
 
 class LagrangeError(Exception):
@@ -13,6 +13,17 @@ class ModelError(LagrangeError):
 
 class StateError(LagrangeError):
     """A joint state has the wrong shape, non-finite values or unknown joints."""
+
+
+class SetpointLimitError(StateError):
+    """A setpoint outside the model's limits (widened by limit_margin): a trajectory point, or a value
+    the sampler reaches between points (a segment). The message names the point or segment, the
+    joint, the value and the limit; ``at_s``: where in the trajectory [s from its start], when known.
+    A rule that protects the motors: the node reports it as ERROR."""
+
+    def __init__(self, message: str, at_s: float | None = None) -> None:
+        super().__init__(message)
+        self.at_s = at_s
 
 
 class RecordingError(LagrangeError):

@@ -11,14 +11,16 @@ Conventions (design.md §1). A chain of n rigid links; link i is moved by joint 
   ``r_e`` r̄_e,i [m]: link frame, from the link COM to joint i+1.
 * ``origin_rpy`` [rad] (optional, default 0): a fixed rotation of joint i's frame relative to link
   i−1, applied before the joint motion (URDF ``<origin rpy>``); zero gives the seed's model.
-* ``effort_limit`` [N m | N] (optional, default unlimited); ``friction`` (optional):
+* ``effort_limit`` [N m | N] (optional, default unlimited; > 0: :func:`check_limit`); ``friction`` (optional):
   ``{viscous: [N m s/rad], coulomb: [N m]}``, part of the non-drive forces Y.
 * plausibility limits (optional, default none): ``position_limits: [lower, upper]`` [rad | m],
   ``velocity_limit`` [rad/s | m/s], ``acceleration_limit`` [rad/s² | m/s²]. The node and replay
   reject measured states and setpoints outside them (widened by a margin) as bad input.
 
 Per arm: ``name``, ``base`` pose (``xyz`` [m], ``rpy`` [rad], R_0 = Rz(yaw)·Ry(pitch)·Rx(roll)),
-``links``. Per device: ``gravity`` [m/s²] in the device frame and a list of ``arms``.
+``links``. Per device: ``gravity`` [m/s²] in the device frame (:func:`check_gravity`) and a list of ``arms``.
+The rules a link's body, a limit and gravity obey are written once here (:func:`check_body`,
+:func:`check_limit`, :func:`check_gravity`) and called by every form: YAML, URDF, node parameters, replay.
 Reading a model file (YAML or URDF): :mod:`lagrange_dynamics.model_files`.
 """
 
@@ -34,10 +36,14 @@ import numpy as np
 from lagrange_dynamics.errors import ModelError
 
 __all__ = [
+    "MAX_GRAVITY",
     "ArmSpec",
     "DeviceSpec",
     "LinkSpec",
     "arm_from_dict",
+    "check_body",
+    "check_gravity",
+    "check_limit",
     "device_from_dict",
     "matrix_to_rpy",
     "rpy_to_matrix",
@@ -60,6 +66,7 @@ _BASE_KEYS = {"xyz", "rpy"}
 _DEVICE_KEYS = {"name", "gravity", "arms"}
 _FRICTION_KEYS = {"viscous", "coulomb"}
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
+MAX_GRAVITY = 100.0  # [m/s²] the largest |g| a model may have (about 10 g): beyond it, a unit or typing error
 
 
 def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
@@ -192,9 +199,9 @@ def with_gravity(spec: DeviceSpec, gravity: Sequence[float]) -> DeviceSpec:
     """The same device with another gravity vector [m/s²] (device frame), on every arm.
 
     Raises:
-        ModelError: ``gravity`` is not three finite numbers.
+        ModelError: ``gravity`` breaks :func:`check_gravity`.
     """
-    g = _vector(gravity, _Where(spec.source), "gravity")
+    g = check_gravity(gravity, _Where(spec.source).prefix("gravity"))
     return replace(spec, gravity=g, arms=tuple(replace(arm, gravity=g) for arm in spec.arms))
 
 
@@ -207,7 +214,8 @@ class _Where:
     def at(self, arm: str | None = None, link: str | None = None) -> "_Where":
         return _Where(self.source, arm if arm is not None else self.arm, link)
 
-    def error(self, fieldname: str | None, problem: str) -> ModelError:
+    def prefix(self, fieldname: str | None) -> str:
+        """``source: arm 'a': link #k (j): field 'f'`` — the start of an error message."""
         parts = [self.source]
         if self.arm is not None:
             parts.append(f"arm '{self.arm}'")
@@ -215,7 +223,94 @@ class _Where:
             parts.append(f"link {self.link}")
         if fieldname is not None:
             parts.append(f"field '{fieldname}'")
-        return ModelError(": ".join(parts) + f": {problem}")
+        return ": ".join(parts)
+
+    def error(self, fieldname: str | None, problem: str) -> ModelError:
+        return ModelError(f"{self.prefix(fieldname)}: {problem}")
+
+
+# --- the rules a model obeys in every form (YAML, URDF file, robot_description parameter or topic,
+# node and replay parameters): each written once, here; doc/model.md "One meaning in every form".
+def check_gravity(value: Any, where: str) -> Vec3:
+    """The gravity rule: three finite numbers [m/s²] with |g| ≤ MAX_GRAVITY (0 is allowed: no gravity).
+
+    Args:
+        value: a sequence of 3 numbers. where: the start of an error message, naming the source
+            and field (``config/x.yaml: field 'gravity'``, ``parameter 'gravity'``, ``--gravity``).
+
+    Raises:
+        ModelError: ``where``, the value and what is wrong.
+    """
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+        raise ModelError(f"{where}: expected 3 numbers [m/s²], got {value!r}")
+    if len(value) != 3:
+        raise ModelError(f"{where}: expected 3 numbers [m/s²], got {len(value)}: {list(value)!r}")
+    numbers = []
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+            raise ModelError(f"{where}: expected 3 finite numbers [m/s²], got {list(value)!r}")
+        numbers.append(float(v))
+    norm = math.hypot(*numbers)
+    if norm > MAX_GRAVITY:
+        raise ModelError(f"{where}: |g| = {norm:.6g} m/s² in {numbers!r}, more than the {MAX_GRAVITY:g} m/s² "
+                         "(about 10 g) a model may have: gravity is in m/s² (Earth: 9.81)")
+    return (numbers[0], numbers[1], numbers[2])
+
+
+def check_limit(value: Any, where: str) -> float:
+    """The rule for an effort [N m | N], velocity [rad/s | m/s] or acceleration limit [rad/s² | m/s²]:
+    None (absent) is no limit (+inf); a number must be finite and > 0. Zero is refused, never read
+    as "unlimited" (URDF) nor as "no motion" (a clamp to 0 would silence the joint).
+
+    Raises:
+        ModelError: ``where`` (source, element, field), the value and the rule.
+    """
+    if value is None:
+        return math.inf
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ModelError(f"{where}: expected a number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number) or number <= 0.0:
+        hint = " (0 is not 'unlimited': in YAML leave the limit out for none; URDF requires one)" if number == 0 else ""
+        raise ModelError(f"{where}: must be > 0 and finite, got {value!r}{hint}")
+    return number
+
+
+def check_body(mass: float, inertia: Any, where: str, mass_field: str = "mass",
+               inertia_field: str = "inertia") -> Mat3:
+    """The rule for the rigid body a joint moves: mass > 0 [kg]; inertia about the COM [kg m²]
+    (3, 3) symmetric positive definite (smallest principal moment > 1e-12 × largest) with principal
+    moments obeying the triangle inequality (largest ≤ sum of the other two, to 1e-9 × largest:
+    a thin plate is the limit and passes). Positive definite inertias and masses make the mass
+    matrix M(q) positive definite at every q; a point mass, a rod or a massless link as the whole
+    body a joint moves are refused (merge it into a body, or give it its real inertia).
+
+    Args:
+        where: the start of an error message (source, arm, link or joint); the fields are named after it.
+
+    Returns:
+        The inertia as a tuple of 3 rows.
+
+    Raises:
+        ModelError: naming ``where``, the field and the value.
+    """
+    if not (math.isfinite(mass) and mass > 0.0):
+        raise ModelError(f"{where}: field '{mass_field}': must be > 0 kg, got {mass!r}")
+    tensor = np.asarray(inertia, float)
+    if tensor.shape != (3, 3) or not np.isfinite(tensor).all():
+        raise ModelError(f"{where}: field '{inertia_field}': expected a finite (3, 3) tensor, got {tensor.tolist()}")
+    if not np.allclose(tensor, tensor.T, rtol=1e-12, atol=0.0):
+        raise ModelError(f"{where}: field '{inertia_field}': not symmetric: {tensor.tolist()}")
+    principal = np.linalg.eigvalsh(tensor)
+    scale = max(float(np.max(np.abs(principal))), 1e-300)
+    if principal[0] <= 1e-12 * scale:
+        raise ModelError(f"{where}: field '{inertia_field}': not positive definite (principal moments "
+                         f"{principal.tolist()} kg m²): a point mass, a rod or nothing; no body a joint moves")
+    if principal[2] > principal[0] + principal[1] + 1e-9 * scale:
+        raise ModelError(
+            f"{where}: field '{inertia_field}': violates the triangle inequality: principal moments "
+            f"{principal.tolist()} ({principal[2]:.6g} > {principal[0]:.6g} + {principal[1]:.6g}), no rigid body has them")
+    return tuple(tuple(row) for row in tensor.tolist())  # type: ignore[return-value]
 
 
 def _number(value: Any, where: _Where, name: str) -> float:
@@ -256,23 +351,11 @@ def _axis(value: Any, where: _Where) -> Vec3:
     return tuple((vec / norm).tolist())  # type: ignore[return-value]
 
 
-def _inertia(value: Any, where: _Where) -> Mat3:
+def _inertia_tensor(value: Any, where: _Where) -> np.ndarray:
     numbers = _vector(value, where, "inertia", (3, 6))
     ixx, iyy, izz = numbers[:3]
     ixy, ixz, iyz = numbers[3:] if len(numbers) == 6 else (0.0, 0.0, 0.0)
-    tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-    principal = np.linalg.eigvalsh(tensor)
-    scale = max(float(np.max(np.abs(principal))), 1e-300)
-    if principal[0] <= 1e-12 * scale:
-        raise where.error("inertia", f"not positive definite (principal moments {principal.tolist()})")
-    # Triangle inequality of a real body: each principal moment ≤ the sum of the other two.
-    if principal[2] > principal[0] + principal[1] + 1e-9 * scale:
-        raise where.error(
-            "inertia",
-            f"violates the triangle inequality: principal moments {principal.tolist()} "
-            f"({principal[2]:.6g} > {principal[0]:.6g} + {principal[1]:.6g}), no rigid body has them",
-        )
-    return tuple(tuple(row) for row in tensor.tolist())  # type: ignore[return-value]
+    return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
 
 
 def _link(data: Any, where: _Where, index: int) -> LinkSpec:
@@ -291,8 +374,7 @@ def _link(data: Any, where: _Where, index: int) -> LinkSpec:
     if jtype not in _JOINT_TYPES:
         raise where.error("type", f"unknown joint type {jtype!r} (use revolute or prismatic)")
     mass = _number(data["mass"], where, "mass")
-    if mass <= 0.0:
-        raise where.error("mass", f"must be > 0 kg, got {mass}")
+    inertia = check_body(mass, _inertia_tensor(data["inertia"], where), where.prefix(None))
     limit = _positive_limit(data, "effort_limit", where)
     velocity_limit = _positive_limit(data, "velocity_limit", where)
     acceleration_limit = _positive_limit(data, "acceleration_limit", where)
@@ -314,7 +396,7 @@ def _link(data: Any, where: _Where, index: int) -> LinkSpec:
         type=jtype,
         axis=_axis(data["axis"], where),
         mass=mass,
-        inertia=_inertia(data["inertia"], where),
+        inertia=inertia,
         r_a=_vector(data.get("r_a", _ZERO3), where, "r_a"),  # type: ignore[arg-type]
         r_e=_vector(data.get("r_e", _ZERO3), where, "r_e"),  # type: ignore[arg-type]
         origin_rpy=_vector(data.get("origin_rpy", _ZERO3), where, "origin_rpy"),  # type: ignore[arg-type]
@@ -328,13 +410,8 @@ def _link(data: Any, where: _Where, index: int) -> LinkSpec:
 
 
 def _positive_limit(data: Mapping[str, Any], key: str, where: _Where) -> float:
-    """An optional limit > 0 (absent or null: none, +inf)."""
-    if data.get(key) is None:
-        return math.inf
-    value = _number(data[key], where, key)
-    if value <= 0.0:
-        raise where.error(key, f"must be > 0, got {value}")
-    return value
+    """An optional limit (absent or null: none, +inf): :func:`check_limit`."""
+    return check_limit(data.get(key), where.prefix(key))
 
 
 def arm_from_dict(data: Mapping[str, Any], gravity: Sequence[float] = (0.0, 0.0, -9.81),
@@ -363,7 +440,7 @@ def arm_from_dict(data: Mapping[str, Any], gravity: Sequence[float] = (0.0, 0.0,
         links=links,
         base_xyz=_vector(base.get("xyz", _ZERO3), where, "base.xyz"),  # type: ignore[arg-type]
         base_rpy=_vector(base.get("rpy", _ZERO3), where, "base.rpy"),  # type: ignore[arg-type]
-        gravity=_vector(gravity, where, "gravity"),  # type: ignore[arg-type]
+        gravity=check_gravity(gravity, where.prefix("gravity")),
         tool_xyz=_vector(tool.get("xyz", _ZERO3), where, "tool.xyz"),  # type: ignore[arg-type]
         tool_rotation=tuple(tuple(float(v) for v in row) for row in rpy_to_matrix(tool_rpy)),  # type: ignore[arg-type]
     )
@@ -381,7 +458,7 @@ def device_from_dict(data: Any, source: str = "<dict>") -> DeviceSpec:
     """Validate a whole device mapping (the top level of ``config/master_arm.yaml``)."""
     where = _Where(source)
     data = _check_keys(data, _DEVICE_KEYS, where, "device")
-    gravity = _vector(data.get("gravity", [0.0, 0.0, -9.81]), where, "gravity")
+    gravity = check_gravity(data.get("gravity", [0.0, 0.0, -9.81]), where.prefix("gravity"))
     arms_data = data.get("arms")
     if not isinstance(arms_data, list) or not arms_data:
         raise where.error("arms", "expected a non-empty list of arms")

@@ -14,11 +14,11 @@ import yaml
 
 from lagrange_dynamics.errors import ModelError
 from lagrange_dynamics.model import DeviceSpec, _URDF_ARM_KEYS, _URDF_DEVICE_KEYS, _Where, _check_keys, _number, \
-    _vector, device_from_dict
+    check_gravity, device_from_dict
 from lagrange_dynamics.model_text import read_text_file
 from lagrange_dynamics.urdf import device_from_urdf
 
-__all__ = ["read_device_file"]
+__all__ = ["read_device_file", "urdf_yaml_arguments"]
 
 
 def read_device_file(path: str | Path) -> DeviceSpec:
@@ -45,12 +45,19 @@ def read_device_file(path: str | Path) -> DeviceSpec:
 
 
 def _device_from_urdf_yaml(data: Mapping[str, Any], path: Path) -> DeviceSpec:
+    urdf_path, arms, gravity, name, locked = urdf_yaml_arguments(data, path)
+    return device_from_urdf(urdf_path, arms, gravity, name=name, locked_joints=locked)
+
+
+def urdf_yaml_arguments(data: Mapping[str, Any], path: Path) -> tuple[Path, list | None, tuple, str | None, dict]:
+    """A YAML model that names a URDF (``urdf:``), checked: (the URDF's path, its arms or None, gravity,
+    name, locked joints), as :func:`~lagrange_dynamics.urdf.device_from_urdf` takes them."""
     where = _Where(str(path))
     _check_keys(data, _URDF_DEVICE_KEYS, where, "device")
     urdf = data["urdf"]
     if not isinstance(urdf, str) or not urdf:
         raise where.error("urdf", f"expected a URDF file name, got {urdf!r}")
-    gravity = _vector(data.get("gravity", [0.0, 0.0, -9.81]), where, "gravity")
+    gravity = check_gravity(data.get("gravity", [0.0, 0.0, -9.81]), where.prefix("gravity"))
     arms = []
     for k, arm in enumerate(data.get("arms") or []):
         label = arm.get("name", f"#{k + 1}") if isinstance(arm, Mapping) else f"#{k + 1}"
@@ -64,5 +71,5 @@ def _device_from_urdf_yaml(data: Mapping[str, Any], path: Path) -> DeviceSpec:
     if not isinstance(locked, Mapping):
         raise where.error("locked_joints", f"expected a mapping joint: position, got {locked!r}")
     locked = {str(k): _number(v, where.at(link=str(k)), "locked_joints") for k, v in locked.items()}
-    return device_from_urdf((path.parent / urdf).resolve(), arms or None, gravity,
-                            name=data.get("name") if isinstance(data.get("name"), str) else None, locked_joints=locked)
+    return ((path.parent / urdf).resolve(), arms or None, gravity,
+            data.get("name") if isinstance(data.get("name"), str) else None, locked)

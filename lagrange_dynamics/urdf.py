@@ -15,11 +15,18 @@ joint's frame after the motion; ``<inertial>`` gives the COM and inertia in the 
 * ``r_a`` = −(COM of body i) and ``r_e`` = (position of joint i+1) − (COM of body i), both in the
   child link frame of joint i; ``inertia`` = the body's inertia about its COM in that frame;
 * the base pose (root → joint 1's frame, through fixed joints only) = the arm's base; gravity is
-  in the URDF root frame; ``<limit effort>`` → ``effort_limit`` (absent or 0: none);
-  ``<limit velocity>`` → ``velocity_limit`` (absent or 0: none); ``<limit lower upper>`` of a
-  revolute or prismatic joint → ``position_limits`` (where lower < upper; else the
-  ``<safety_controller>`` soft limits where it has them; continuous joints have none). URDF has no
-  acceleration limit.
+  in the URDF root frame; ``<limit effort>`` → ``effort_limit`` and ``<limit velocity>`` →
+  ``velocity_limit``, by :func:`~lagrange_dynamics.model.check_limit` as in YAML: > 0 (0 is
+  refused, never "unlimited"); a revolute or prismatic joint needs its ``<limit>`` (as urdfdom,
+  robot_state_publisher's and ros2_control's parser, requires); a continuous joint without one
+  has none; ``<limit lower upper>`` of a revolute or prismatic joint → ``position_limits`` (lower >
+  upper is refused; lower = upper, URDF's default 0 0: the ``<safety_controller>`` soft limits
+  where it has them, else none; continuous joints have none). URDF has no acceleration limit;
+  ``<dynamics damping friction>`` is not read (friction: 0).
+* the body each movable joint moves (merged as above) obeys :func:`~lagrange_dynamics.model.check_body`,
+  the YAML's rule: mass > 0, inertia positive definite, triangle inequality. Each ``<inertial>``
+  merged into it must be a possible part of a body: mass ≥ 0, inertia positive semi-definite
+  within the triangle inequality (a point mass is one).
 
 Movable joints off the chain — a gripper's other finger branching off between base and tip, a
 sensor or tool joint below the tip — are locked, as Pinocchio's ``buildReducedModel`` locks them:
@@ -42,12 +49,14 @@ import numpy as np
 
 from lagrange_dynamics.errors import ModelError
 from lagrange_dynamics.model_text import read_text_file, urdf_text
-from lagrange_dynamics.model import ArmSpec, DeviceSpec, LinkSpec, matrix_to_rpy, rpy_to_matrix
+from lagrange_dynamics.model import ArmSpec, DeviceSpec, LinkSpec, check_body, check_gravity, check_limit, \
+    matrix_to_rpy, rpy_to_matrix
 
 __all__ = ["arm_from_urdf", "check_urdf_numbers", "device_from_urdf", "locked_joints_line", "parse_locked_joints",
            "read_urdf", "spec_to_urdf"]
 
 MOVABLE = {"revolute": "revolute", "continuous": "revolute", "prismatic": "prismatic"}
+NO_LIMIT = 1e9  # what spec_to_urdf writes where the model has no limit (URDF requires them; 0 is refused)
 
 
 def read_urdf(source: str | Path):
@@ -270,6 +279,7 @@ def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None
         robot, where = read_urdf(source)
     else:
         where = source if isinstance(source, str) and not source.lstrip().startswith("<") else "robot_description"
+    gravity = check_gravity(gravity, f"{where}: field 'gravity'")
     tree = _Tree(robot, where)
     tree.need(base_link, "base_link")
     tree.need(tip_link, "tip_link")
@@ -313,14 +323,20 @@ def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None
         axis = np.asarray(joint.axis if joint.axis is not None else (1.0, 0.0, 0.0), float)
         if np.linalg.norm(axis) < 1e-12:
             raise ModelError(f"{where}: joint '{joint.name}': field 'axis' is zero")
-        effort = joint.limit.effort if joint.limit is not None and joint.limit.effort else math.inf
-        velocity = joint.limit.velocity if joint.limit is not None and joint.limit.velocity else math.inf
+        at = f"{where}: joint '{joint.name}'"
+        if joint.limit is None and joint.type in ("revolute", "prismatic"):
+            raise ModelError(f"{at}: field 'limit': missing: a {joint.type} joint needs <limit effort=… velocity=…> "
+                             "(URDF requires it; urdfdom refuses the file without it)")
+        effort = check_limit(None if joint.limit is None else joint.limit.effort, f"{at}: field 'limit/effort'")
+        velocity = check_limit(None if joint.limit is None else joint.limit.velocity, f"{at}: field 'limit/velocity'")
+        body = f"{at}: the body it moves (link{'s' if len(frames) > 1 else ''} {', '.join(map(repr, frames))})"
+        check_body(mass, inertia, body, "inertial/mass", "inertial/inertia")
         links.append(LinkSpec(
             joint=joint.name, type=MOVABLE[joint.type], axis=tuple((axis / np.linalg.norm(axis)).tolist()),
             mass=mass, inertia=_mat(inertia), r_a=tuple((-com).tolist()),
             r_e=tuple((next_point - com).tolist()),
-            effort_limit=float(effort), origin_rotation=_mat(rotation_into),
-            position_limits=_position_limits(joint), velocity_limit=float(velocity),
+            effort_limit=effort, origin_rotation=_mat(rotation_into),
+            position_limits=_position_limits(joint, at), velocity_limit=velocity,
         ))
         rotation_into = next_rotation
     chain = {j.name for j in path}
@@ -329,16 +345,21 @@ def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None
             raise ModelError(f"{where}: locked_joints: '{joint_name}' is on the chain {base_link} → {tip_link} "
                              "(only joints hanging off it are locked)")
     return ArmSpec(name=name or tip_link, links=tuple(links), base_xyz=tuple(base[:3, 3].tolist()),
-                   base_rotation=_mat(base[:3, :3]), gravity=tuple(float(g) for g in gravity),
+                   base_rotation=_mat(base[:3, :3]), gravity=gravity,
                    locked_joints=tuple(locked_seen), tool_rotation=tool_rotation, base_frame=base_link,
                    tool_frame=tip_link, base_frame_rotation=_mat(tree.root_to(base_link)[:3, :3]),
                    base_frame_xyz=tuple(tree.root_to(base_link)[:3, 3].tolist()))
 
 
-def _position_limits(joint) -> tuple[float, float]:
-    """``<limit lower upper>`` of a revolute/prismatic joint, else its ``<safety_controller>`` soft limits."""
+def _position_limits(joint, at: str) -> tuple[float, float]:
+    """``<limit lower upper>`` of a revolute/prismatic joint (lower > upper: ModelError naming ``at``),
+    else (lower = upper) its ``<safety_controller>`` soft limits, else none."""
     if joint.type in ("revolute", "prismatic"):
         limit, safety = joint.limit, getattr(joint, "safety_controller", None)
+        lower, upper = getattr(limit, "lower", None), getattr(limit, "upper", None)
+        if lower is not None and upper is not None and float(lower) > float(upper):
+            raise ModelError(f"{at}: fields 'limit/lower', 'limit/upper': lower {float(lower)!r} > upper "
+                             f"{float(upper)!r} (the YAML's position_limits need lower < upper)")
         for lower, upper in ((getattr(limit, "lower", None), getattr(limit, "upper", None)),
                              (getattr(safety, "soft_lower_limit", None), getattr(safety, "soft_upper_limit", None))):
             if lower is not None and upper is not None and float(lower) < float(upper):
@@ -355,6 +376,7 @@ def device_from_urdf(source, arms: Sequence[tuple[str, str, str]] | None = None,
     ``locked_joints``: ``{joint: position}`` [rad | m] for movable joints off the chains (others at 0).
     """
     robot, where = read_urdf(source)
+    gravity = check_gravity(gravity, f"{where}: field 'gravity'")
     if not arms:
         arms = [(robot.name or "arm", robot.get_root(), _single_tip(robot, where))]
     locked = dict(locked_joints or {})
@@ -369,8 +391,7 @@ def device_from_urdf(source, arms: Sequence[tuple[str, str, str]] | None = None,
         movable = sorted(j.name for j in robot.joints if j.type in MOVABLE and j.name not in joints)
         raise ModelError(f"{where}: locked_joints: {unknown} hang off none of the chains (movable joints off "
                          f"them: {movable})")
-    return DeviceSpec(name=name or robot.name or "robot", arms=specs, gravity=tuple(float(g) for g in gravity),
-                      source=where)
+    return DeviceSpec(name=name or robot.name or "robot", arms=specs, gravity=gravity, source=where)
 
 
 def _single_tip(robot, where: str) -> str:
@@ -423,7 +444,10 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
     """The device as URDF text: every arm under one root link ``world``, through its base frame
     (``<arm>_base``) to its tool frame (``<arm>_tool``); for robot_state_publisher, RViz, Foxglove and tests.
     Each link is drawn as a cylinder from its joint to the next (a sphere at each joint), the tool
-    as a sphere: the geometry comes from the model, so a 3D view shows the arm as it computes it."""
+    as a sphere: the geometry comes from the model, so a 3D view shows the arm as it computes it.
+    URDF requires effort, velocity and position limits on these joints: where the model has none,
+    it writes ±NO_LIMIT (1e9), which reads back as that finite limit, never reached. Friction has
+    no place here (the reader takes none from ``<dynamics>``): a model with friction reads back without it."""
     out = ['<?xml version="1.0"?>', f'<robot name="{spec.name}">', '  <link name="world"/>']
 
     def fmt(values) -> str:
@@ -458,9 +482,9 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
                     f'    <axis xyz="{fmt(link.axis)}"/>']
             lower, upper = link.position_limits
             if not (math.isfinite(lower) and math.isfinite(upper)):
-                lower, upper = -1e9, 1e9  # URDF needs limits on revolute/prismatic joints: none in effect
-            effort = float(link.effort_limit) if math.isfinite(link.effort_limit) else 0.0
-            velocity = float(link.velocity_limit) if math.isfinite(link.velocity_limit) else 0.0
+                lower, upper = -NO_LIMIT, NO_LIMIT  # URDF needs limits on revolute/prismatic joints: none in effect
+            effort = float(link.effort_limit) if math.isfinite(link.effort_limit) else NO_LIMIT
+            velocity = float(link.velocity_limit) if math.isfinite(link.velocity_limit) else NO_LIMIT
             out.append(f'    <limit effort="{effort!r}" lower="{lower!r}" upper="{upper!r}" velocity="{velocity!r}"/>')
             out.append('  </joint>')
             parent = child

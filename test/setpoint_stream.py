@@ -4,8 +4,8 @@ Used by test_replay_streaming.py (replay equals live, command by command) and
 benchmarks/setpoint_latency.py (figures). A helper process publishes joint states at ``state_hz``
 (random postures and velocities, as a moving device gives) and, from the same loop, setpoints at
 ``setpoint_hz``, each at a random phase within its state period: single-point streaming JointTrajectory messages, with every tenth a three-point
-trajectory whose first point is later than 0 (it starts from the current setpoint) and every
-seventh for one arm only. What the node did comes from its own MCAP recording: when each
+trajectory whose first point is later than 0 (it starts from the current setpoint, and stays near
+it: a lead segment that leaves the limits is refused) and every seventh for one arm only. What the node did comes from its own MCAP recording: when each
 trajectory became active (its log time) against when it was published (its publish time, the DDS
 source timestamp), and which cycles came after.
 """
@@ -45,6 +45,7 @@ n = len(names)
 scale = np.where(np.arange(n) % 6 == 2, 0.05, 0.4)  # the prismatic joints move little
 period, every = 1.0 / state_hz, max(1, int(round(state_hz / setpoint_hz)))
 sent = 0
+last_q, last_qd = np.zeros(n), np.zeros(n)  # the setpoint the node holds (a trajectory's lead starts there)
 due = time.monotonic()
 end = due + seconds
 k = 0
@@ -57,13 +58,18 @@ while due < end:
     if k % every == every // 2:
         time.sleep(rng.uniform(0.0, 0.9) * period)  # a planner's phase is its own: anywhere in the cycle
         q, qd, qdd = rng.uniform(-1, 1, (3, n)) * scale
-        if sent % 10 == 9:
-            trajectory = make_trajectory(names, [0.015, 0.03, 0.06], [q, q * 0.5, q * 0.2], [qd, qd, qd * 0.0],
-                                         [qdd, qdd, qdd * 0.0])
+        if sent % 10 == 9:  # from the current setpoint to near where it is, over a lead the limits allow
+            # from wherever the node's setpoint is (a 0.8 rad step at most: 2.4 rad/s, 19 rad/s² on a 0.5 s lead)
+            near = last_q + rng.uniform(-1, 1, n) * scale * 0.005
+            trajectory = make_trajectory(names, [0.5, 0.515, 0.53], [near, near, near], [qd * 0.0] * 3,
+                                         [qdd * 0.0] * 3)
+            last_q, last_qd = near, qd * 0.0
         elif sent % 7 == 6:
             trajectory = make_trajectory(names[:n // 2], [0.0], [q[:n // 2]], [qd[:n // 2]], [qdd[:n // 2]])
+            last_q[:n // 2], last_qd[:n // 2] = q[:n // 2], qd[:n // 2]
         else:
             trajectory = make_trajectory(names, [0.0], [q], [qd], [qdd])
+            last_q, last_qd = q.copy(), qd.copy()
         setpoints.publish(trajectory)
         sent += 1
     k += 1

@@ -44,6 +44,11 @@ def _with_effort_nan(text: str) -> str:
     return _first_number(text, 'effort="', after='<joint name="left_joint_2"')
 
 
+def _with_effort_zero(text: str) -> str:
+    """URDF effort="0": once read as "unlimited", refused now as the YAML refuses 0 (issue 27, item 7)."""
+    return _first_number(text, 'effort="', "0", after='<joint name="left_joint_2"')
+
+
 HOSTILE = {
     "limit/effort": _with_effort_nan,
     "axis/xyz": lambda t: _first_number(t, '<axis xyz="'),
@@ -131,15 +136,31 @@ def test_clamped_commands_are_finite_even_with_an_infinite_scale_product():
 def test_nodes_exit_2_on_a_nan_robot_description(executable):
     arms = ["-p", "arm_names:=[left,right]", "-p", "arm_base_links:=[world,world]",
             "-p", "arm_tip_links:=[left_link_6,right_link_6]"]
-    for text, expected in ((_with_effort_nan(URDF), "limit/effort"), ("/dev/zero", "not URDF text")):
+    for text, expected in ((_with_effort_nan(URDF), "limit/effort"), ("/dev/zero", "not URDF text"),
+                           (_with_effort_zero(URDF), "joint 'left_joint_2': field 'limit/effort': must be > 0")):
         done = subprocess.run([str(BIN / executable), "--ros-args", "-p", f"robot_description:={text}", *arms],
                               capture_output=True, text=True, timeout=60)
         assert done.returncode == 2, (done.returncode, done.stderr[-2000:])
         assert "robot_description" in done.stderr and expected in done.stderr, done.stderr[-2000:]
 
 
-def test_node_exits_2_on_a_nan_urdf_on_the_topic():
-    """robot_state_publisher's latched topic carries a URDF with a NaN effort limit: refused, exit 2."""
+@pytest.mark.parametrize("executable, gravity, expected", [
+    ("lagrange_feedforward_node", "[0.0, -9.81]", "expected 3 numbers [m/s²], got 2"),
+    ("lagrange_trajectory_feedforward", "[1.0e300, 0.0, 0.0]", "|g| = 1e+300 m/s²"),
+])
+def test_nodes_exit_2_on_a_bad_gravity_parameter(executable, gravity, expected):
+    """The gravity parameter is checked at start, whatever the model (here the default YAML): exit 2
+    naming it. It is read-only, so it cannot change at run time."""
+    done = subprocess.run([str(BIN / executable), "--ros-args", "-p", f"gravity:={gravity}"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, (done.returncode, done.stderr[-2000:])
+    assert f"parameter 'gravity': {expected}" in done.stderr, done.stderr[-2000:]
+
+
+@pytest.mark.parametrize("hostile, expected", [(_with_effort_nan, "limit/effort"),
+                                               (_with_effort_zero, "field 'limit/effort': must be > 0")])
+def test_node_exits_2_on_a_bad_urdf_on_the_topic(hostile, expected):
+    """robot_state_publisher's latched topic carries a URDF with a NaN or zero effort limit: refused, exit 2."""
     import rclpy
     from rclpy.context import Context
     from std_msgs.msg import String
@@ -150,7 +171,7 @@ def test_node_exits_2_on_a_nan_urdf_on_the_topic():
     rclpy.init(context=context)
     node = rclpy.create_node("description_publisher", context=context)
     pub = node.create_publisher(String, "/hostile_description", ROBOT_DESCRIPTION_QOS)
-    pub.publish(String(data=_with_effort_nan(URDF)))
+    pub.publish(String(data=hostile(URDF)))
     try:
         process = subprocess.Popen([str(BIN / "lagrange_feedforward_node"), "--ros-args", "-p",
                                     "robot_description_topic:=/hostile_description", "-p",
@@ -166,4 +187,4 @@ def test_node_exits_2_on_a_nan_urdf_on_the_topic():
         node.destroy_node()
         rclpy.try_shutdown(context=context)
     assert process.returncode == 2, err[-2000:]
-    assert "robot_description_topic" in err and "left_joint_2" in err and "limit/effort" in err, err[-2000:]
+    assert "robot_description_topic" in err and "left_joint_2" in err and expected in err, err[-2000:]

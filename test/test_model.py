@@ -89,6 +89,10 @@ def test_good_file_loads(tmp_path):
     ({"type": "spherical"}, "type", "unknown joint type"),
     ({"joint": "j1"}, "joint", "duplicate joint name"),
     ({"effort_limit": -3.0}, "effort_limit", "must be > 0"),
+    ({"effort_limit": 0.0}, "effort_limit", "must be > 0 and finite, got 0.0 (0 is not 'unlimited'"),
+    ({"velocity_limit": 0}, "velocity_limit", "must be > 0 and finite, got 0"),
+    ({"inertia": [0.0, 0.01, 0.01]}, "inertia", "not positive definite"),  # a rod: semidefinite
+    ({"inertia": [0.0, 0.0, 0.0]}, "inertia", "not positive definite"),  # a point mass
     ({"friction": {"viscous": 0.1, "static": 1.0}}, "static", "unknown key"),
     ({"mass": float("nan")}, "mass", "finite"),
 ])
@@ -123,14 +127,45 @@ def test_duplicate_joint_across_arms_is_refused(tmp_path):
 
 @pytest.mark.parametrize("change, message", [
     ({"gravity": [0.0, 9.81]}, "field 'gravity': expected 3 numbers"),
+    ({"gravity": [1e300, 0.0, 0.0]}, "field 'gravity': |g| = 1e+300 m/s²"),
+    ({"gravity": [0.0, 0.0, -981.0]}, "more than the 100 m/s²"),  # cm/s², a unit error
+    ({"gravity": [0.0, float("nan"), 0.0]}, "field 'gravity': expected 3 finite numbers"),
+    ({"gravity": "down"}, "field 'gravity': expected 3 numbers"),
     ({"arms": []}, "field 'arms': expected a non-empty list"),
     ({"robot": 1}, "field 'robot': unknown key"),
 ])
 def test_bad_device_fields_are_named(tmp_path, change, message):
     device = _device()
     device.update(change)
-    with pytest.raises(ModelError, match=message):
+    with pytest.raises(ModelError, match=re.escape(message)):
         load_device(_write(tmp_path, device))
+
+
+def test_a_thin_plate_is_a_body_and_no_gravity_is_gravity(tmp_path):
+    """The triangle inequality's equality (a thin plate, a disc: Izz = Ixx + Iyy) is the limit of real
+    bodies and is accepted; zero gravity (a test in orbit, a balanced device) too."""
+    device = _device(inertia=[0.01, 0.02, 0.03])
+    device["gravity"] = [0.0, 0.0, 0.0]
+    loaded = load_device(_write(tmp_path, device))
+    np.testing.assert_array_equal(loaded.spec.gravity, [0.0, 0.0, 0.0])
+
+
+def test_the_gravity_rule_is_the_same_for_with_gravity_and_replay(capsys):
+    """``with_gravity`` and replay's ``--gravity`` refuse what a model file refuses, naming it."""
+    from conftest import need_shared_bags
+    from lagrange_dynamics.model import with_gravity
+    from lagrange_dynamics.replay.cli import main as replay_main
+    spec = load_device(default_model_path()).spec
+    assert with_gravity(spec, [0.0, 9.81, 0.0]).arms[1].gravity == (0.0, 9.81, 0.0)
+    for bad, message in (([0.0, 9.81], "expected 3 numbers"), ([1e300, 0.0, 0.0], "|g| = 1e+300"),
+                         ([float("inf"), 0.0, 0.0], "expected 3 finite numbers")):
+        with pytest.raises(ModelError, match=re.escape(message)):
+            with_gravity(spec, bad)
+    bag = need_shared_bags() / "iiwa14_sim_effort_jointspace"
+    for values, message in ((["1e300", "0", "0"], "--gravity: |g| = 1e+300"),
+                            (["nan", "0", "-9.81"], "--gravity: expected 3 finite numbers")):
+        assert replay_main([str(bag), "--gravity", *values, "--no-progress"]) == 2
+        assert message in capsys.readouterr().err
 
 
 def test_bad_base_is_named(tmp_path):

@@ -72,6 +72,47 @@ def test_every_run_time_parameter_is_declared_by_the_node_and_not_read_only():
         assert rows.get(name) == "no", name
 
 
+def test_each_settings_range_is_the_descriptors_and_the_librarys():
+    """One home for a range (review of issue 27: wrench_timeout, max_wrench_force and friction_band
+    had one range in the descriptor and another in the library): every numeric run-time parameter's
+    descriptor range is SETTING_RANGES', and the library takes each bound and refuses just outside."""
+    import math
+
+    import rclpy
+    from rclpy.context import Context
+
+    from lagrange_dynamics.feedforward.checks import SETTING_RANGES
+    from lagrange_dynamics.ros.node import FeedforwardNode
+
+    context = Context()
+    rclpy.init(context=context, args=["--ros-args", "--log-level", "fatal"])
+    try:
+        node = FeedforwardNode(context=context)
+        try:
+            declared = {name: node.describe_parameter(name) for name in RUNTIME_PARAMETERS}
+        finally:
+            node.close()
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    numeric = {name for name, d in declared.items() if d.type == ParameterType.PARAMETER_DOUBLE}
+    assert numeric == set(SETTING_RANGES), numeric ^ set(SETTING_RANGES)
+    for name in numeric:
+        (r,) = declared[name].floating_point_range
+        low, high, _ = SETTING_RANGES[name]
+        assert (r.from_value, r.to_value) == (low, high), name
+        inside = [low, high, high * (1 + 0.5e-6), low * (1 - 0.5e-6)]  # rclpy takes an edge within its tolerance
+        outside = [high * (1 + 2e-6) if high else math.nextafter(high, math.inf),
+                   low * (1 - 2e-6) if low else math.nextafter(low, -math.inf)]
+        for value in inside:
+            FeedforwardController(DEVICE).set_parameters({name: value})
+        for value in outside:
+            with pytest.raises(ValueError, match=name):
+                FeedforwardController(DEVICE).set_parameters({name: value})
+    from lagrange_dynamics.feedforward.checks import EDGE_REL_TOL
+    assert EDGE_REL_TOL == rclpy.node.Node.PARAM_REL_TOL  # the descriptors' edge rule, mirrored
+
+
 def _value(value) -> ParameterValue:
     if isinstance(value, bool):
         return ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
@@ -113,3 +154,76 @@ def test_node_process_refuses_a_half_valid_atomic_set_and_keeps_its_watchdog(tmp
         delay = zeros[0] - last
         print(f"\nstates stop -> zero command after the refused set: {delay * 1e3:.1f} ms")
         assert delay < 0.5, delay  # a regression guard: 5 s if the refused state_timeout had been applied
+
+
+# --- every value a parameter set can carry (issue 27 point 6) ---------------------------------------------------
+
+def test_an_infinite_timeout_beside_a_valid_scale_is_refused_before_anything_is_applied():
+    """It raised OverflowError (int(inf * 1e9)) after torque_scale had been applied."""
+    controller = FeedforwardController(DEVICE)
+    before = _snapshot(controller)
+    with pytest.raises(ValueError, match="wrench_timeout"):
+        controller.set_parameters({"torque_scale": 0.5, "wrench_timeout": float("inf")})
+    assert _snapshot(controller) == before and controller.wrench_timeout_ns == 100 * MS
+
+
+@pytest.mark.parametrize("name", ["max_wrench_force", "max_wrench_torque", "state_timeout", "setpoint_timeout",
+                                  "wrench_timeout", "friction_band", "acceleration_cutoff_hz"])
+@pytest.mark.parametrize("value", [float("inf"), float("nan"), -1.0, "0.5", True])
+def test_no_setting_takes_an_infinite_nan_negative_or_non_number(name, value):
+    with pytest.raises(ValueError, match=name):
+        FeedforwardController(DEVICE).set_parameters({name: value})
+
+
+def test_the_constructor_refuses_what_a_parameter_set_refuses():
+    """Replay and the command-line tools build the controller from their settings: the same rule."""
+    with pytest.raises(ValueError, match="wrench_timeout"):
+        FeedforwardController(DEVICE, wrench_timeout=float("inf"))
+    with pytest.raises(ValueError, match="max_wrench_force"):
+        FeedforwardController(DEVICE, max_wrench_force=float("inf"))
+    with pytest.raises(ValueError, match="setpoint_timeout"):
+        FeedforwardController(DEVICE, setpoint_timeout=float("nan"))
+
+
+from hypothesis import given, strategies as st  # noqa: E402
+
+_NUMBERS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10, 10),
+                     st.sampled_from([0.0, 1e-3, 0.05, 0.5, 1.0, 2.0, 3.0, 60.0, 1e7, 1e300]))
+_VALUES = {name: _NUMBERS for name in RUNTIME_PARAMETERS}
+_VALUES.update(state_source=st.sampled_from(["setpoint", "measured", "guess", ""]),
+               mode=st.sampled_from(["feedforward", "compensation", "bogus"]),
+               check_state_stamps=st.one_of(st.booleans(), st.sampled_from([0, 1.0, "yes"])))
+
+
+def _settings(controller: FeedforwardController) -> dict:
+    """Every run-time setting as the controller holds it, by parameter name."""
+    g = controller.gains
+    return {"state_source": controller.state_source, "setpoint_timeout": controller.setpoint_timeout,
+            "state_timeout": controller.state_timeout, "torque_scale": controller.torque_scale,
+            "limit_margin": controller.policy.limit_margin, "check_state_stamps": controller.check_stamps,
+            "mode": controller.mode, "compensation_gravity": g.gravity, "compensation_friction": g.friction,
+            "compensation_coriolis": g.coriolis, "compensation_inertia": g.inertia, "friction_band": g.friction_band,
+            "acceleration_cutoff_hz": g.cutoff_hz, "wrench_timeout": controller.wrench_timeout_ns * 1e-9,
+            "force_feedback_scale": controller.force_feedback_scale, "max_wrench_force": controller.max_wrench_force,
+            "max_wrench_torque": controller.max_wrench_torque}
+
+
+@given(st.dictionaries(st.sampled_from(RUNTIME_PARAMETERS), st.none(), min_size=1).flatmap(
+    lambda names: st.fixed_dictionaries({name: _VALUES[name] for name in names})))
+def test_any_parameter_set_is_applied_whole_or_refused_with_nothing_changed(changes):
+    """Generated sets of valid, invalid, infinite, NaN and ill-typed values: only ValueError is ever
+    raised, and then nothing changed; otherwise every value was applied."""
+    controller = FeedforwardController(DEVICE)
+    before = _settings(controller)
+    try:
+        controller.set_parameters(changes)
+    except ValueError:
+        assert _settings(controller) == before
+        return
+    after = _settings(controller)
+    for name, value in changes.items():
+        if isinstance(value, str) or isinstance(value, bool):
+            assert after[name] == value, name
+        else:  # wrench_timeout is held in ns
+            assert after[name] == pytest.approx(value, rel=1e-9, abs=1e-9), name
+    assert all(after[name] == before[name] for name in before if name not in changes)

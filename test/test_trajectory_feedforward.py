@@ -112,11 +112,15 @@ def test_point_efforts_refuse_what_the_node_refuses(motion):
         point_efforts(trajectory_fields(make_trajectory(LEFT, backwards, positions)), DEVICE, policy)
 
 
-def test_torque_scale_and_clamp_apply_to_the_points(motion):
-    times, positions, velocities, accelerations = motion
-    hard = np.clip(accelerations * 200, -380, 380)  # inside the limits widened by limit_margin 1 (200 rad/s²)
-    hard[:, 2] = np.clip(hard[:, 2], -90, 90)  # the prismatic joint: 50 m/s²
-    msg = make_trajectory(LEFT, times, positions, velocities, hard)
+def test_torque_scale_and_clamp_apply_to_the_points():
+    """A hard motion inside the limits widened by limit_margin 1 at the points and on every segment
+    between them: q = A sin(19 t + φ) sampled every 20 ms (revolute A = 1 rad: 19 rad/s, 361 rad/s²
+    against 20 and 400; the prismatic joint A = 0.2 m: 3.8 m/s, 72 m/s² against 4 and 100)."""
+    times = np.arange(0.0, 1.5001, 0.02)[:, None]
+    amplitude, phase = np.where(np.arange(6) == 2, 0.2, 1.0), np.linspace(0.0, 2.0, 6)
+    positions, velocities = amplitude * np.sin(19 * times + phase), 19 * amplitude * np.cos(19 * times + phase)
+    hard = -19 ** 2 * amplitude * np.sin(19 * times + phase)
+    msg = make_trajectory(LEFT, times[:, 0], positions, velocities, hard)
     result = point_efforts(trajectory_fields(msg), DEVICE, CyclePolicy(DEVICE, torque_scale=1.5, limit_margin=1.0))
     limit = DEVICE.effort_limit[DEVICE.slices["left"]]
     np.testing.assert_allclose(result.effort, np.clip(1.5 * result.model_effort, -limit, limit))

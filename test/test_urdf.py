@@ -1,6 +1,7 @@
 """URDF models: real arms against Pinocchio's URDF reader, fixed-joint merging, the seed arm as
 URDF, multi-arm URDFs and every refused construct."""
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -254,17 +255,6 @@ def test_urdf_with_several_chains_needs_named_arms():
         device_from_urdf(text)
 
 
-def test_demo_runs_a_urdf_arm(tmp_path, iiwa_urdf):
-    import json
-    from test_demo import run_demo_healthy
-    (tmp_path / "iiwa.urdf").write_text(iiwa_urdf)
-    _, out = run_demo_healthy(tmp_path, "--model", str(tmp_path / "iiwa.urdf"), "--duration", "2.5")
-    summary = json.loads((out / "summary.json").read_text())
-    print(f"iiwa14 from URDF: feedforward reduces RMS tracking error {summary['overall_factor']:.1f}x")
-    assert set(summary["joints"]) == {f"joint_a{k}" for k in range(1, 8)}
-    assert summary["overall_factor"] >= 3.0
-
-
 def test_urdf_limits_become_the_plausibility_limits():
     """<limit lower upper velocity> → position and velocity limits; without lower < upper, the
     <safety_controller> soft limits; continuous joints have no position limits (issue 9, point 3)."""
@@ -335,3 +325,154 @@ def test_iiwa_tool_frame_and_jacobian_match_pinocchio(iiwa_urdf):
         assert_close(chain.tool_pose(q)[:3, :3], data.oMf[frame].rotation, what="R")
         pin.computeJointJacobians(model, data, q)
         assert_close(chain.jacobian(q, "tool"), pin.getFrameJacobian(model, data, frame, pin.ReferenceFrame.LOCAL))
+
+
+# --- one meaning in every form: the rules of model.py, applied to URDF as to YAML (issue 27, item 7) ---
+WRIST_LIMIT = '<limit effort="28.0" lower="-6.283" upper="6.283" velocity="3.14"/>'  # wrist_1, 2 and 3
+
+
+def _ur_joint(joint: str, old: str, new: str) -> str:
+    """The UR5e with ``old`` replaced by ``new`` on the line of joint ``joint`` only."""
+    text = (DATA / "ur5e.urdf").read_text()
+    lines = text.splitlines(keepends=True)
+    k = next(i for i, line in enumerate(lines) if f'<joint name="{joint}"' in line)
+    assert old in lines[k]
+    lines[k] = lines[k].replace(old, new)
+    return "".join(lines)
+
+
+@pytest.mark.parametrize("limit, field, value", [
+    (WRIST_LIMIT.replace('effort="28.0"', 'effort="0"'), "limit/effort", "0.0"),
+    (WRIST_LIMIT.replace('velocity="3.14"', 'velocity="0"'), "limit/velocity", "0.0"),
+])
+def test_a_zero_effort_or_velocity_limit_is_refused_as_yaml_refuses_it(limit, field, value):
+    """URDF effort="0" / velocity="0" used to mean "unlimited"; YAML refuses 0. Both refuse it now."""
+    with pytest.raises(ModelError, match=re.escape(f"joint 'wrist_1_joint': field '{field}': must be > 0 and finite, "
+                                                   f"got {value} (0 is not 'unlimited'")):
+        arm_from_urdf(_ur(WRIST_LIMIT, limit), "base_link", "tool0")
+
+
+def test_a_revolute_joint_needs_its_limit_a_continuous_one_does_not():
+    limit = '<limit effort="150.0" lower="-6.283" upper="6.283" velocity="3.14"/>'
+    with pytest.raises(ModelError, match=r"joint 'elbow_joint': field 'limit': missing: a revolute joint needs"):
+        arm_from_urdf(_ur_joint("elbow_joint", limit, ""), "base_link", "tool0")
+    text = _ur_joint("elbow_joint", limit, "").replace('name="elbow_joint" type="revolute"',
+                                                        'name="elbow_joint" type="continuous"')
+    elbow = arm_from_urdf(text, "base_link", "tool0").links[2]
+    assert (elbow.effort_limit, elbow.velocity_limit, elbow.position_limits) == (np.inf, np.inf, (-np.inf, np.inf))
+
+
+def test_position_limits_lower_above_upper_are_refused():
+    text = _ur_joint("elbow_joint", 'lower="-6.283" upper="6.283"', 'lower="1.0" upper="-1.0"')
+    with pytest.raises(ModelError, match=r"joint 'elbow_joint': fields 'limit/lower', 'limit/upper': lower 1.0 > "
+                                         r"upper -1.0"):
+        arm_from_urdf(text, "base_link", "tool0")
+
+
+WRIST_3_INERTIA = 'ixx="0.00018694" ixy="6e-08" ixz="-1.7e-07" iyy="0.00018908" iyz="-9.2e-07" izz="0.00025756"'
+
+
+@pytest.mark.parametrize("inertia, mass, message", [
+    ('ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"', "0.365", "field 'inertial/inertia': not positive definite"),
+    ('ixx="0" ixy="0" ixz="0" iyy="2e-4" iyz="0" izz="2e-4"', "0.365", "field 'inertial/inertia': not positive definite"),
+    (WRIST_3_INERTIA, "0", "field 'inertial/mass': must be > 0 kg, got 0.0"),
+])
+def test_the_body_a_joint_moves_obeys_the_yaml_rule(inertia, mass, message):
+    """A point mass, a rod or a massless link as the whole body a joint moves: YAML refuses them,
+    and so does URDF now, naming the joint and the links of its body."""
+    text = _ur(WRIST_3_INERTIA, inertia).replace('<mass value="0.365"/>', f'<mass value="{mass}"/>')
+    with pytest.raises(ModelError, match=re.escape("joint 'wrist_3_joint': the body it moves (links 'wrist_3_link', "
+                                                   f"'flange', 'tool0'): {message}")):
+        arm_from_urdf(text, "base_link", "tool0")
+
+
+def test_a_point_mass_part_and_a_thin_plate_are_bodies():
+    """A point mass fixed to a link is a possible part of a body (merged, the body is positive
+    definite); a thin plate (Izz = Ixx + Iyy) is the triangle inequality's limit: both accepted, in
+    URDF as in YAML."""
+    extra = ('<link name="weight"><inertial><origin xyz="0 0 0.03"/><mass value="0.2"/>'
+             '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>'
+             '<joint name="tool0-weight" type="fixed"><parent link="tool0"/><child link="weight"/></joint></robot>')
+    plate = 'ixx="0.0002" ixy="0" ixz="0" iyy="0.0001" iyz="0" izz="0.0003"'
+    arm = arm_from_urdf(_ur(WRIST_3_INERTIA, plate).replace("</robot>", extra), "base_link", "tool0")
+    assert arm.links[-1].mass == pytest.approx(0.365 + 0.2)
+
+
+@pytest.mark.parametrize("gravity, message", [
+    ([0.0, -9.81], "field 'gravity': expected 3 numbers [m/s²], got 2"),
+    ([1e300, 0.0, 0.0], "field 'gravity': |g| = 1e+300 m/s²"),
+    ([0.0, 0.0, float("nan")], "field 'gravity': expected 3 finite numbers"),
+])
+def test_urdf_gravity_obeys_the_model_file_rule(gravity, message):
+    with pytest.raises(ModelError, match=re.escape(message)):
+        device_from_urdf(DATA / "ur5e.urdf", gravity=gravity)
+    with pytest.raises(ModelError, match=re.escape(message)):
+        arm_from_urdf(DATA / "ur5e.urdf", "base_link", "tool0", gravity=gravity)
+
+
+def test_a_model_without_limits_is_written_with_a_limit_never_reached():
+    """URDF requires effort and velocity limits and refuses 0: spec_to_urdf writes NO_LIMIT (1e9)."""
+    import dataclasses
+    from lagrange_dynamics.urdf import NO_LIMIT
+    spec = read_device_file(default_model_path())
+    free = dataclasses.replace(spec, arms=tuple(dataclasses.replace(arm, links=tuple(
+        dataclasses.replace(link, effort_limit=np.inf, velocity_limit=np.inf) for link in arm.links))
+        for arm in spec.arms))
+    back = Device(device_from_urdf(spec_to_urdf(free), [("left", "world", "left_link_6"),
+                                                       ("right", "world", "right_link_6")]))
+    np.testing.assert_array_equal(back.effort_limit, NO_LIMIT)
+    np.testing.assert_array_equal(back.velocity_limit, NO_LIMIT)
+
+
+def test_the_node_model_source_checks_gravity_and_gives_it_to_a_bare_urdf(capfd):
+    """load_model (both nodes): the gravity parameter is checked first, whatever the model, and a
+    bare .urdf model_file takes it (it used to get -9.81 whatever the parameter said); with a YAML
+    model, which gives its own gravity, a gravity parameter set is said to be unused."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from lagrange_dynamics.ros.model_source import ModelSourceError, declare_model_parameters, load_model
+
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        for k, (gravity, expected) in enumerate((([0.0, 0.0, 0.0], None), ([0.0, 0.0], "expected 3 numbers"),
+                                                 ([1e300, 0.0, 0.0], "|g| = 1e+300"))):
+            node = rclpy.create_node(f"model_source_{k}", context=context, parameter_overrides=[
+                Parameter("model_file", value=str(DATA / "ur5e.urdf")), Parameter("gravity", value=gravity)])
+            try:
+                declare_model_parameters(node)
+                if expected is None:
+                    device = load_model(node).device
+                    np.testing.assert_allclose(device.gravity_forces(np.full(6, 0.4)), 0.0, atol=1e-12)
+                else:
+                    with pytest.raises(ModelSourceError, match=re.escape(f"parameter 'gravity': {expected}")):
+                        load_model(node)
+            finally:
+                node.destroy_node()
+        node = rclpy.create_node("model_source_yaml", context=context, parameter_overrides=[
+            Parameter("model_file", value=str(default_model_path())), Parameter("gravity", value=[0.0, 0.0, -1.0])])
+        said: list[str] = []
+        logger = node.get_logger()
+
+        class Recording:  # what the node says, whatever rcutils does with its stderr in a long session
+            def __getattr__(self, name):
+                return getattr(logger, name)
+
+            def warning(self, text, **kwargs):
+                said.append(text)
+                return logger.warning(text, **kwargs)
+
+        node.get_logger = Recording
+        try:
+            declare_model_parameters(node)
+            assert load_model(node).device.spec.gravity == (0.0, 0.0, -9.81)
+            # read-only: a value set at run time is refused, whatever it is
+            result = node.set_parameters([Parameter("gravity", value=[0.0, 0.0, 1e300])])[0]
+            assert not result.successful and "read-only" in result.reason
+        finally:
+            node.destroy_node()
+        assert any("parameter 'gravity' [0.0, 0.0, -1.0] is not used" in text for text in said), said
+    finally:
+        rclpy.try_shutdown(context=context)

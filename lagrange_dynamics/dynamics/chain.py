@@ -19,6 +19,7 @@ from lagrange_dynamics.dynamics.kinematics import cross, forward_kinematics
 from lagrange_dynamics.dynamics.parameters import ChainParameters
 from lagrange_dynamics.dynamics.compiled import MAX_JOINTS, CompiledDynamics, backend_notice, compiled_backend
 from lagrange_dynamics.dynamics.rnea_codegen import GeneratedDynamics
+from lagrange_dynamics.dynamics.wrench_torques import WrenchTorques
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.model import ArmSpec, arm_from_dict
 
@@ -93,6 +94,7 @@ class Chain:
         self.dynamics = CompiledDynamics(self.params, kernels) if kernels else self.generated
         self.backend = "compiled" if kernels else "python"
         self._compiled = kernels is not None
+        self._wrench_torques = WrenchTorques(self.params, spec.tool_xyz, spec.tool_matrix, spec.base_frame_matrix)
 
     @classmethod
     def from_dict(cls, arm: Mapping[str, Any], gravity: Sequence[float] = (0.0, 0.0, -9.81)) -> "Chain":
@@ -163,6 +165,25 @@ class Chain:
             into = np.swapaxes(axes, 1, 2)  # world → frame
             jac = np.concatenate([into @ jac[:, :3], into @ jac[:, 3:]], axis=1)
         return jac[0] if single else jac
+
+    def wrench_torques(self, q: Any, wrench: Any, frame: str = "world") -> np.ndarray:
+        """J(q)ᵀ w: the joint torques (n,) or (N, n) [N m | N] that a wrench w (6,) = force [N],
+        torque [N m] at the tool point, in ``frame``'s axes (as :meth:`jacobian`), transmits. One
+        state on Python floats (:mod:`~.wrench_torques`: no numpy call), a trajectory batched."""
+        if frame not in ("world", "base", "tool"):
+            raise ValueError(f"frame: {frame!r} is not one of world, base, tool")
+        w = np.asarray(wrench, float)
+        if w.shape != (6,):
+            raise ValueError(f"wrench: expected shape (6,), got {w.shape}")
+        if np.ndim(q) == 1:
+            return np.asarray(self.wrench_torques_list(_single_list("q", q, self.n), w.tolist(), frame))
+        return np.einsum("...rn,r->...n", self.jacobian(q, frame), w)
+
+    def wrench_torques_list(self, q: Sequence[float], wrench: Sequence[float], frame: str,
+                            scale: float = 1.0) -> list[float]:
+        """``scale`` · J(q)ᵀ w for one state, lists in and out, unchecked (the node's cycle: its
+        inputs were checked when taken)."""
+        return self._wrench_torques.torques(q, wrench, frame, scale)
 
     # --- the seed's construction -------------------------------------------------------------
     def _blocks(self, *arrays: np.ndarray, chunk: int):

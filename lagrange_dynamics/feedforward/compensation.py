@@ -36,6 +36,8 @@ from typing import Sequence
 
 import numpy as np
 
+from lagrange_dynamics.feedforward.checks import check_setting
+
 __all__ = ["CompensationGains", "DerivativeEstimator", "VelocityDifferentiator", "compensation_torque",
            "compensation_torques", "derivative_estimator", "force_feedback", "smooth_friction", "wrench_is_fresh"]
 
@@ -52,14 +54,12 @@ class CompensationGains:
     cutoff_hz: float = 20.0
 
     def __post_init__(self) -> None:
-        for name in ("gravity", "friction", "coriolis", "inertia"):
-            value = getattr(self, name)
-            if not 0.0 <= value <= 1.0:
-                raise ValueError(f"compensation_{name}: must be in [0, 1], got {value}")
-        if not self.friction_band > 0.0:
-            raise ValueError(f"friction_band: must be > 0, got {self.friction_band}")
-        if not self.cutoff_hz > 0.0:
-            raise ValueError(f"acceleration_cutoff_hz: must be > 0, got {self.cutoff_hz}")
+        checked = {name: check_setting(f"compensation_{name}", getattr(self, name))
+                   for name in ("gravity", "friction", "coriolis", "inertia")}
+        checked["friction_band"] = check_setting("friction_band", self.friction_band)
+        checked["cutoff_hz"] = check_setting("acceleration_cutoff_hz", self.cutoff_hz)
+        for name, value in checked.items():  # floats, whatever real number type they came as
+            object.__setattr__(self, name, value)
 
 
 class VelocityDifferentiator:
@@ -199,5 +199,4 @@ def force_feedback(chain, q: np.ndarray, wrench: np.ndarray, frame: str, scale: 
     Returns:
         (n,) or (N, n) [N m | N], the node's cycle (one state) and replay (a batch) alike.
     """
-    jacobian = chain.jacobian(np.asarray(q, float), frame)  # (6, n) or (N, 6, n)
-    return scale * np.einsum("...rn,r->...n", jacobian, np.asarray(wrench, float))
+    return scale * chain.wrench_torques(q, wrench, frame)  # one state on Python floats, a batch with numpy

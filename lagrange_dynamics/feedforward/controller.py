@@ -45,7 +45,8 @@ from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.compensation import CompensationGains, DerivativeEstimator, compensation_torque, \
     derivative_estimator, force_feedback, wrench_is_fresh
-from lagrange_dynamics.feedforward.policy import STATE_SOURCES, CyclePolicy, model_inputs
+from lagrange_dynamics.feedforward.checks import check_setting
+from lagrange_dynamics.feedforward.policy import STATE_SOURCES, CyclePolicy, model_inputs, placeholder_position
 from lagrange_dynamics.feedforward.setpoints import ActiveTrajectory, SetpointStore
 
 __all__ = ["ActiveTrajectory", "CycleOutput", "FEEDBACK_PARAMETERS", "FeedforwardController", "GAIN_PARAMETERS", "Level",
@@ -109,6 +110,7 @@ class Counters:
     wrench_cycles: int = 0
     stale_wrenches: int = 0
     implausible_estimates: int = 0  # arm cycles whose estimated q̇ or q̈̂ was outside the limits
+    implausible_setpoints: int = 0  # arm cycles whose sampled setpoint was outside the limits (gravity instead)
 
 
 class FeedforwardController:
@@ -136,8 +138,8 @@ class FeedforwardController:
         self._arm_parts = [(name, device.slices[name], chain.dynamics) for name, chain in device.arms.items()]
         self._arm_indices = {name: list(range(device.n))[part] for name, part, _ in self._arm_parts}
         self._all_arms = tuple(device.arms)
-        self._q: list[float] | None = None  # device order; arms never measured hold 0.0 (never used)
-        self._qd: list[float] = [0.0] * device.n
+        self._q: list[float] | None = None  # device order; arms never measured hold placeholder_position
+        self._qd: list[float] = [0.0] * device.n  # 0 where the arm's last state had no velocities
         self._qd_known = {name: False for name in device.arms}  # whether the arm's last state had velocities
         self._state_ns: dict[str, int | None] = {name: None for name in device.arms}  # receipt [ns], per arm
         self._stamp_ns = {name: 0 for name in device.arms}  # header stamp [ns], per arm (0 = none)
@@ -149,7 +151,7 @@ class FeedforwardController:
         self.gains = gains or CompensationGains()
         self._chains = dict(device.arms)
         self.derivatives: dict[str, DerivativeEstimator] = {}  # arm → its q̇, q̈̂ estimator (compensation)
-        self._wrench: dict[str, tuple[np.ndarray, str, int]] = {}  # arm → ((6,) f, m; frame; receipt ns)
+        self._wrench: dict[str, tuple[list[float], str, int]] = {}  # arm → ((6,) f, m; frame; receipt ns)
         self.configure_force_feedback(wrench_timeout=wrench_timeout, force_feedback_scale=force_feedback_scale,
                                       max_wrench_force=max_wrench_force, max_wrench_torque=max_wrench_torque)
         self.set_mode(mode, self.gains)
@@ -161,8 +163,8 @@ class FeedforwardController:
         """Raise ValueError naming the first invalid setting (None = not being changed)."""
         if state_source is not None and state_source not in STATE_SOURCES:
             raise ValueError(f"state_source: {state_source!r} is not one of {', '.join(STATE_SOURCES)}")
-        if setpoint_timeout is not None and not setpoint_timeout > 0.0:
-            raise ValueError(f"setpoint_timeout: must be > 0 s, got {setpoint_timeout}")
+        if setpoint_timeout is not None:
+            check_setting("setpoint_timeout", setpoint_timeout)
         CyclePolicy.check_settings(torque_scale=torque_scale, limit_margin=limit_margin, state_timeout=state_timeout)
 
     def configure(self, *, state_source: str | None = None, setpoint_timeout: float | None = None,
@@ -209,13 +211,14 @@ class FeedforwardController:
     def check_force_feedback(*, wrench_timeout: float | None = None, force_feedback_scale: float | None = None,
                              max_wrench_force: float | None = None, max_wrench_torque: float | None = None) -> None:
         """Raise ValueError naming the first invalid force feedback setting (None: not being changed)."""
-        checks = (("wrench_timeout", wrench_timeout, lambda v: v > 0.0, "> 0 s"),
-                  ("force_feedback_scale", force_feedback_scale, lambda v: 0.0 <= v <= 2.0, "in [0, 2]"),
-                  ("max_wrench_force", max_wrench_force, lambda v: v > 0.0, "> 0 N"),
-                  ("max_wrench_torque", max_wrench_torque, lambda v: v > 0.0, "> 0 N m"))
-        for name, value, ok, rule in checks:
-            if value is not None and not ok(value):
-                raise ValueError(f"{name}: must be {rule}, got {value}")
+        if wrench_timeout is not None:
+            check_setting("wrench_timeout", wrench_timeout)
+        if force_feedback_scale is not None:
+            check_setting("force_feedback_scale", force_feedback_scale)
+        if max_wrench_force is not None:
+            check_setting("max_wrench_force", max_wrench_force)
+        if max_wrench_torque is not None:
+            check_setting("max_wrench_torque", max_wrench_torque)
 
     def set_parameters(self, changes: Mapping[str, Any]) -> None:
         """Apply a set of run-time parameter changes (RUNTIME_PARAMETERS names → values) all or none:
@@ -238,7 +241,7 @@ class FeedforwardController:
         gains = None
         if set(changes) & set(GAIN_PARAMETERS):
             fields = [f.name for f in dataclass_fields(CompensationGains)]
-            gains = replace(self.gains, **{field_name: float(changes[name]) for field_name, name
+            gains = replace(self.gains, **{field_name: changes[name] for field_name, name
                                            in zip(fields, GAIN_PARAMETERS) if name in changes})  # validates
         stamps = changes.get("check_state_stamps")
         if stamps is not None and not isinstance(stamps, bool):
@@ -269,10 +272,14 @@ class FeedforwardController:
         if frame is None:
             raise StateError(f"header.frame_id: frame {frame_id!r} is neither the arm's base frame nor its tool "
                              f"frame ({', '.join(repr(f) for f in frames)})")
-        wrench = np.asarray(list(force) + list(torque), float)
-        if wrench.shape != (6,) or not np.isfinite(wrench).all():
+        try:  # on floats, not numpy: this runs in the cycle, per arm
+            f3, m3 = [float(v) for v in force], [float(v) for v in torque]
+        except (TypeError, ValueError):
+            raise StateError("wrench: not numbers") from None
+        wrench = f3 + m3
+        if len(f3) != 3 or len(m3) != 3 or not all(map(math.isfinite, wrench)):
             raise StateError("wrench: non-finite value")
-        f, m = float(np.linalg.norm(wrench[:3])), float(np.linalg.norm(wrench[3:]))
+        f, m = math.hypot(*wrench[:3]), math.hypot(*wrench[3:])
         if f > self.max_wrench_force:
             raise StateError(f"wrench.force: |F| = {f:.4g} N is above max_wrench_force {self.max_wrench_force:g} N")
         if m > self.max_wrench_torque:
@@ -319,15 +326,13 @@ class FeedforwardController:
                 raise StateError(self.policy.stale_reason(age))
         if indices is None:
             self._q = list(q)
-            if qd is not None:
-                self._qd = list(qd)
+            self._qd = list(qd) if qd is not None else [0.0] * self.device.n
         else:
             if self._q is None:
-                self._q = [0.0] * self.device.n
+                self._q = placeholder_position(self.device).tolist()
             for k in indices:
                 self._q[k] = q[k]
-                if qd is not None:
-                    self._qd[k] = qd[k]
+                self._qd[k] = qd[k] if qd is not None else 0.0
         for arm in arms:
             self._state_ns[arm], self._stamp_ns[arm], self._qd_known[arm] = now_ns, stamp_ns, qd is not None
         if self.mode == "compensation":
@@ -436,6 +441,15 @@ class FeedforwardController:
             outs.append(replace(out, stamp_ns=now_ns))
         return outs
 
+    def stop(self, now_ns: int, reason: str) -> CycleOutput | None:
+        """The zero command that leaves every arm at rest at ``now_ns`` for ``reason`` (the node's exit,
+        a failed cycle): every arm zeroed, as the watchdog's zero, until a fresh state; None when
+        every arm's last command was zero already (nothing to stop). Replay sends the same at the
+        recorded stop event (:mod:`lagrange_dynamics.replay.engine`)."""
+        if all(self._zeroed.values()):
+            return None
+        return replace(self._zero_output(now_ns), message=f"{reason}: zero torques sent")
+
     def _stop_arms(self, arms: list[str], now_ns: int) -> CycleOutput:
         last = self._last_output  # an arm still commanded: there was a cycle
         effort, command = list(last.effort), list(last.command)
@@ -455,7 +469,8 @@ class FeedforwardController:
         received = [t for t in self._state_ns.values() if t is not None]
         age = f"{(now_ns - max(received)) * 1e-9:.3f} s old" if received else "never received"
         zeros = [0.0] * n
-        return CycleOutput(now_ns, list(self._q or zeros), list(self._qd), zeros, list(zeros),
+        q = self._q if self._q is not None else placeholder_position(self.device).tolist()
+        return CycleOutput(now_ns, list(q), list(self._qd), zeros, list(zeros),
                            Level.ERROR, f"no fresh joint_states ({age}): zero torques sent, waiting", zero=True)
 
     def cycle(self, now_ns: int) -> CycleOutput | None:
@@ -514,6 +529,15 @@ class FeedforwardController:
                 self.counters.gravity_only += 1
                 continue
             setpoint = self.setpoints.sample_arm(name, active, now_ns, cache)
+            implausible = self.policy.setpoint_violation(self._arm_indices[name], *setpoint)
+            if implausible is not None:  # checked at take, so only after the limits changed: never torque
+                effort += self._with_wrench(name, q_arm, gen.gravity_list(q_arm), now_ns, notes)
+                q_used += q_arm
+                qd_used += [0.0] * len(q_arm)
+                level = Level.ERROR
+                notes.append(f"{name}: {implausible}: gravity compensation")
+                self.counters.implausible_setpoints += 1
+                continue
             hold = active.trajectory.is_hold  # an empty trajectory's hold: gravity compensation in both sources
             if source == "measured" and qd_arm is None and not hold:
                 level = max(level, Level.WARN)
@@ -539,8 +563,8 @@ class FeedforwardController:
                          "force feedback dropped")
             return tau
         self.counters.wrench_cycles += 1
-        feedback = force_feedback(self._chains[arm], q_arm, wrench, frame, self.force_feedback_scale)
-        return [t + float(f) for t, f in zip(tau, feedback)]
+        feedback = self._chains[arm].wrench_torques_list(q_arm, wrench, frame, self.force_feedback_scale)
+        return [t + f for t, f in zip(tau, feedback)]
 
     def _finish(self, now_ns: int, q_used, qd_used, effort, level: Level, notes: list[str]) -> CycleOutput:
         result = self.policy.command(effort)

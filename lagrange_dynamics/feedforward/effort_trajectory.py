@@ -15,6 +15,12 @@ the second derivative at their start. At the last point, missing values are 0 (J
 The first point, when later than 0, is reached from a state this module does not know (JTC's
 current state): its effort is that of the segment it starts, as for any other point.
 
+The checks are the feedforward node's for what it knows: the points, and every segment between
+them whole (the extrema of the spline JTC will sample, :func:`~lagrange_dynamics.feedforward.messages.check_point_segments`),
+inside the model's limits widened by ``limit_margin``. The lead segment, from JTC's current state
+to the first point, cannot be checked here: JTC's own limits (its ``constraints``) and the
+feedforward node, where it runs beside JTC, are what guard it.
+
 No ROS: the node (:mod:`lagrange_dynamics.ros.trajectory_feedforward_node`) converts messages.
 """
 
@@ -26,9 +32,10 @@ import numpy as np
 
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import StateError
-from lagrange_dynamics.feedforward.messages import TrajectoryFields, check_points
+from lagrange_dynamics.feedforward.messages import TrajectoryFields, check_point_segments, check_points
 from lagrange_dynamics.feedforward.policy import CyclePolicy
 from lagrange_dynamics.feedforward.setpoints import SetpointStore
+from lagrange_dynamics.feedforward.trajectory import TrajectoryPoints
 
 __all__ = ["PointEfforts", "point_efforts", "point_states"]
 
@@ -79,11 +86,13 @@ def point_efforts(fields: TrajectoryFields, device: Device, policy: CyclePolicy,
 
     Checks, as the feedforward node's trajectory intake: whole arms of the model, every point with
     the fields of points[0], accelerations only with velocities, increasing times, finite values,
-    positions/velocities/accelerations inside the model's limits widened by ``limit_margin``; and
-    a finite P at every point.
+    positions/velocities/accelerations inside the model's limits widened by ``limit_margin`` at the
+    points and everywhere on the segments between them (not the lead segment: module docstring);
+    and a finite P at every point.
 
     Raises:
-        StateError: naming the field, point and joint.
+        StateError: naming the field, point and joint; SetpointLimitError (a StateError) for limits,
+            naming the point or segment, joint, value and limit.
     """
     store = store or SetpointStore(device)
     joints = list(fields.joint_names)
@@ -98,6 +107,8 @@ def point_efforts(fields: TrajectoryFields, device: Device, policy: CyclePolicy,
     q, qd, qdd = point_states(fields.times, fields.positions, fields.velocities if has_vel else None,
                               fields.accelerations if has_acc else None)
     policy.check_setpoints(indices, q, qd, qdd)
+    check_point_segments(TrajectoryPoints(fields.times, fields.positions, fields.velocities if has_vel else None,
+                                          fields.accelerations if has_acc else None), indices, policy)
     full = [np.zeros((fields.count, device.n)) for _ in range(3)]
     for arr, values in zip(full, (q, qd, qdd)):
         arr[:, indices] = values

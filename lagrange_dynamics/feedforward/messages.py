@@ -20,9 +20,10 @@ from lagrange_dynamics.feedforward.policy import CyclePolicy
 from lagrange_dynamics.feedforward.setpoints import SetpointStore
 from lagrange_dynamics.feedforward.trajectory import Trajectory, TrajectoryPoints
 
-__all__ = ["JointIndex", "PreparedTrajectory", "TrajectoryFields", "TrajectoryIntake", "activate_trajectory",
-           "apply_intake", "check_layout", "check_points", "joint_state_to_lists", "non_finite_reason", "prepare_trajectory", "stamp_to_ns", "take_fields",
-           "take_trajectory", "trajectory_fields", "trajectory_intake"]
+__all__ = ["JointIndex", "LEAD_LABEL", "PreparedTrajectory", "TrajectoryFields", "TrajectoryIntake",
+           "activate_trajectory", "apply_intake", "check_layout", "check_lead_segment", "check_point_segments",
+           "check_points", "joint_state_to_lists", "non_finite_reason", "prepare_trajectory", "stamp_to_ns",
+           "take_fields", "take_trajectory", "trajectory_fields", "trajectory_intake"]
 
 
 def stamp_to_ns(stamp: Any) -> int:
@@ -254,17 +255,41 @@ def prepare_trajectory(fields: TrajectoryFields, store: SetpointStore,
                                fields.accelerations if has_acc else None)
     points = TrajectoryPoints(fields.times, fields.positions, fields.velocities if has_vel else None,
                               fields.accelerations if has_acc else None)
+    if policy is not None:
+        check_point_segments(points, indices, policy)
     return PreparedTrajectory(joints, arms, indices, fields.stamp_ns, points)
 
 
+def check_point_segments(points: TrajectoryPoints, indices: Sequence[int], policy: CyclePolicy) -> None:
+    """The segments between a trajectory's points, whole, against the model's limits widened by
+    ``limit_margin`` (:meth:`CyclePolicy.check_segments`): the feedforward node and replay at take,
+    and the trajectory feedforward node (which knows no start state). Raises SetpointLimitError."""
+    policy.check_segments(indices, points.coefficients, np.diff(points.times), points.times[:-1])
+
+
+LEAD_LABEL = "segments[lead] (the start state → points[0])"
+
+
+def check_lead_segment(trajectory: Trajectory, indices: Sequence[int], policy: CyclePolicy) -> None:
+    """The segment from the start state (the current setpoint, else the measured state) to point 0,
+    where the trajectory has one, against the same limits. Raises SetpointLimitError naming 'lead'."""
+    lead = trajectory.lead_segment
+    if lead is not None:
+        policy.check_segments(indices, lead[0][None], [lead[1]], [0.0], labels=[LEAD_LABEL])
+
+
 def activate_trajectory(prepared: PreparedTrajectory, store: SetpointStore, now_ns: int,
-                        measured: tuple[list[float], list[float] | None] | None = None) -> TrajectoryIntake:
+                        measured: tuple[list[float], list[float] | None] | None = None,
+                        policy: CyclePolicy | None = None) -> TrajectoryIntake:
     """The rules of :func:`trajectory_intake` that need the time and the state: the start (stamp, zero
-    = ``now_ns``), the refusal of a trajectory that ended before ``now_ns``, and the start state (the
-    current setpoint, else ``measured``). Microseconds: the node runs it where the cycle waits.
+    = ``now_ns``), the refusal of a trajectory that ended before ``now_ns``, the start state (the
+    current setpoint, else ``measured``) and, with ``policy``, the segment from it to point 0 inside
+    the limits (:func:`check_lead_segment`). No point-sized work (a few hundred µs on a loaded 2-core
+    machine, doc/safety.md rule 3): the node runs it where the cycle waits.
 
     Raises:
-        StateError: the trajectory ended in the past (naming its stamp).
+        StateError: the trajectory ended in the past (naming its stamp); SetpointLimitError: the
+            lead segment leaves the limits (naming 'lead', the joint, the value and the limit).
     """
     points = prepared.points
     if points is None:
@@ -276,7 +301,10 @@ def activate_trajectory(prepared: PreparedTrajectory, store: SetpointStore, now_
                          f"{float(points.times[-1]):.9g} s ends {(now_ns - end_ns) * 1e-9:.3f} s in the past "
                          "(as joint_trajectory_controller, a trajectory that ends in the past is refused)")
     start_state = store.start_state(prepared.indices, now_ns, measured)
-    return TrajectoryIntake(prepared.joints, prepared.arms, Trajectory.from_points(start_ns, points, start_state))
+    trajectory = Trajectory.from_points(start_ns, points, start_state)
+    if policy is not None:
+        check_lead_segment(trajectory, prepared.indices, policy)
+    return TrajectoryIntake(prepared.joints, prepared.arms, trajectory)
 
 
 def trajectory_intake(fields: TrajectoryFields, store: SetpointStore, now_ns: int, policy: CyclePolicy | None = None,
@@ -285,7 +313,8 @@ def trajectory_intake(fields: TrajectoryFields, store: SetpointStore, now_ns: in
 
     Start: ``header.stamp``, zero = now. Rules: whole arms; every point the fields of points[0];
     accelerations only with velocities; increasing times; finite values inside the model's
-    limits (``policy``, where given); no points = stop those arms (no joint names = every arm); a
+    limits, and every segment the sampler interpolates between them, the lead one from the start
+    state included (``policy``, where given); no points = stop those arms (no joint names = every arm); a
     trajectory with a non-zero stamp that ends before now is refused, naming the stamp. A first
     point later than 0 is reached from the current setpoint, else from ``measured`` (q, q̇).
     :func:`prepare_trajectory` then :func:`activate_trajectory`, in one step.
@@ -293,7 +322,7 @@ def trajectory_intake(fields: TrajectoryFields, store: SetpointStore, now_ns: in
     Raises:
         StateError: naming the field, point and joint.
     """
-    return activate_trajectory(prepare_trajectory(fields, store, policy), store, now_ns, measured)
+    return activate_trajectory(prepare_trajectory(fields, store, policy), store, now_ns, measured, policy)
 
 
 def apply_intake(intake: TrajectoryIntake, store: SetpointStore, q_measured: list[float] | None, now_ns: int) -> None:

@@ -33,11 +33,18 @@ from typing import Sequence
 import numpy as np
 
 from lagrange_dynamics.dynamics.device import Device
-from lagrange_dynamics.errors import ModelError, StateError
+from lagrange_dynamics.errors import ModelError, SetpointLimitError, StateError
+from lagrange_dynamics.feedforward.checks import check_setting
+from lagrange_dynamics.feedforward.segment_extrema import HULL_ORDERS, bernstein, extrema as segment_extrema, hull_of
 
-__all__ = ["CommandResult", "CyclePolicy", "STATE_SOURCES", "check_device_limits", "model_inputs", "model_inputs_many"]
+__all__ = ["CommandResult", "CyclePolicy", "SAMPLE_TOLERANCE", "STATE_SOURCES", "check_device_limits", "model_inputs",
+           "model_inputs_many", "placeholder_position"]
 
 STATE_SOURCES = ("setpoint", "measured")
+# A sampled setpoint is outside a bound b when beyond it by more than SAMPLE_TOLERANCE · max(1, |b|):
+# what the sampler's rounding can add to a segment whose extrema were checked exact at take.
+SAMPLE_TOLERANCE = 1e-9
+_QUANTITIES = ("position", "velocity", "acceleration")
 
 
 @dataclass
@@ -69,6 +76,14 @@ def model_inputs_many(state_source: str, q: np.ndarray, qd: np.ndarray, has_qd: 
     if state_source == "measured":
         return q, np.where(np.asarray(has_qd)[:, None] & (not hold), qd, qd_d), qdd_d
     return q_d, qd_d, qdd_d
+
+
+def placeholder_position(device: Device) -> np.ndarray:
+    """(n,) the q an arm never measured is reported with (``~/torques`` of a zero or a stopped arm,
+    node and replay alike): 0 clipped into the model's ``position_limits`` [rad | m]. Never turned
+    into torque: an arm without a state gets zero."""
+    limits = np.asarray(device.position_limits, float)
+    return np.clip(np.zeros(device.n), limits[:, 0], limits[:, 1])
 
 
 def check_device_limits(device: Device) -> None:
@@ -112,18 +127,21 @@ class CyclePolicy:
         self.torque_scale = 1.0
         self.limit_margin = 0.05
         self.state_timeout_ns = 0
+        #: changes whenever the plausibility bounds do (a limit_margin set): a trajectory validated
+        #: off the cycle's lock against one generation is activated only under the same one
+        self.bounds_generation = 0
         self.configure(torque_scale=torque_scale, limit_margin=limit_margin, state_timeout=state_timeout)
 
     @staticmethod
     def check_settings(*, torque_scale: float | None = None, limit_margin: float | None = None,
                        state_timeout: float | None = None) -> None:
         """Raise ValueError naming the first invalid setting (None = not being changed)."""
-        if torque_scale is not None and not 0.0 <= torque_scale <= 2.0:
-            raise ValueError(f"torque_scale: must be in [0, 2], got {torque_scale}")
-        if limit_margin is not None and not 0.0 <= limit_margin <= 1.0:
-            raise ValueError(f"limit_margin: must be in [0, 1], got {limit_margin}")
-        if state_timeout is not None and not state_timeout > 0.0:
-            raise ValueError(f"state_timeout: must be > 0 s, got {state_timeout}")
+        if torque_scale is not None:
+            check_setting("torque_scale", torque_scale)
+        if limit_margin is not None:
+            check_setting("limit_margin", limit_margin)
+        if state_timeout is not None:
+            check_setting("state_timeout", state_timeout)
 
     def configure(self, *, torque_scale: float | None = None, limit_margin: float | None = None,
                   state_timeout: float | None = None) -> None:
@@ -147,6 +165,18 @@ class CyclePolicy:
             self._has_position = bool(np.isfinite(self.lower).any() or np.isfinite(self.upper).any())
             self._has_velocity = bool(np.isfinite(self.velocity_bound).any())
             self._has_acceleration = bool(np.isfinite(self.acceleration_bound).any())
+            slack = lambda b: SAMPLE_TOLERANCE * np.maximum(1.0, np.abs(np.where(np.isfinite(b), b, 0.0)))  # noqa: E731
+            self._sample_bounds = ((self.lower - slack(self.lower), self.upper + slack(self.upper)),
+                                   (-(self.velocity_bound + slack(self.velocity_bound)),
+                                    self.velocity_bound + slack(self.velocity_bound)),
+                                   (-(self.acceleration_bound + slack(self.acceleration_bound)),
+                                    self.acceleration_bound + slack(self.acceleration_bound)))  # (lo, hi) (n,) each
+            self._sample_bounds_list = tuple((lo.tolist(), hi.tolist()) for lo, hi in self._sample_bounds)
+            widened = ((self.lower, self.upper), (-self.velocity_bound, self.velocity_bound),
+                       (-self.acceleration_bound, self.acceleration_bound))
+            self._row_bounds = np.stack([np.stack([widened[r][side] for r in HULL_ORDERS])[:, None, :]
+                                         for side in (0, 1)])  # (2, 15, 1, n): each Bernstein row's bounds
+            self.bounds_generation += 1
 
     # --- rule 1: plausible input -----------------------------------------------------------------------
     def _describe(self, what: str, order: int, k: int, value: float) -> str:
@@ -217,7 +247,7 @@ class CyclePolicy:
     def check_setpoints(self, indices: Sequence[int], positions: np.ndarray, velocities: np.ndarray | None,
                         accelerations: np.ndarray | None) -> None:
         """Rule 1 for a trajectory's points, (K, m) arrays on the device joints ``indices``: raise
-        StateError naming the first point and joint outside the limits."""
+        SetpointLimitError (a StateError) naming the first point and joint outside the limits."""
         idx = np.asarray(indices, dtype=int)
         checks = [("positions", 0, positions, lambda a: (a < self.lower[idx]) | (a > self.upper[idx]))]
         if velocities is not None:
@@ -228,8 +258,87 @@ class CyclePolicy:
             bad = outside(values)
             if bad.any():
                 point, column = np.unravel_index(int(np.argmax(bad)), bad.shape)
-                raise StateError(self._describe(f"points[{point}].{name}", order, int(idx[column]),
-                                                float(values[point, column])))
+                raise SetpointLimitError(self._describe(f"points[{point}].{name}", order, int(idx[column]),
+                                                        float(values[point, column])))
+
+    def check_segments(self, indices: Sequence[int], coefficients: np.ndarray, durations: np.ndarray,
+                       starts: np.ndarray, labels: Sequence[str] | None = None) -> None:
+        """Rule 1 for what a trajectory samples between its points: every segment polynomial's
+        extrema over the whole segment (:mod:`lagrange_dynamics.feedforward.segment_extrema`: the
+        Bernstein hull first, exact extrema where the hull leaves a bound) against the same widened
+        bounds as :meth:`check_setpoints`; raise SetpointLimitError naming the first segment (then
+        position before velocity before acceleration), the joint, the extreme value and the limit,
+        with ``at_s`` where the sampler reaches it.
+
+        Args:
+            indices: device index of each of the m trajectory joints.
+            coefficients: (S, 6, m) c0…c5 of each segment (:mod:`lagrange_dynamics.feedforward.trajectory`).
+            durations: (S,) [s] > 0. starts: (S,) each segment's start [s from the trajectory's start].
+            labels: each segment's name in the message; default ``segments[k] (points[k] → points[k+1])``.
+        """
+        coefficients = np.asarray(coefficients, float)
+        if not coefficients.shape[0]:
+            return
+        idx = np.asarray(indices, dtype=int)
+        durations, starts = np.asarray(durations, float), np.asarray(starts, float)
+        rows = bernstein(coefficients, durations)  # (15, S, m)
+        bounds = (self.lower[idx], self.upper[idx]), (-self.velocity_bound[idx], self.velocity_bound[idx]), \
+            (-self.acceleration_bound[idx], self.acceleration_bound[idx])
+        low_rows, high_rows = self._row_bounds[..., idx]  # (15, 1, m) each
+        if ((rows >= low_rows) & (rows <= high_rows)).all():
+            return  # every hull inside its bounds (the usual case: a few array operations)
+        first = None  # (segment, order, column, value, at [s into the segment])
+        hulls = hull_of(rows)
+        for order in range(3):
+            lo, hi = bounds[order]
+            hull_lo, hull_hi = hulls[order]
+            segments, columns = np.nonzero(~((hull_lo >= lo) & (hull_hi <= hi)))  # NaN is suspect too (row-major)
+            if not segments.size or (first is not None and segments[0] >= first[0]):
+                continue
+            # Exact extrema of the suspects alone, each (segment, joint) as a one-joint segment.
+            low, low_at, high, high_at = (v[:, 0] for v in segment_extrema(
+                coefficients[segments, :, columns][:, :, None], durations[segments], order))
+            below, above = ~(low >= lo[columns]), ~(high <= hi[columns])
+            bad = np.nonzero(below | above)[0]
+            if not bad.size:
+                continue
+            k = int(bad[0])  # the first suspect is the first segment, then the first joint
+            segment, column = int(segments[k]), int(columns[k])
+            if first is not None and segment >= first[0]:
+                continue
+            over = high[k] - hi[column] if above[k] else -np.inf
+            under = lo[column] - low[k] if below[k] else -np.inf
+            value, at = (high[k], high_at[k]) if above[k] and not under > over else (low[k], low_at[k])
+            first = (segment, order, column, float(value), float(at))
+        if first is None:
+            return
+        segment, order, column, value, at = first
+        label = labels[segment] if labels is not None else f"segments[{segment}] (points[{segment}] → points[{segment + 1}])"
+        t = float(starts[segment]) + at
+        raise SetpointLimitError(self._describe(f"{label}: {_QUANTITIES[order]} at time_from_start {t:.6g} s", order,
+                                                int(idx[column]), value), at_s=t)
+
+    def setpoint_violation(self, indices: Sequence[int], q: Sequence[float], qd: Sequence[float],
+                           qdd: Sequence[float]) -> str | None:
+        """Rule 1 at sample time, lists: a sampled setpoint (m,) each on the device joints ``indices``
+        → the reason naming the first joint beyond its bound by more than SAMPLE_TOLERANCE (a
+        streamed setpoint after the limits changed, say), or None. The cycle's check."""
+        for order, values in enumerate((q, qd, qdd)):
+            lo, hi = self._sample_bounds_list[order]
+            for value, k in zip(values, indices):
+                if not lo[k] <= value <= hi[k]:  # NaN is outside too
+                    return self._describe(f"sampled setpoint {_QUANTITIES[order]}", order, k, value)
+        return None
+
+    def setpoint_violations(self, part: slice | Sequence[int], q: np.ndarray, qd: np.ndarray,
+                            qdd: np.ndarray) -> np.ndarray:
+        """Rule 1 at sample time, arrays: q, q̇, q̈ (N, m) on the device joints ``part`` → (N,) bool,
+        outside (:meth:`setpoint_violation` per row; replay's check)."""
+        ok = np.ones(np.shape(q)[0], dtype=bool)
+        with np.errstate(invalid="ignore"):
+            for (lo, hi), values in zip(self._sample_bounds, (q, qd, qdd)):
+                ok &= ((values >= lo[part]) & (values <= hi[part])).all(axis=1)
+        return ~ok
 
     # --- rule 2: fresh input ---------------------------------------------------------------------------------
     def stamp_age_ns(self, stamp_ns: int, now_ns: int) -> int | None:

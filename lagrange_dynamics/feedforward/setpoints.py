@@ -17,6 +17,7 @@ import numpy as np
 
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import StateError
+from lagrange_dynamics.feedforward.checks import check_setting
 from lagrange_dynamics.feedforward.trajectory import Trajectory
 
 __all__ = ["ActiveTrajectory", "SetpointStore"]
@@ -49,8 +50,7 @@ class SetpointStore:
 
     def __init__(self, device: Device, setpoint_timeout: float = 0.1) -> None:
         self.device = device
-        self.setpoint_timeout = float(setpoint_timeout)
-        self._timeout_ns = int(setpoint_timeout * 1e9)
+        self.set_timeout(setpoint_timeout)
         self._arms = [(name, list(chain.joint_names)) for name, chain in device.arms.items()]
         self._arm_of_joint = {j: name for name, chain in device.arms.items() for j in chain.joint_names}
         self._index = {j: i for i, j in enumerate(device.joint_names)}
@@ -58,8 +58,7 @@ class SetpointStore:
 
     def set_timeout(self, setpoint_timeout: float) -> None:
         """Change ``setpoint_timeout`` [s] (> 0)."""
-        if not setpoint_timeout > 0.0:
-            raise ValueError(f"setpoint_timeout: must be > 0 s, got {setpoint_timeout}")
+        check_setting("setpoint_timeout", setpoint_timeout)
         self.setpoint_timeout, self._timeout_ns = float(setpoint_timeout), int(setpoint_timeout * 1e9)
 
     def indices(self, joints: Sequence[str]) -> tuple[int, ...]:

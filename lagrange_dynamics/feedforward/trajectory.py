@@ -174,6 +174,12 @@ class Trajectory:
             self._last = Setpoint(points.positions[0].tolist(), points.velocities[0].tolist(),
                                   points.accelerations[0].tolist())
 
+    @property
+    def lead_segment(self) -> tuple[np.ndarray, float] | None:
+        """The start segment, from the start state to point 0: its coefficients (6, m) and duration
+        (points[0].time_from_start) [s]; None when there is none (see the class)."""
+        return None if self._lead is None else (self._lead, float(self._times_array[0]))
+
     @classmethod
     def hold(cls, start_ns: int, positions) -> "Trajectory":
         """Hold ``positions`` (m,) at rest from ``start_ns`` on, for ever (what an empty trajectory asks for)."""
