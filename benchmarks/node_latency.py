@@ -75,10 +75,14 @@ def realtime(priority: int) -> None:
             print("; ".join(refused), file=sys.stderr)
 
 
+def normal_priority() -> None:
+    """preexec_fn of a helper process: normal scheduling (not the harness's FIFO)."""
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def busy_load() -> list[subprocess.Popen]:
     """One busy loop per core, at normal priority: the CPU load of the --load runs."""
-    normal = lambda: os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # noqa: E731 - not the harness's FIFO
-    return [subprocess.Popen([sys.executable, "-c", "while True: pass"], preexec_fn=normal)
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"], preexec_fn=normal_priority)
             for _ in range(os.cpu_count() or 1)]
 
 
@@ -92,24 +96,36 @@ def key(values) -> tuple:
 
 
 def measure(target: str, samples: int, rate: float, device, names, record: Path | None = None,
-            priority: int = 0, load: bool = False) -> dict:
-    """Start the target, stream `samples` states at `rate`, return latency figures."""
+            priority: int = 0, load: bool = False, *, target_priority: int | None = None,
+            parameters: tuple[str, ...] = (), companions=None, expected_commands=None) -> dict:
+    """Start the target, stream `samples` states at `rate`, return latency figures.
+
+    ``priority``: SCHED_FIFO of this harness (the state driver) and, unless ``target_priority`` says
+    otherwise, of the target. ``parameters``: more ``name:=value`` for the node. ``companions``: a
+    callable starting processes that run beside the target while it is measured (returns them; they
+    are killed at the end). ``expected_commands(q, qd)``: the node's command per state, (N, 12)
+    (default: the feedforward of the streaming setpoint). The result has ``answered``: which states
+    got a reply (bool, (samples,))."""
+    target_priority = priority if target_priority is None else target_priority
     rng = np.random.default_rng(0)
     q = rng.uniform(-0.8, 0.8, (samples, 12)) * np.where(np.arange(12) % 6 == 2, 0.5, 1.0)  # inside the limits
     qd = rng.uniform(-0.5, 0.5, (samples, 12))
     qdd = rng.uniform(-0.5, 0.5, 12)
     if target == "echo":
-        cmd = [sys.executable, __file__, "--echo", "--priority", str(priority)]
+        cmd = [sys.executable, __file__, "--echo", "--priority", str(target_priority)]
         expected = q
     else:
         cmd = [str(Path(sys.executable).parent / "lagrange_feedforward_node"), "--ros-args", "-p", "state_source:=measured",
                "-p", "setpoint_timeout:=3600.0", "-p", "state_timeout:=3600.0"]
         if record is not None:
             cmd += ["-p", f"record_path:={record}"]
-        if priority:
-            cmd += ["-p", f"thread_priority:={priority}"]
+        if target_priority:
+            cmd += ["-p", f"thread_priority:={target_priority}"]
+        for parameter in parameters:
+            cmd += ["-p", parameter]
         limit = device.effort_limit
-        expected = np.clip(device.inverse_dynamics(q, qd, np.broadcast_to(qdd, q.shape)), -limit, limit)
+        expected = (expected_commands(q, qd) if expected_commands is not None else
+                    np.clip(device.inverse_dynamics(q, qd, np.broadcast_to(qdd, q.shape)), -limit, limit))
     index = {key(row): k for k, row in enumerate(expected)}
     process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     context = Context()
@@ -142,7 +158,8 @@ def measure(target: str, samples: int, rate: float, device, names, record: Path 
                                            or node.count_publishers("/feedforward/effort_commands") == 0):
         executor.spin_once(timeout_sec=0.05)
     traj_pub.publish(make_trajectory(names, [0.0], [np.zeros(12)], [np.zeros(12)], [qdd]))
-    end = time.monotonic() + 1.0
+    beside = companions() if companions is not None else []
+    end = time.monotonic() + (3.0 if beside else 1.0)  # companions: their discovery done too
     while time.monotonic() < end:
         executor.spin_once(timeout_sec=0.01)
     msg = JointState()
@@ -167,8 +184,13 @@ def measure(target: str, samples: int, rate: float, device, names, record: Path 
     end = time.monotonic() + 1.0
     while time.monotonic() < end:
         executor.spin_once(timeout_sec=0.01)
-    for hog in hogs:
-        hog.kill()
+    for hog in hogs + beside:
+        hog.terminate()  # a companion may say something as it stops (SIGTERM)
+        try:
+            hog.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            hog.kill()
+            hog.wait()
     node.destroy_node()
     rclpy.try_shutdown(context=context)
     process.send_signal(signal.SIGTERM)
@@ -182,7 +204,8 @@ def measure(target: str, samples: int, rate: float, device, names, record: Path 
             "missed_at": missed_at[:10].tolist(), "slowest_at": int(np.argmax(np.where(ok, received - sent, 0))),
             "unmatched": unmatched[0], "p50": float(np.percentile(latency, 50)),
             "p99": float(np.percentile(latency, 99)), "max": float(latency.max()),
-            "cpu": 100.0 * (cpu1 - cpu0) / (wall1 - wall0), "rate": samples / (wall1 - wall0)}
+            "cpu": 100.0 * (cpu1 - cpu0) / (wall1 - wall0), "rate": samples / (wall1 - wall0),
+            "answered": ok, "answered_per_s": float(ok.sum()) / (wall1 - wall0), "q": q, "stderr": err}
 
 
 def main() -> int:

@@ -1,15 +1,27 @@
-"""Real-time options, as ros2_control's controller_manager offers them — priority only where the cycle is.
+"""Real-time options, as ros2_control's controller_manager offers them — and no priority inversion through the GIL.
 
-``thread_priority`` 1–99 puts the threads that make and feed the cycle under SCHED_FIFO at that
-priority: the executor thread (joint states, the cycle, its publication), the state watchdog, and
-the middleware threads of the node's own participant that deliver the states. The auxiliary
-threads stay at normal scheduling (SCHED_OTHER), below every real-time thread: the trajectory
-worker (60 ms of validation for 20,000 points), the trajectory intake's reading thread, the
-recorder's sender and report threads, and the second participant (wrenches) with its middleware
-threads. Each auxiliary thread calls :func:`mark_auxiliary` as it starts (it lowers itself if it
-inherited SCHED_FIFO, and :func:`apply_realtime` leaves it alone); the second participant's
-middleware threads are registered by id when it is created (:func:`register_auxiliary`). The MCAP
-writer and the trajectory intake are processes of their own at normal scheduling.
+``thread_priority`` 1–99 puts every Python thread of the node process under SCHED_FIFO: the
+executor thread (joint states, the cycle, its publication), the state watchdog and the middleware
+threads of the node's own participant that deliver the states at that priority, and the auxiliary
+Python threads — the trajectory worker, the trajectory intake's reading thread — one below it
+(``priority − 1``, at least 1). Why the auxiliary Python threads under SCHED_FIFO (issue 27): a
+Python thread holds the GIL while it runs, and the cycle needs the GIL; an auxiliary thread at
+normal priority that a busy process preempts while it holds the GIL keeps the cycle waiting for a
+whole time slice of that process (priority inversion: measured, recording on, p99 2.85× the echo
+floor). Above every normal process, nothing but the cycle's own threads preempts it, and it gives
+the GIL back within the switch interval (``sys.setswitchinterval(0.0005)``, set by the node). Why
+one below and not at the cycle's: threads of equal SCHED_FIFO priority never preempt each other,
+so a CPU-bound validation at the cycle's priority kept the cycle from even waking on its core
+(65–164 ms with ``cpu_affinity`` on one core, a 20,000-point trajectory; review of issue 27); one
+below, the cycle preempts it at once and waits at most the switch interval for the GIL. Heavy work
+stays out of the node process (the MCAP writer, the trajectory and wrench intakes are processes of
+their own, at normal priority); what remains in its Python threads is short or gives the GIL back
+every 0.5 ms. Each auxiliary Python thread calls :func:`mark_auxiliary` as it starts (it names
+itself, and takes the cycle's priority if :func:`apply_realtime` already ran; else apply_realtime
+raises it with the others). The one kind of thread kept at normal scheduling: native middleware
+threads registered by id (:func:`register_auxiliary`; a second participant's,
+:mod:`lagrange_dynamics.ros.side_participant` — the node has none since issue 27): they never run
+Python, so they cannot hold the GIL.
 ``cpu_affinity`` pins every thread to the given cores; ``lock_memory`` calls
 mlockall(MCL_CURRENT | MCL_FUTURE) so the cycle never waits for a page fault. Threads started
 later inherit policy and affinity from the thread that starts them. Threads are named (Linux
@@ -24,11 +36,13 @@ import ctypes
 import os
 import threading
 
-__all__ = ["apply_realtime", "auxiliary_threads", "mark_auxiliary", "name_thread", "register_auxiliary",
+__all__ = ["apply_realtime", "auxiliary_priority", "auxiliary_threads", "mark_auxiliary", "name_thread", "register_auxiliary",
            "reserve_heap", "thread_ids"]
 
-_auxiliary: set[int] = set()  # native thread ids kept at normal scheduling
+_auxiliary: set[int] = set()  # native thread ids kept at normal scheduling (middleware threads that never run Python)
+_python: set[int] = set()  # auxiliary Python threads (mark_auxiliary): never kept below the cycle
 _auxiliary_lock = threading.Lock()
+_cycle_priority = 0  # the SCHED_FIFO priority apply_realtime gave the cycle; 0: none
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 _HOW = ("grant it in /etc/security/limits.d (e.g. '@realtime - rtprio 99' and '@realtime - memlock unlimited', "
@@ -57,32 +71,44 @@ def name_thread(name: str) -> None:
 
 
 def register_auxiliary(tids) -> None:
-    """Keep these threads (native ids) at normal scheduling in :func:`apply_realtime`."""
+    """Keep these threads (native ids of middleware threads that never run Python) at normal
+    scheduling in :func:`apply_realtime`; Python threads among them (:func:`mark_auxiliary`) are not kept."""
     with _auxiliary_lock:
         _auxiliary.update(int(t) for t in tids)
 
 
 def auxiliary_threads() -> set[int]:
-    """The native ids registered as auxiliary (some may have ended)."""
+    """The native ids kept at normal scheduling (registered, less the Python threads; some may have ended)."""
     with _auxiliary_lock:
-        return set(_auxiliary)
+        return _auxiliary - _python
 
 
 def mark_auxiliary(name: str) -> None:
-    """Called by an auxiliary thread as it starts: name it, register it, and drop it to normal
-    scheduling if it inherited a real-time policy (a thread may always lower its own)."""
+    """Called by an auxiliary Python thread as it starts: name it, and run it at the cycle's priority
+    (module docstring: it holds the GIL while it runs, so it must not be preempted by what the cycle
+    preempts). Before :func:`apply_realtime` ran, that call raises it with the others."""
     name_thread(name)
-    register_auxiliary([threading.get_native_id()])
-    try:
-        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (OSError, AttributeError):
-        pass
+    with _auxiliary_lock:
+        _python.add(threading.get_native_id())
+        priority = auxiliary_priority(_cycle_priority)
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError):
+            pass  # apply_realtime was granted it; a refusal here leaves the inherited policy
+
+
+def auxiliary_priority(cycle_priority: int) -> int:
+    """The SCHED_FIFO priority of the auxiliary Python threads: one below the cycle's, at least 1
+    (0: the cycle runs at normal scheduling, and so do they)."""
+    return 0 if cycle_priority <= 0 else max(1, cycle_priority - 1)
 
 
 def apply_realtime(priority: int, cores: list[int], lock_memory: bool) -> tuple[list[str], list[str]]:
     """Apply the options: affinity to every current thread, SCHED_FIFO ``priority`` to every current
-    thread but the auxiliary ones (module docstring); returns (what was applied, what the OS refused)."""
+    thread but the registered middleware ones (module docstring); returns (what was applied, what the
+    OS refused)."""
+    global _cycle_priority
     applied, refused = [], []
     if cores:
         try:
@@ -94,11 +120,17 @@ def apply_realtime(priority: int, cores: list[int], lock_memory: bool) -> tuple[
     if priority > 0:
         auxiliary = auxiliary_threads()
         raised = [tid for tid in _threads() if tid not in auxiliary]
+        with _auxiliary_lock:
+            python = set(_python)
         try:
             for tid in raised:
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-            applied.append(f"SCHED_FIFO priority {priority} on {len(raised)} threads; {len(set(_threads()) & auxiliary)} "
-                           "auxiliary threads at normal scheduling")
+                own = auxiliary_priority(priority) if tid in python else priority
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(own))
+            with _auxiliary_lock:
+                _cycle_priority = priority
+            kept = len(set(_threads()) & auxiliary)
+            applied.append(f"SCHED_FIFO priority {priority} on {len(raised)} threads (every Python thread)"
+                           + (f"; {kept} registered middleware threads at normal scheduling" if kept else ""))
         except (OSError, AttributeError) as exc:
             refused.append(f"thread_priority {priority} (SCHED_FIFO): {exc}; {_HOW}")
     if lock_memory:

@@ -23,37 +23,9 @@ from lagrange_dynamics.ros.node import FeedforwardNode
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 _names = itertools.count()
-_shared: dict[str, tuple[Context, object]] = {}
 
 
 GONE_BEFORE_TEARDOWN_S = 2.0  # s: see InProcess.close
-
-
-def shared_context(kind: str = "side") -> Context:
-    """One rclpy context per ``kind`` for the whole test session, kept on the DDS graph by a node
-    of its own: the in-process nodes' side participants (``FeedforwardNode(side_context=...)``).
-    Fast DDS destroys a participant with the last node of its context; that teardown crashed rcl,
-    rarely (a segfault in destroy_node, about once in five full runs that made and ended hundreds
-    of participants), so the side participants, one per in-process node, now come and go as nodes
-    inside one participant; :func:`close_shared_contexts` ends it at the end of the session.
-    (Peers and in-process nodes keep a context each, so that every test's intake child meets fresh
-    participants: a long-lived participant and a new child's matched each other ~2 s late, in 10
-    of 12 tries here, against ~0.1 s between fresh ones, and a test's first trajectory went
-    missing; doc/ecosystem_notes.md.)"""
-    if kind not in _shared:
-        context = Context()
-        rclpy.init(context=context)
-        keeper = rclpy.create_node(f"test_keeper_{kind}", context=context, start_parameter_services=False,
-                                   enable_rosout=False)
-        _shared[kind] = (context, keeper)
-    return _shared[kind][0]
-
-
-def close_shared_contexts() -> None:
-    while _shared:
-        _, (context, keeper) = _shared.popitem()
-        keeper.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 @contextlib.contextmanager
@@ -203,7 +175,7 @@ class InProcess:
         rclpy.init(context=self.context)
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         try:
-            self.ff = FeedforwardNode(context=self.context, side_context=shared_context("side"),
+            self.ff = FeedforwardNode(context=self.context,
                                       parameter_overrides=overrides)
         except Exception:
             rclpy.try_shutdown(context=self.context)
@@ -236,15 +208,14 @@ class InProcess:
 
     def close(self) -> None:
         self.peer.destroy()
-        side = self.ff.side
-        helpers = {side.node.get_name(), *([side.intake.node_name] if side.intake is not None else [])}
+        helpers = {child.node_name for child in (self.ff.trajectory_sub, self.ff.hand.intake) if child is not None}
         self.ff.close()
         # The node's destroy_node ends this context's DDS participant. ff.close() has just ended the
-        # node's intake process and its node on the shared side participant: every crash seen (a
+        # node's intake processes (trajectories, wrenches): every crash seen (a
         # segfault in destroy_node, about once in five full runs; doc/ecosystem_notes.md) was this
         # teardown, and rmw_fastrtps#478/#717 describe participants or listeners destroyed while
-        # discovery events arrive. The intake child now leaves the graph saying goodbye, so the
-        # teardown waits until this participant has seen both leave (bounded), not a fixed time.
+        # discovery events arrive. The intake children now leave the graph saying goodbye, so the
+        # teardown waits until this participant has seen them all leave (bounded), not a fixed time.
         deadline = time.monotonic() + GONE_BEFORE_TEARDOWN_S
         while time.monotonic() < deadline and helpers & {name for name, _ in self.ff.get_node_names_and_namespaces()}:
             time.sleep(0.01)

@@ -205,7 +205,7 @@ def test_renamed_node_and_remapped_trajectory_topic_keep_their_qos_override(tmp_
 
 
 def test_the_side_participant_takes_the_process_enclave_and_nothing_else():
-    from lagrange_dynamics.ros.side_participant import _enclave_arguments
+    from lagrange_dynamics.ros.child_node import enclave_arguments as _enclave_arguments
     assert _enclave_arguments(["node"]) == []
     assert _enclave_arguments(["node", "--ros-args", "-r", "__node:=x", "-p", "a:=1"]) == []
     assert _enclave_arguments(["node", "--ros-args", "-r", "__node:=x", "--enclave", "/cell/ff"]) == \

@@ -251,20 +251,27 @@ def test_writer_process_refusal_and_death_are_reported(tmp_path):
         RecorderProcess(blocker / "sub" / "run.mcap")  # a directory under a file: the child's reason comes back
     recorder = RecorderProcess(tmp_path / "dies.mcap")
     _fill(recorder, 10)
-    recorder._child.kill()  # the writer dies: the next batch finds the pipe broken
+    recorder._child.kill()  # the writer dies: the next poll() (the node's diagnostics call it) notices
     deadline = time.monotonic() + 5
     while recorder.error is None and time.monotonic() < deadline:
-        recorder.write("/joint_states", b"\x00\x01\x00\x00", 0)
+        assert recorder.write("/joint_states", b"\x00\x01\x00\x00", 0)  # into the ring: nobody knows yet
+        recorder.poll()
         time.sleep(0.02)
-    assert recorder.error is not None and "writer process" in recorder.error
+    assert recorder.error is not None and "writer process exited" in recorder.error
+    dropped = recorder.stats.dropped
     assert not recorder.write("/joint_states", b"\x00\x01\x00\x00", 0)
+    assert recorder.stats.dropped == dropped + 1
     recorder.close()
+    assert "writer process exited" in recorder.error
 
 
-@pytest.mark.parametrize("killed", ["node", "node and writer"])
+@pytest.mark.parametrize("killed", ["nothing (SIGINT)", "node", "node and writer"])
 def test_sigkill_mid_recording_loses_nothing_handed_over(tmp_path, killed):
-    """SIGKILL of the node alone: its writer process finishes the file with all it was given. SIGKILL of
-    both (the process group): the file is cut short, and recovery keeps everything up to the last flush."""
+    """SIGINT (an orderly stop): the recording holds every state the node answered, and its answer.
+    SIGKILL of the node alone: its writer process finishes the file with all it was given (every
+    state answered a moment before the kill: the ring has it microseconds after the answer). SIGKILL
+    of both (the process group): the file is cut short, and recovery keeps everything up to the last
+    flush. The writer never prints a traceback (it used to: BrokenPipeError to a dead node)."""
     path = tmp_path / "killed.mcap"
     process = subprocess.Popen([str(Path(sys.executable).parent / "lagrange_feedforward_node"), "--ros-args",
                                 "-p", f"record_path:={path}"], stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -283,29 +290,53 @@ def test_sigkill_mid_recording_loses_nothing_handed_over(tmp_path, killed):
         killed_at = time.monotonic()
         if killed == "node":
             process.send_signal(signal.SIGKILL)
-        else:
+        elif killed == "node and writer":
             os.killpg(process.pid, signal.SIGKILL)
-        process.wait(timeout=10)
+        else:
+            process.send_signal(signal.SIGINT)
+            peer.spin_for(1.0)  # the answers still on their way
+        process.wait(timeout=20)
         # states the node answered (its ~/torques carry the measured q: no setpoint, gravity mode)
         answered = [(round(m.position[0] * 1e3), t) for m, t in zip(peer.torques, peer.torque_times)]
     finally:
         peer.destroy()
         rclpy.try_shutdown(context=context)
-    if killed == "node":  # the writer finishes the file at the end of its pipe
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and not _is_finished(path):
-            time.sleep(0.1)
+        if process.poll() is None:  # the test failed before it stopped the node: no node left answering others
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    errors = _read_to_end(process.stderr, timeout=30)  # the writer, which shares it, exits when the file is done
+    assert "BrokenPipe" not in errors and "recording/" not in errors, errors[-2000:]  # no traceback from the writer
     recovered = tmp_path / "recovered.mcap"
     report = recover_mcap(path, recovered)
-    got = {round(m.position[0] * 1e3) for _, m in read_with_rosbags(recovered)["/joint_states"]}
-    if killed == "node":
-        assert report.stopped_by is None  # a finished file
-        handed_over = {k for k, t in answered if killed_at - t > 0.1}  # the sender hands over every 10 ms
+    recorded = read_with_rosbags(recovered)
+    got = {round(m.position[0] * 1e3) for _, m in recorded["/joint_states"]}
+    if killed == "nothing (SIGINT)":
+        assert report.stopped_by is None
+        handed_over = {k for k, _ in answered}  # every one
+        assert {round(m.position[0] * 1e3) for _, m in recorded["/feedforward/torques"]} >= handed_over
+        print(f"SIGINT: {len(handed_over)} states answered, {len(got)} recorded")
+    elif killed == "node":
+        assert report.stopped_by is None and _is_finished(path)  # a finished file
+        handed_over = {k for k, t in answered if killed_at - t > 0.05}
+        print(f"SIGKILL: {len(handed_over)} states answered 50 ms before the kill, all recorded; "
+              f"{len({k for k, _ in answered} - got)} of the {len(answered)} answered were not")
     else:
         assert report.stopped_by is not None  # the file really was cut short
         handed_over = {k for k, t in answered if killed_at - t > 1.5}  # flushed: more than a period before the kill
     assert len(handed_over) > 50 and handed_over <= got
     assert report.per_topic["/feedforward/torques"] > 0
+
+
+def _read_to_end(stream, timeout: float) -> str:
+    """What a pipe carries until every writer has closed it (or ``timeout`` [s] has passed)."""
+    import select
+    chunks, deadline, fd = [], time.monotonic() + timeout, stream.fileno()
+    while (left := deadline - time.monotonic()) > 0 and select.select([fd], [], [], left)[0]:
+        chunk = os.read(fd, 65536)
+        if not chunk:
+            break
+        chunks.append(chunk)
+    return b"".join(chunks).decode(errors="replace")
 
 
 def _is_finished(path: Path) -> bool:

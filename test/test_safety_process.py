@@ -28,11 +28,12 @@ NAMES = list(DEVICE.joint_names)
 Q = np.where(np.arange(12) % 6 == 2, 0.1, 0.3)  # a plausible posture
 
 
-def start(tmp_path, params: str) -> subprocess.Popen:
+def start(tmp_path, params: str, env: dict | None = None) -> subprocess.Popen:
     config = tmp_path / "params.yaml"
     config.write_text("feedforward:\n  ros__parameters:\n" + "".join(f"    {line}\n" for line in params.splitlines()))
     return subprocess.Popen([str(EXECUTABLE), "--ros-args", "--params-file", str(config)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ) if env is None else env)
 
 
 def stop(process: subprocess.Popen) -> str:
@@ -338,7 +339,9 @@ def test_disk_full_stops_the_recording_with_one_error_line_and_control_goes_on(t
         stream(peer, 0.3)
         assert len(peer.commands) > before + 20  # control goes on
     errors = [line for line in err[0].splitlines() if line.startswith("[ERROR]")]
-    assert len(errors) == 1 and "stopped" in errors[0] and "No space left" in errors[0], err[0][-2000:]
+    said = [line for line in errors if "diagnostics ERROR: " not in line]  # the diagnostics' own say it too
+    assert len(said) == 1 and "stopped" in said[0] and "No space left" in said[0], err[0][-2000:]
+    assert any("diagnostics ERROR: recording failed: OSError" in line for line in errors), err[0][-2000:]
 
 
 def test_one_joint_state_per_arm_at_different_rates(tmp_path, peer):
@@ -382,11 +385,16 @@ def test_one_joint_state_per_arm_at_different_rates(tmp_path, peer):
         assert float(ages["state_age_left_s"]) > 0.25 and float(ages["state_age_right_s"]) < 0.2, ages
 
 
-def test_real_time_priority_only_where_the_cycle_is(tmp_path, peer):
-    """Issue 17 point 11: with thread_priority the executor thread (the cycle) and the watchdog run
-    SCHED_FIFO at that priority; the trajectory worker, the intake's reading thread, the recorder's
-    threads and the second participant's spinner stay at normal scheduling (and so below them)."""
-    process = start(tmp_path, f"thread_priority: 10\nrecord_path: {tmp_path / 'rt.mcap'}\nstate_timeout: 1.0")
+def test_no_python_thread_of_the_node_runs_at_normal_scheduling(tmp_path, peer):
+    """Issue 27 point 1: with thread_priority every Python thread of the node runs SCHED_FIFO — the
+    executor thread (the cycle) and the watchdog at that priority, the trajectory worker and the
+    intake's reading thread one below (so that the cycle preempts them, and no normal process does
+    while one holds the GIL: priority inversion); the recorder has none; the node process has no
+    second participant any more, so no thread of it runs at normal scheduling at all. The input children are processes of their own (the
+    wrench intake: normal priority, every CPU). Before: the auxiliary Python threads and the second
+    participant ran at SCHED_OTHER (issue 17 point 11's split)."""
+    process = start(tmp_path, f"thread_priority: 10\nrecord_path: {tmp_path / 'rt.mcap'}\nstate_timeout: 1.0\n"
+                              "mode: compensation\ncpu_affinity: [0]")
     try:
         peer.wait_connected(timeout=20)
         answered(peer)
@@ -400,16 +408,26 @@ def test_real_time_priority_only_where_the_cycle_is(tmp_path, peer):
                     main = policy
             except (OSError, ProcessLookupError):
                 continue  # a thread that ended meanwhile
+        children = {}
+        for pid in Path(f"/proc/{process.pid}/task/{process.pid}/children").read_text().split():
+            command = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            kind = "wrench" if "wrench_intake" in command else "trajectory" if "intake_process" in command else command
+            children[kind] = (os.sched_getscheduler(int(pid)), sorted(os.sched_getaffinity(int(pid))))
     finally:
         err = stop(process)
     if "real-time options refused" in err:
         pytest.skip(f"this machine refuses SCHED_FIFO: {err[-300:]}")
-    print({name: sorted(set(p)) for name, p in policies.items()})
-    fifo = (os.SCHED_FIFO, 10)
-    assert "SCHED_FIFO priority 10 on" in err and "auxiliary threads at normal scheduling" in err, err[-600:]
+    print({name: sorted(set(p)) for name, p in policies.items()}, children)
+    fifo, normal = (os.SCHED_FIFO, 10), (os.SCHED_OTHER, 0)
+    assert "SCHED_FIFO priority 10 on" in err and "(every Python thread)" in err, err[-600:]
     assert main == fifo, policies  # the executor thread: states, the cycle, its publication
-    assert policies["state_watchdog"] == [fifo]
-    # Fast DDS names its threads by participant (dds.ev.0 the node's, dds.ev.1 the second one's)
-    assert policies["dds.ev.0"] == [fifo] and policies["dds.ev.1"] == [(os.SCHED_OTHER, 0)], policies
-    for name in ("traj_worker", "traj_intake_rd", "mcap_sender", "mcap_reports", "trajectory_spin"):
-        assert policies.get(name) == [(os.SCHED_OTHER, 0)], (name, policies.get(name))
+    assert policies.get("state_watchdog") == [fifo], policies
+    # the auxiliary Python threads one below: above every normal process, preempted by the cycle at once
+    for name in ("traj_worker", "traj_intake_rd"):
+        assert policies.get(name) == [(os.SCHED_FIFO, 9)], (name, policies.get(name))
+    assert policies["dds.ev.0"] == [fifo] and "dds.ev.1" not in policies, policies  # one participant: the node's
+    assert all(p in (fifo, (os.SCHED_FIFO, 9)) for ps in policies.values() for p in ps), policies  # none at normal
+    # the recorder has no thread in the node's process (a shared-memory ring its writer process drains)
+    assert not [name for name in policies if name.startswith("mcap")], policies
+    all_cpus = sorted(range(os.cpu_count()))
+    assert children["wrench"] == (os.SCHED_OTHER, all_cpus), children  # not the node's FIFO, nor its cpu_affinity

@@ -1,6 +1,7 @@
 """Trajectory intake below the node: the numpy CDR reader against rclpy's decoder, and the take
 through rcl with the GIL released against rclpy's own take, over real DDS (issue 9 rule 4)."""
 
+import struct
 import threading
 import time
 
@@ -15,8 +16,10 @@ from trajectory_msgs.msg import JointTrajectory
 
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.messages import trajectory_fields
+from lagrange_dynamics.ros.intake_process import FRAME_DEADLINE_S
 from lagrange_dynamics.ros.side_participant import SideParticipant
 from lagrange_dynamics.codecs.trajectory_cdr import decode_trajectory
+from test_safety_process import stop
 
 
 def random_trajectory(rng, m: int, count: int, velocities: bool, accelerations: bool, effort: bool, frame: str):
@@ -209,18 +212,21 @@ def test_a_killed_intake_process_is_counted_and_restarted(graph):
     assert raws[0] == messages[0] and len(raws) >= 2 and all(raw == messages[1] for raw in raws[1:])
 
 
-def test_the_node_says_error_when_its_intake_dies_and_takes_trajectories_again():
-    """The node's trajectory intake process killed: diagnostics say ERROR naming it (never a silent
-    loss), the child is restarted, and a trajectory sent after that drives the arms."""
+@pytest.mark.parametrize("sig, named", [("SIGKILL", "exit code -9"),
+                                        ("SIGSTOP", f"nothing received for {FRAME_DEADLINE_S:g} s: the child is hung; killed")])
+def test_the_node_says_error_when_its_intake_dies_and_takes_trajectories_again(sig, named):
+    """The node's trajectory intake process killed, or hung (stopped): diagnostics say ERROR naming
+    what happened (never a silent loss), the child is restarted, and a trajectory sent after that
+    drives the arms."""
     import os
     import signal
     from ros_harness import InProcess, joint_state, make_trajectory, status_values
     ros = InProcess(diagnostics_period=0.2, setpoint_timeout=30.0, state_timeout=5.0)
     peer = ros.peer
     try:
-        os.kill(ros.ff.side.intake.pid, signal.SIGKILL)
-        assert peer.spin_until(lambda: any("trajectory intake process ended (exit code -9)" in d.status[0].message
-                                           and d.status[0].level == b"\x02" for d in peer.diagnostics), timeout=10)
+        os.kill(ros.ff.trajectory_sub.pid, getattr(signal, sig))
+        assert peer.spin_until(lambda: any(f"trajectory intake process ended ({named})" in d.status[0].message
+                                           and d.status[0].level == b"\x02" for d in peer.diagnostics), timeout=15)
         assert status_values(peer.diagnostics[-1].status[0])["trajectory_intake_restarts"] == "1"
         q = np.full(12, 0.1)
         target = make_trajectory(ros.names, [0.0], [q + 0.2])  # a streaming setpoint
@@ -264,3 +270,248 @@ def test_setpoints_replaced_before_any_cycle_used_them_are_counted():
             ros.peer.latest_status()).get("setpoints_superseded") == "3", timeout=5)
     finally:
         ros.close()
+
+
+def _node_process(tmp_path, params: str, **env):
+    """The installed node as a process with these parameters and extra environment variables; its
+    standard output (and its intake child's) goes to ``tmp_path / "stdout.txt"``."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    config = tmp_path / "params.yaml"
+    config.write_text("feedforward:\n  ros__parameters:\n" + "".join(f"    {line}\n" for line in params.splitlines()))
+    with open(tmp_path / "stdout.txt", "w") as out:
+        return subprocess.Popen([str(Path(sys.executable).parent / "lagrange_feedforward_node"), "--ros-args",
+                                 "--params-file", str(config)], stdout=out, stderr=subprocess.PIPE, text=True,
+                                env={**os.environ, **env})
+
+
+def test_middleware_output_on_stdout_does_not_deafen_the_intake(tmp_path, peer):
+    """Issue 27 point 5: with FASTRTPS_DEFAULT_PROFILES_FILE naming a missing file, Fast DDS prints
+    an error on the standard output of every process it starts in, the intake child's included.
+    The trajectory is still applied (its acceleration moves the torque), or the diagnostics say
+    ERROR naming the intake; never OK with trajectories ignored."""
+    from ros_harness import joint_state, make_trajectory
+    from lagrange_dynamics import default_model_path, load_device
+    process = _node_process(tmp_path, f"model_file: {default_model_path()}\nstate_source: measured\n"
+                                      "trigger: joint_states\nsetpoint_timeout: 30.0\nstate_timeout: 5.0\ndiagnostics_period: 0.2",
+                            FASTRTPS_DEFAULT_PROFILES_FILE=str(tmp_path / "no_such_profiles.xml"))
+    try:
+        peer.wait_connected(timeout=30)
+        device = load_device(default_model_path())
+        names = list(device.joint_names)
+        q = np.full(12, 0.1)
+        qdd = np.full(12, 3.0)
+        setpoint = make_trajectory(names, [0.0], [q], [np.zeros(12)], [qdd])
+        expected = device.inverse_dynamics(q, np.zeros(12), qdd)
+        applied = False
+        deadline = time.monotonic() + 20
+        while not applied and time.monotonic() < deadline:  # streamed: the first ones may beat discovery
+            peer.trajectory_pub.publish(setpoint)
+            peer.state_pub.publish(joint_state(names, q, np.zeros(12)))
+            applied = peer.spin_until(lambda: peer.torques and np.allclose(peer.torques[-1].effort, expected, 0, 1e-9),
+                                      timeout=0.1)
+        statuses = [d.status[0] for d in peer.diagnostics]
+    finally:
+        stop(process)  # and it exits cleanly
+    out = (tmp_path / "stdout.txt").read_text()
+    assert "XMLPARSER" in out  # the middleware's message went where the node's output goes
+    assert applied or any(s.level == b"\x02" and "intake" in s.message for s in statuses), \
+        f"trajectories ignored, diagnostics {[(s.level, s.message) for s in statuses[-3:]]}; stdout {out[-500:]!r}"
+    errors = [s.message for s in statuses if s.level == b"\x02"]
+    assert applied, f"the intake child could not run: {errors[-1:]}"
+
+
+def _wait(condition, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return condition()
+
+
+def _frame_pipe_of_child(intake) -> str:
+    """/proc path of the intake child's end of its frame pipe (the pipe the reading thread reads)."""
+    import os
+    inode = os.fstat(intake._frames).st_ino
+    fds = f"/proc/{intake.pid}/fd"
+    for name in os.listdir(fds):
+        try:
+            if name not in ("0", "1", "2") and os.stat(f"{fds}/{name}").st_ino == inode:
+                return f"{fds}/{name}"
+        except OSError:
+            continue
+    raise AssertionError("the child holds no end of the frame pipe")
+
+
+def _publish_until(graph, raw: bytes, done, timeout: float = 30.0) -> bool:
+    """Publish ``raw`` on the owner's ~/joint_trajectory until ``done()`` (a new child matches late)."""
+    pub = graph.create_publisher(JointTrajectory, "~/joint_trajectory", RELIABLE)
+    executor = SingleThreadedExecutor(context=graph.context)
+    executor.add_node(graph)
+    deadline = time.monotonic() + timeout
+    try:
+        while not done() and time.monotonic() < deadline:
+            pub.publish(raw)
+            for _ in range(4):
+                executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.shutdown()
+        graph.destroy_publisher(pub)
+    return done()
+
+
+@pytest.mark.parametrize("fault, named", [
+    (b"[XMLPARSER Error] realpath failed No such file or directory -> Function loadDefaultXMLFile\n",
+     "bad frame magic b'[XMLPARSER Error': its frame stream is corrupt; killed"),
+    (struct.pack("<4sI5q", b"LDF\x01", 0, 1001, 0, 0, 0, 0), "frame of 1001 bytes, more than the 1000 bytes allowed; killed"),
+    (struct.pack("<4sI5q", b"LDF\x07", 1, 0, 0, 0, 0, 0), "frame protocol version 7, expected 1; killed"),
+], ids=["garbage", "oversize", "version"])
+def test_a_corrupt_frame_stream_is_the_childs_death(graph, fault, named):
+    """Issue 27 point 5: bytes in the frame pipe that are not a valid frame (written into the child's
+    end of it through /proc, as a stray writer would) kill the child, are counted and named, and the
+    next child takes messages again; a message over the bound is refused by the child, not sent."""
+    small = serialize_message(random_trajectory(np.random.default_rng(1), 2, 2, False, False, False, ""))
+    large = serialize_message(random_trajectory(np.random.default_rng(2), 6, 20, True, False, False, ""))
+    assert len(small) < 1000 < len(large)
+    got, refusals = [], []
+    side = SideParticipant(graph, "intake")
+    try:
+        side.subscribe(JointTrajectory, "~/joint_trajectory", lambda raw: got.append(bytes(raw)), RELIABLE, raw=True)
+        side.intake.limit_messages(1000, lambda length, bound: refusals.append((length, bound)))
+        assert _publish_until(graph, large, lambda: refusals)  # the child applies the bound, and says so
+        assert refusals[0] == (len(large), 1000) and got == [] and side.intake.deaths == 0
+        first = side.intake.pid
+        with open(_frame_pipe_of_child(side.intake), "wb", buffering=0) as pipe:
+            pipe.write(fault)
+        assert _wait(lambda: side.intake.deaths == 1, timeout=10), side.intake.last_death
+        assert side.intake.last_death == named
+        assert _wait(lambda: side.intake.pid not in (None, first), timeout=10)
+        with pytest.raises(ProcessLookupError):
+            import os
+            os.kill(first, 0)  # killed, and reaped
+        assert _publish_until(graph, small, lambda: got)  # the next child
+        assert got[0] == small and side.intake.deaths == 1
+    finally:
+        side.close()
+
+
+def test_a_hung_intake_child_is_killed_and_replaced(graph):
+    """Issue 27 point 5: a child that stops (SIGSTOP: no heartbeat, no message) is detected after
+    FRAME_DEADLINE_S, killed, named and replaced; the next one takes messages."""
+    import os
+    import signal
+    message = serialize_message(random_trajectory(np.random.default_rng(3), 2, 2, False, False, False, ""))
+    got = []
+    side = SideParticipant(graph, "intake")
+    try:
+        side.subscribe(JointTrajectory, "~/joint_trajectory", lambda raw: got.append(bytes(raw)), RELIABLE, raw=True)
+        assert _publish_until(graph, message, lambda: got)
+        first = side.intake.pid
+        stopped = time.monotonic()
+        os.kill(first, signal.SIGSTOP)
+        assert _wait(lambda: side.intake.deaths == 1, timeout=FRAME_DEADLINE_S + 10)
+        detected = time.monotonic() - stopped
+        assert side.intake.last_death == f"nothing received for {FRAME_DEADLINE_S:g} s: the child is hung; killed"
+        print(f"hung child detected after {detected:.2f} s (deadline {FRAME_DEADLINE_S} s)")
+        assert detected >= FRAME_DEADLINE_S - 0.15  # not before the deadline (a heartbeat may have been on the way)
+        got.clear()
+        assert _publish_until(graph, message, lambda: got)
+        assert side.intake.pid != first and side.intake.deaths == 1
+    finally:
+        side.close()
+
+
+def test_the_node_refuses_a_trajectory_longer_than_max_trajectory_points_allow_naming_its_size():
+    """The node bounds its intake child by trajectory_bytes(max_trajectory_points, joints): a longer
+    trajectory is never sent to the node, and is a named rejection (not a death of the intake)."""
+    from lagrange_dynamics.codecs.trajectory_cdr import trajectory_bytes
+    from ros_harness import InProcess, make_trajectory, status_values
+    ros = InProcess(diagnostics_period=0.2, setpoint_timeout=30.0, state_timeout=5.0, max_trajectory_points=10)
+    try:
+        bound = trajectory_bytes(10, 12)
+        count = 40
+        long = make_trajectory(ros.names, 0.01 * np.arange(1, count + 1), np.zeros((count, 12)), np.zeros((count, 12)),
+                               np.zeros((count, 12)))
+        size = len(serialize_message(long))
+        assert size > bound
+        deadline = time.monotonic() + 30
+        while ros.ff.rejected["joint_trajectory"] == 0 and time.monotonic() < deadline:
+            ros.peer.trajectory_pub.publish(long)  # until the child has matched
+            ros.peer.spin_for(0.2)
+        assert ros.ff.rejected["joint_trajectory"] >= 1
+        import re
+        taken = re.fullmatch(rf"joint_trajectory: (\d+) bytes, more than the {bound} bytes that "
+                             rf"max_trajectory_points \(10\) points of 12 joints can take: not taken", ros.ff._last_rejection)
+        assert taken and bound < int(taken[1]) <= size, ros.ff._last_rejection  # as received (rclpy's buffer pads)
+        assert ros.peer.spin_until(lambda: ros.peer.diagnostics and status_values(ros.peer.latest_status())[
+            "rejected_trajectories"] != "0", timeout=5)
+        assert ros.ff.trajectory_sub.deaths == 0 and ros.ff.trajectory_sub.delivered == 0
+    finally:
+        ros.close()
+
+
+def _children(pid: int) -> list[int]:
+    from pathlib import Path
+    found = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            found += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            continue
+    return found
+
+
+def _intake_child(pid: int, other_than: int | None = None, timeout: float = 30.0) -> int:
+    from pathlib import Path
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for child in _children(pid):
+            try:
+                if child != other_than and b"intake_process" in Path(f"/proc/{child}/cmdline").read_bytes():
+                    return child
+            except OSError:
+                continue
+        time.sleep(0.05)
+    raise AssertionError("no intake child")
+
+
+def _scheduling(pid: int) -> set[tuple[int, tuple[int, ...]]]:
+    """(policy, affinity) of every thread of process ``pid``."""
+    import os
+    seen = set()
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            seen.add((os.sched_getscheduler(int(tid)), tuple(sorted(os.sched_getaffinity(int(tid))))))
+        except OSError:
+            continue
+    return seen
+
+
+def test_the_intake_child_runs_at_normal_priority_on_the_default_cores_under_thread_priority(tmp_path, peer):
+    """Issue 27 point 5: the node at thread_priority 10 pinned to one core (cpu_affinity) starts
+    its intake child after the real-time options were applied: the child, and the one started
+    after it is killed, run at SCHED_OTHER on the cores the node started with, every thread."""
+    import os
+    import signal
+    cores = sorted(os.sched_getaffinity(0))
+    if len(cores) < 2:
+        pytest.skip("needs two cores to tell the default affinity from the pinned one")
+    process = _node_process(tmp_path, f"thread_priority: 10\ncpu_affinity: [{cores[0]}]\nstate_timeout: 5.0")
+    try:
+        peer.wait_connected(timeout=30)
+        child = _intake_child(process.pid)
+        assert _wait(lambda: len(_scheduling(child)) and len(os.listdir(f"/proc/{child}/task")) > 3, timeout=20)
+        first = _scheduling(child)
+        node_main = (os.sched_getscheduler(process.pid), tuple(sorted(os.sched_getaffinity(process.pid))))
+        os.kill(child, signal.SIGKILL)
+        restarted = _intake_child(process.pid, other_than=child)
+        assert _wait(lambda: len(os.listdir(f"/proc/{restarted}/task")) > 3, timeout=20)
+        second = _scheduling(restarted)
+    finally:
+        err = stop(process)
+    if "real-time options refused" in err:
+        pytest.skip(f"this machine refuses SCHED_FIFO: {err[-300:]}")
+    assert node_main == (os.SCHED_FIFO, (cores[0],)), node_main  # the options were applied
+    print(f"node's main thread {node_main}; intake child {first}; restarted {second}")
+    assert first == second == {(os.SCHED_OTHER, tuple(cores))}

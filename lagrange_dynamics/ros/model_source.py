@@ -9,8 +9,9 @@ when set (the node waits up to ``robot_description_timeout`` for it, saying so);
 
 from __future__ import annotations
 
+import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import rclpy
@@ -23,14 +24,18 @@ from std_msgs.msg import String
 
 from lagrange_dynamics.dynamics.device import Device, load_device
 from lagrange_dynamics.errors import LagrangeError, ModelError
+from lagrange_dynamics.model import check_gravity
+from lagrange_dynamics.model_record import record_of_file, urdf_record
+from lagrange_dynamics.model_text import read_text_file
 from lagrange_dynamics.resources import default_model_path
 from lagrange_dynamics.urdf import locked_joints_line, parse_locked_joints
 
-__all__ = ["LoadedModel", "ModelSourceError", "array_parameter", "declare_model_parameters", "load_model"]
+__all__ = ["LoadedModel", "ModelSourceError", "ROBOT_DESCRIPTION_QOS", "array_parameter", "declare_model_parameters", "load_model"]
 
 # robot_state_publisher's latched URDF: what a late joiner still receives.
 ROBOT_DESCRIPTION_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
+DEFAULT_GRAVITY = (0.0, 0.0, -9.81)  # [m/s²] the gravity parameter's default
 
 
 
@@ -44,6 +49,8 @@ class LoadedModel:
 
     device: Device
     source: str
+    record: str = ""  #: the model as a recording carries it (:mod:`lagrange_dynamics.model_record`)
+    urdf: str = ""  #: its URDF text, if it is one (recorded on /robot_description)
 
 
 def declare_model_parameters(node: Node) -> None:
@@ -66,8 +73,9 @@ def declare_model_parameters(node: Node) -> None:
         node.declare_parameter(key, Parameter.Type.STRING_ARRAY, d(
             description=f"with a URDF: the arms' {what}, one per arm (unset: the URDF's single chain)",
             read_only=True))
-    node.declare_parameter("gravity", [0.0, 0.0, -9.81], d(
-        description="with a URDF: gravity in the URDF root frame [m/s²]", read_only=True))
+    node.declare_parameter("gravity", list(DEFAULT_GRAVITY), d(
+        description="with a URDF: gravity in the URDF root frame [m/s²], 3 finite numbers, |g| <= 100 "
+                    "(checked at start whatever the model)", read_only=True))
     node.declare_parameter("locked_joints", Parameter.Type.STRING_ARRAY, d(
         description="with a URDF: 'joint:position' [rad | m] for movable joints off the arms' chains (a gripper's "
                     "other finger, a tool joint), locked there and merged into the body they hang from; the "
@@ -115,6 +123,10 @@ def load_model(node: Node) -> LoadedModel:
         ModelSourceError: naming the parameter (model_file, robot_description, …) and the problem.
     """
     param = lambda name: node.get_parameter(name).value  # noqa: E731
+    try:  # checked first, whatever the model: a bad value is a configuration error either way
+        gravity = check_gravity(list(param("gravity")), "parameter 'gravity'")
+    except ModelError as exc:
+        raise ModelSourceError(str(exc)) from None
     description, source = param("robot_description"), "the robot_description parameter"
     topic = param("robot_description_topic")
     if not description and topic:
@@ -131,17 +143,26 @@ def load_model(node: Node) -> LoadedModel:
     except ModelError as exc:
         raise ModelSourceError(str(exc)) from None
     path = param("model_file")
-    urdf_file = not description and str(path).lower().endswith(".urdf") and (names or locked)
+    urdf_file = not description and str(path).lower().endswith(".urdf")  # gravity from the parameter
     if not description and not urdf_file:
         try:
-            return LoadedModel(load_device(path), path)
+            loaded = LoadedModel(load_device(path), path, record_of_file(path))
         except LagrangeError as exc:
             raise ModelSourceError(f"model_file: {exc}") from None
+        recorded = json.loads(loaded.record)
+        if recorded["form"] == "urdf":  # a YAML naming a URDF
+            loaded = replace(loaded, urdf=recorded["urdf"])
+        if tuple(gravity) != DEFAULT_GRAVITY and tuple(gravity) != tuple(loaded.device.spec.gravity):
+            node.get_logger().warning(f"parameter 'gravity' {list(gravity)} is not used: the model file {path} "
+                                      f"gives its own, {list(loaded.device.spec.gravity)} m/s² (the parameter is "
+                                      "for a URDF)")
+        return loaded
     from lagrange_dynamics.urdf import device_from_urdf
+    arms = list(zip(names, bases, tips)) or None
     try:
-        device = Device(device_from_urdf(Path(path) if urdf_file else description,
-                                         list(zip(names, bases, tips)) or None, gravity=list(param("gravity")),
+        device = Device(device_from_urdf(Path(path) if urdf_file else description, arms, gravity=gravity,
                                          locked_joints=locked))
+        text = read_text_file(Path(path), "URDF file") if urdf_file else description
     except LagrangeError as exc:
         key = "model_file" if urdf_file else \
             "robot_description" if source.startswith("the robot_description") else "robot_description_topic"
@@ -149,4 +170,4 @@ def load_model(node: Node) -> LoadedModel:
     line = locked_joints_line(device)
     if line:
         node.get_logger().info(line)
-    return LoadedModel(device, path if urdf_file else source)
+    return LoadedModel(device, path if urdf_file else source, urdf_record(text, arms, gravity, locked), text)

@@ -8,7 +8,19 @@ Topics (relative names; remap as usual):
   ``/<controller>/commands`` of a ForwardCommandController; with ``per_arm_commands`` also
   ``~/<arm>/effort_commands`` in each arm's order;
 * out ``~/torques`` (sensor_msgs/JointState): the q, q̇ the model used and its torques P;
-* out ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics_period``.
+* out ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics_period``;
+* out ``~/stop_events`` (std_msgs/String): why the node zeroed the motors outside the cycle and the
+  watchdog — its exit (``SIGINT``, ``SIGTERM``, …) or a failed cycle — one message each, also when
+  nothing was left to zero; recorded, so that replay sends the same zero command there.
+
+Clock: deadlines and receipt times are on a steady clock (the system time at start, then advancing
+with ``CLOCK_MONOTONIC``), so a step of the system clock moves none of them; its cycle and
+diagnostics timers are steady too. With ``use_sim_time`` (fixed at start: a run-time change is
+refused) the node's clock is the simulated one (``/clock``), as the demo's lock step needs.
+
+On every orderly exit, and after a cycle that failed, the node publishes one zero command (unless
+the motors are at zero already) and waits up to ``ZERO_ACK_TIMEOUT_S`` for the controller to
+acknowledge it: a ForwardCommandController holds the last command it got forever.
 
 The cycle logic lives in :class:`~lagrange_dynamics.feedforward.FeedforwardController`; this file
 converts messages, owns parameters, timers and diagnostics, and never lets a bad message or a
@@ -28,8 +40,10 @@ became active (or was refused), not when it arrived, and replay, taking the reco
 order, takes every input between the same two cycles as the node did. A trajectory the node
 dropped unread (its queue full) is recorded on ``~/joint_trajectory/dropped``: kept in the log, not
 applied by replay, as not by the node. Real-time options (``thread_priority``,
-``cpu_affinity``, ``lock_memory``): the cycle, the watchdog and the middleware that delivers the
-states are raised, the auxiliary threads stay below (:mod:`lagrange_dynamics.realtime`).
+``cpu_affinity``, ``lock_memory``): every Python thread of the process and the middleware that
+delivers the states are raised, so that no Python thread holding the GIL is preempted by what the
+cycle preempts (:mod:`lagrange_dynamics.realtime`); wrenches are taken by a child process of the
+node's own (:mod:`.wrench_intake`), read by the cycle from shared memory.
 """
 
 from __future__ import annotations
@@ -45,13 +59,15 @@ import numpy as np
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
 from lagrange_dynamics.dynamics.device import Device
@@ -64,12 +80,14 @@ from lagrange_dynamics.feedforward.controller import FEEDBACK_PARAMETERS, RUNTIM
 from lagrange_dynamics.ros.hand_controller import HandControllerIO, gains_from
 from lagrange_dynamics.ros.process import init_ros, make_executor, parse_error, spin_until_stopped, stop_on_signals
 from lagrange_dynamics.ros.ros_io import TorqueMessages
-from lagrange_dynamics.ros.side_participant import SideParticipant
+from lagrange_dynamics.ros.child_node import enclave_arguments, overridden_qos, qos_fields
+from lagrange_dynamics.ros.intake_process import IntakeProcess
 from lagrange_dynamics.codecs.trajectory_cdr import decode_trajectory, trajectory_bytes
 from lagrange_dynamics.ros.node_diagnostics import NodeDiagnostics
 from lagrange_dynamics.ros.node_intake import TrajectoryIntake
 from lagrange_dynamics.ros.node_parameters import ConfigurationError, NodeParameters
-from lagrange_dynamics.ros.node_recording import NodeRecording
+from lagrange_dynamics.ros.node_recording import START_PARAMETERS, NodeRecording
+from lagrange_dynamics.recording.names import FAILED_CYCLE
 
 __all__ = ["ConfigurationError", "FeedforwardNode", "main"]
 
@@ -81,6 +99,7 @@ STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 WATCHDOG_IDLE_S = 0.05  # the watchdog thread's longest sleep while there is nothing to stop
+ZERO_ACK_TIMEOUT_S = 0.5  # on the way out: how long the exit's zero command may wait for its acknowledgement
 
 
 PLAIN_HELP = """Inverse-dynamics feedforward torques for the device model, every cycle.
@@ -97,15 +116,16 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         ConfigurationError: invalid parameters or model file (message says which and why).
     """
 
-    def __init__(self, node_name: str = "feedforward", *, message_info: bool = True, side_context=None,
-                 **kwargs) -> None:
+    def __init__(self, node_name: str = "feedforward", *, message_info: bool = True, **kwargs) -> None:
         """Args: message_info: ask for DDS message info (the source timestamp recorded as publish time).
-        rclpy 7.1's EventsExecutor cannot deliver it (SystemError in spin_once): pass False there.
-        side_context: an initialised rclpy Context for the side participant (:mod:`.side_participant`)
-        that the caller owns and shuts down; None: the node makes its own (a process runs one node)."""
+        rclpy 7.1's EventsExecutor cannot deliver it (SystemError in spin_once): pass False there."""
         super().__init__(node_name, **kwargs)
+        # The node's clock (module docstring), fixed here: the simulated one, or steady from the system time now.
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._steady_offset_ns = time.time_ns() - time.monotonic_ns()
+        #: the clock of every timer of the node (steady; None: the node clock, simulated under use_sim_time)
+        self.timer_clock = None if self._sim_time else Clock(clock_type=ClockType.STEADY_TIME)
         self._message_info = message_info
-        self._side_context = side_context
         try:
             self._declare_parameters()
         except rclpy.exceptions.ParameterException as exc:
@@ -164,17 +184,19 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
                 Float64MultiArray, f"~/{name}/effort_commands", COMMAND_QOS)) for name in self.device.arms]
         self.torque_pub = self.create_publisher(JointState, "~/torques", COMMAND_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self.stop_pub = self.create_publisher(String, "~/stop_events", COMMAND_QOS)
         self.hand = HandControllerIO(self, COMMAND_QOS)
         self.recorder = self._start_recorder()
-        self.state_sub = self.trajectory_sub = None
-        # a long trajectory never holds up the states: taken by a child process, read from its pipe with
-        # the GIL released; wrenches on a participant of their own
-        self.side = SideParticipant(self, "trajectory_intake", context=self._side_context, reserve_bytes=2 * trajectory_bytes(
-            self.settings.max_trajectory_points, self.device.n))
-        self._intake_deaths_reported = 0
-        if self.side.reserve_refused:
+        self.state_sub = None
+        # a long trajectory never holds up the states: taken by a child process (start()), read from its
+        # pipe with the GIL released (wrenches: a child of their own, hand_controller.py); no input but
+        # the states comes in on a participant of this process
+        self.trajectory_sub: IntakeProcess | None = None
+        self._child_deaths_reported: dict[str, int] = {}  # input child → its deaths the diagnostics said
+        refused = realtime.reserve_heap(2 * trajectory_bytes(self.settings.max_trajectory_points, self.device.n))
+        if refused:
             self.get_logger().warning(f"cannot keep heap resident for trajectory intake "
-                                      f"({self.side.reserve_refused}): a long trajectory may delay the cycle more")
+                                      f"({refused}): a long trajectory may delay the cycle more")
         self._worker = threading.Thread(target=self._trajectory_worker, name="trajectory_intake", daemon=True)
         self._worker.start()
         self._state_event = threading.Event()  # set after each command: the watchdog re-reads its deadline
@@ -203,17 +225,24 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         # the intake child always gives the message info (its own executor): the source timestamp
         on_trajectory = lambda raw, info: self._on_trajectory(raw, info)  # noqa: E731
         if self.recorder is not None:  # the run-time parameters the cycle starts with: replay starts with them too
-            self._record_parameter_set([self.get_parameter(name) for name in RUNTIME_PARAMETERS], self._now_ns())
+            self._record_parameter_set([self.get_parameter(name) for name in RUNTIME_PARAMETERS + START_PARAMETERS],
+                                       self._now_ns())  # and the trigger and rate, which replay must know
         self._started_ns = self._now_ns()
         if self.settings.trigger == "timer":
-            self.create_timer(1.0 / self.settings.rate_hz, self._on_timer)
+            self.create_timer(1.0 / self.settings.rate_hz, self._on_timer, clock=self.timer_clock)
         self._watchdog.start()
-        self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics)
-        self.trajectory_sub = self.side.subscribe(JointTrajectory, "~/joint_trajectory", on_trajectory,
-                                                   COMMAND_QOS, raw=True)
+        self.create_timer(self.settings.diagnostics_period, self._publish_diagnostics, clock=self.timer_clock)
+        topic = self.resolve_topic_name("~/joint_trajectory")  # the owner's remaps and QoS overrides apply
+        self.trajectory_sub = IntakeProcess(f"{self.get_name()}_trajectory_intake_take", self.get_namespace(),
+                                            "trajectory_msgs/msg/JointTrajectory", topic,
+                                            qos_fields(overridden_qos(self, topic, COMMAND_QOS)), on_trajectory,
+                                            self.get_logger(), enclave_arguments(sys.argv))
+        self._bound_intake()
         self.state_sub = self.create_subscription(JointState, "joint_states", on_state, STATE_QOS,
                                                   qos_overriding_options=overridable)
         self.hand.start()
+        self.get_logger().info(f"waiting for joint states on {self.state_sub.topic_name} (commands on "
+                               f"{self.command_pub.topic_name}; nothing is sent before the first state)")
 
     def _warm_up(self) -> None:
         """Run every first-use path of a cycle once on a scratch controller (nothing is published)."""
@@ -231,21 +260,62 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
                               "geometry_msgs/msg/WrenchStamped"):
                 ros2msg_schema(type_name)
 
-    def close(self) -> None:
-        """Stop the trajectory worker and finish the recording (summary and index). Idempotent."""
+    def stop_motors(self, reason: str) -> bool:
+        """Leave the motors at zero for ``reason`` (the exit: a signal's name): one zero command unless
+        every arm's last command was zero already, its stop event published and recorded either way
+        (replay decides the same), then up to ZERO_ACK_TIMEOUT_S for the command's acknowledgement.
+        Returns whether a zero command was sent."""
+        with self.lock:
+            now = self._now_ns()
+            while self._send_watchdog_due_locked(now):  # what the watchdog owes first, as before a state
+                now = self._now_ns()
+            out = self.controller.stop(now, reason)
+            self._publish_stop_event(reason, now)
+            if out is not None:
+                self._publish(out)
+        if out is None:
+            return False
+        # polled against the steady clock: the middleware's own timed wait runs on the system clock, and
+        # after a step of that clock it waited an hour (the clock-step test left such a node behind)
+        deadline = time.monotonic() + ZERO_ACK_TIMEOUT_S
+        while not (acked := self.command_pub.wait_for_all_acked(Duration(nanoseconds=0))) and time.monotonic() < deadline:
+            time.sleep(0.005)
+        self.get_logger().info(f"{reason}: zero torques sent"
+                               + ("" if acked else f", not acknowledged within {ZERO_ACK_TIMEOUT_S:g} s"))
+        return True
+
+    def _publish_stop_event(self, reason: str, now_ns: int) -> None:
+        """``~/stop_events``: the reason, published and recorded at ``now_ns`` (``self.lock`` held)."""
+        data = serialize_message(String(data=reason))
+        self.stop_pub.publish(data)
+        if self.recorder is not None:
+            self._record_outputs([(self.stop_pub, data)], now_ns)
+
+    def close(self, reason: str = "node closing") -> None:
+        """Leave the motors at zero (:meth:`stop_motors`), stop the trajectory worker and finish the
+        recording (summary and index). Idempotent."""
         if not self._closing:
+            try:
+                self.stop_motors(reason)
+            except Exception as exc:  # noqa: BLE001 - the rest of the way out must still run
+                self.get_logger().error(f"{reason}: the zero command failed: {type(exc).__name__}: {exc}")
             self._closing = True
             self._trajectories.put(None)
             self._state_event.set()
             self._worker.join(timeout=5.0)
             if self._watchdog.is_alive():
                 self._watchdog.join(timeout=5.0)
-            self.side.close()
+            self.hand.close()
+            if self.trajectory_sub is not None:
+                self.trajectory_sub.close()
         if self.recorder is not None:
             self.recorder.close()
 
     def _now_ns(self) -> int:
-        return self.get_clock().now().nanoseconds
+        """The node's clock [ns] (module docstring): steady, or the simulated time with use_sim_time."""
+        if self._sim_time:
+            return self.get_clock().now().nanoseconds
+        return time.monotonic_ns() + self._steady_offset_ns
 
     def run_summary(self) -> str:
         """The run in one line, for the log at the end: cycles and their rate, zero commands, refusals."""
@@ -253,7 +323,7 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         span = max((self._now_ns() - self._started_ns) * 1e-9, 1e-9) if self._started_ns else 0.0
         rate = f" ({counters.cycles_run / span:.0f} Hz over {span:.1f} s)" if span else ""
         rejected = ", ".join(f"{topic} {count}" for topic, count in self.rejected.items() if count) or "none"
-        return (f"stopped: {counters.cycles_run} cycles{rate}, {counters.zero_commands} watchdog zero commands, "
+        return (f"stopped: {counters.cycles_run} cycles{rate}, {counters.zero_commands} zero commands (watchdog, exit, failed cycles), "
                 f"rejected: {rejected}")
 
     def _on_joint_state(self, msg: JointState, info: dict | None = None) -> None:
@@ -333,6 +403,8 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         outs = self.controller.watchdog_due(now_ns)
         for out in outs:
             self._publish(out)
+            if self.recorder is not None:
+                self._record_watchdog_send(out.stamp_ns)
         return outs
 
     def _cycle_locked(self, now_ns: int) -> CycleOutput | Exception | None:
@@ -345,6 +417,14 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
                 self._last_cycle_ns = now_ns  # its setpoints were used
                 self._publish(out)
         except Exception as exc:  # noqa: BLE001 - a control callback must never die; report instead
+            reason = f"{FAILED_CYCLE}: {type(exc).__name__}: {exc}"
+            try:  # what the motors got of this cycle is unknown: leave them at zero
+                self._publish_stop_event(reason, now_ns)
+                stop = self.controller.stop(now_ns, reason)
+                if stop is not None:
+                    self._publish(stop)
+            except Exception as again:  # noqa: BLE001
+                return RuntimeError(f"{reason}; then its zero command failed: {type(again).__name__}: {again}")
             return exc
         return out
 
@@ -352,8 +432,8 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         """What follows a cycle outside the lock: failures and levels reported, the time measured."""
         if isinstance(out, Exception):
             self.internal_errors += 1
-            self._note(Level.ERROR, f"cycle failed: {type(out).__name__}: {out}")
-            self._warn("cycle", f"cycle failed, nothing published: {type(out).__name__}: {out}")
+            self._note(Level.ERROR, f"cycle failed: {type(out).__name__}: {out}: zero torques sent")
+            self._warn("cycle", f"cycle failed, zero torques sent: {type(out).__name__}: {out}", Level.ERROR)
             return
         if out is None:
             return
@@ -407,7 +487,7 @@ def main(argv: list[str] | None = None) -> int:
     settings = node.settings
     applied, refused = realtime.apply_realtime(settings.thread_priority, settings.cpu_affinity, settings.lock_memory)
     if applied:
-        node.get_logger().info("real-time (the cycle, the watchdog and the middleware that delivers states): "
+        node.get_logger().info("real-time (every Python thread and the middleware that delivers states): "
                                + "; ".join(applied))
     if refused:
         node.get_logger().warning("real-time options refused by the OS, running without them: " + "; ".join(refused))
@@ -420,7 +500,7 @@ def main(argv: list[str] | None = None) -> int:
         spin_until_stopped(executor, stop)
     finally:
         executor.remove_node(node)
-        node.close()
+        node.close(getattr(stop, "reason", "stopped") if stop.is_set() else "executor stopped")
         node.get_logger().info(node.run_summary())
         node.destroy_node()
         rclpy.try_shutdown()

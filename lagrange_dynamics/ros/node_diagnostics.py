@@ -21,29 +21,38 @@ from lagrange_dynamics.ros.ros_io import ns_to_time
 __all__ = ["MAX_NOTES", "NodeDiagnostics", "WARN_THROTTLE_S"]
 
 WARN_THROTTLE_S = 1.0
+STATUS_LOG_REPEAT_S = 10.0  # a status that stays the same is said again in the log after this long
 MAX_NOTES = 8  # distinct problems listed in one diagnostics message
 
 
 class NodeDiagnostics:
     """Diagnostics (mixin of FeedforwardNode)."""
 
-    def _reject(self, topic: str, reason: str) -> None:
+    def _reject(self, topic: str, reason: str, level: Level = Level.WARN) -> None:
+        """Count and name a refused message: WARN, or ERROR for a rule that protects the motors (a
+        setpoint outside the model's limits); logged at most once a second per topic."""
         self.rejected[topic] += 1
         self._last_rejection = f"{topic}: {reason}"
-        self._note(Level.WARN, f"rejected {topic} message: {reason}")
+        self._note(level, f"rejected {topic} message: {reason}")
         if topic == "joint_states" and reason.startswith("header.stamp") and \
                 all(age is None for age in self.controller.arm_state_ages(0).values()):
             reason += ("; no state was accepted yet, so most likely the backlog a new publisher sends "
                        "while discovery completes (it passes by itself; turn stamp checks off only if it does not)")
-        self._warn(topic, f"rejected {topic} message: {reason}")
+        self._warn(topic, f"rejected {topic} message: {reason}", level)
 
-    def _warn(self, key: str, text: str) -> None:
-        """Log at most once a second per key, saying how many were suppressed in between."""
+    def _warn(self, key: str, text: str, level: Level = Level.WARN) -> None:
+        """Log at most once a second per key (as a warning, or an error for ``level`` ERROR), saying
+        how many were suppressed in between."""
         now = time.monotonic()
         last, suppressed = self._warned.get(key, (-1e9, 0))
         if now - last >= WARN_THROTTLE_S:
             extra = f" ({suppressed} similar suppressed)" if suppressed else ""
-            self.get_logger().warning(text + extra)
+            # one call site per severity: rclpy's logger raises ValueError when one line logs at a
+            # second severity (that killed the trajectory worker, or the node from its state callback)
+            if level >= Level.ERROR:
+                self.get_logger().error(text + extra)
+            else:
+                self.get_logger().warning(text + extra)
             self._warned[key] = (now, 0)
         else:
             self._warned[key] = (last, suppressed + 1)
@@ -71,10 +80,36 @@ class NodeDiagnostics:
 
     def _publish_diagnostics(self) -> None:
         now = self._now_ns()
-        data = serialize_message(self._diagnostics_message(now))
+        message = self._diagnostics_message(now)
+        data = serialize_message(message)
         self.diagnostics_pub.publish(data)
+        self._log_status(message.status[0])
         if self.recorder is not None:
             self._record_outputs([(self.diagnostics_pub, data)], now)
+
+    def _log_status(self, status) -> None:
+        """Say a WARN or ERROR status in the log at its level (an ERROR on /diagnostics is an ERROR line
+        too), when it changes or every STATUS_LOG_REPEAT_S while it lasts, and once when it is ok again.
+        Before the first state the node is waiting, which start() said at INFO: not an error to repeat."""
+        level = status.level[0] if isinstance(status.level, bytes) else int(status.level)
+        if self.controller.state_age(self._now_ns()) is None and all(
+                age is None for age in self.controller.arm_state_ages(0).values()):
+            return
+        now = time.monotonic()
+        last_level, last_message, said = getattr(self, "_logged_status", (0, "ok", -1e9))
+        if level == Level.OK:
+            if last_level != Level.OK:
+                self.get_logger().info("diagnostics ok again")
+                self._logged_status = (0, "ok", now)
+            return
+        if level == last_level and status.message == last_message and now - said < STATUS_LOG_REPEAT_S:
+            return
+        # one call site per severity: rclpy's logger refuses a second severity at the same line
+        if level >= Level.ERROR:
+            self.get_logger().error(f"diagnostics ERROR: {status.message}")
+        else:
+            self.get_logger().warning(f"diagnostics WARN: {status.message}")
+        self._logged_status = (level, status.message, now)
 
     def _rates(self, stats: dict) -> dict:
         """The period's input and cycle rates, and what is wrong with them (README "Safety behaviour")."""
@@ -95,7 +130,9 @@ class NodeDiagnostics:
         c = self.controller.counters
         rates = self._rates(stats)
         level, message = self._status(stats["count"], rates)
-        state_age, setpoint_age = self.controller.state_age(now), self.controller.setpoint_age(now)
+        with self.lock:  # what the cycle and the trajectory worker change, read whole
+            state_age, setpoint_age = self.controller.state_age(now), self.controller.setpoint_age(now)
+            arm_ages = self.controller.arm_state_ages(now)
         values = {
             "state_source": self.controller.state_source, "trigger": self.settings.trigger,
             "cycles_run": c.cycles_run, "cycles_skipped": c.cycles_skipped, "missed_timer_ticks": self.times.missed_ticks,
@@ -112,22 +149,25 @@ class NodeDiagnostics:
             "rejected_trajectories": self.rejected["joint_trajectory"], "last_rejection": self._last_rejection,
             "setpoints_superseded": self.setpoints_superseded,
             "mode": self.controller.mode, "wrench_cycles": c.wrench_cycles, "stale_wrenches": c.stale_wrenches,
-            "implausible_estimates": c.implausible_estimates,
+            "implausible_estimates": c.implausible_estimates, "implausible_setpoints": c.implausible_setpoints,
             "rejected_wrenches": self.rejected["wrench"], "wrenches_superseded": self.hand.superseded,
             "internal_errors": self.internal_errors,
         }
-        for arm, age in self.controller.arm_state_ages(now).items():
+        for arm, age in arm_ages.items():
             values[f"state_age_{arm}_s"] = "never" if age is None else f"{age:.4f}"
         values["stale_arm_cycles"] = c.stale_arm_cycles
-        intake = self.side.intake
-        if intake is not None:
-            values["trajectory_intake_restarts"] = intake.deaths
-            if intake.deaths > self._intake_deaths_reported:  # never a silent loss
+        for key, child, what in (("trajectory_intake", self.trajectory_sub, "trajectories"),
+                                 ("wrench_intake", self.hand.intake, "wrenches")):
+            if child is None:
+                continue
+            values[f"{key}_restarts"] = child.deaths
+            if child.deaths > self._child_deaths_reported.get(key, 0):  # never a silent loss
                 level = Level.ERROR
-                message = (f"trajectory intake process ended ({intake.last_death}), restarted: trajectories "
-                           "sent meanwhile were lost; " + message)
-                self._intake_deaths_reported = intake.deaths
+                message = (f"{key.replace('_', ' ')} process ended ({child.last_death}), restarted: "
+                           f"{what} sent meanwhile were lost; " + message)
+                self._child_deaths_reported[key] = child.deaths
         if self.recorder is not None:
+            self.recorder.poll()  # the writer process's last report (shared memory, no thread of ours reads it)
             rec = self.recorder.stats
             values.update({"record_file": str(self.recorder.paths[-1]), "record_files": rec.files,
                            "recorded_messages": rec.written, "record_dropped": rec.dropped,

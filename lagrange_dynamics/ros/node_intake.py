@@ -12,11 +12,13 @@ import queue
 from rclpy.serialization import deserialize_message
 from trajectory_msgs.msg import JointTrajectory
 
-from lagrange_dynamics.errors import StateError
+from lagrange_dynamics.errors import SetpointLimitError, StateError
+from lagrange_dynamics.feedforward.controller import Level
 from lagrange_dynamics.feedforward.messages import activate_trajectory, apply_intake, prepare_trajectory, \
     trajectory_fields
 from lagrange_dynamics import realtime
-from lagrange_dynamics.codecs.trajectory_cdr import decode_trajectory
+from lagrange_dynamics.codecs.trajectory_cdr import decode_trajectory, trajectory_bytes
+from lagrange_dynamics.ros.intake_process import IntakeProcess
 from lagrange_dynamics.ros.node_recording import DROPPED_SUFFIX
 
 __all__ = ["SMALL_TRAJECTORY_BYTES", "TrajectoryIntake"]
@@ -26,6 +28,16 @@ SMALL_TRAJECTORY_BYTES = 2048  # up to here rclpy's decoder is faster than the n
 
 class TrajectoryIntake:
     """Trajectory intake (mixin of FeedforwardNode)."""
+
+    def _bound_intake(self) -> None:
+        """Bound the intake child's messages to what ``max_trajectory_points`` points of this device's
+        joints can take (``trajectory_bytes``): a longer one is refused, named, and never read here."""
+        if not isinstance(self.trajectory_sub, IntakeProcess):
+            return  # taken in this process (take_in_child=False)
+        points, joints = self.settings.max_trajectory_points, self.device.n
+        self.trajectory_sub.limit_messages(trajectory_bytes(points, joints), lambda length, bound: self._reject(
+            "joint_trajectory", f"{length} bytes, more than the {bound} bytes that max_trajectory_points "
+                                f"({points}) points of {joints} joints can take: not taken"))
 
     def _on_trajectory(self, raw: bytes | memoryview, info: dict | None = None) -> None:
         """Hand the serialised trajectory to the worker thread (the cycle never waits for intake)."""
@@ -38,7 +50,7 @@ class TrajectoryIntake:
                                    self._now_ns(), suffix=DROPPED_SUFFIX)
 
     def _trajectory_worker(self) -> None:
-        realtime.mark_auxiliary("traj_worker")  # its validations never take a real-time priority
+        realtime.mark_auxiliary("traj_worker")  # the cycle's priority under thread_priority (no inversion through the GIL)
         while True:
             item = self._trajectories.get()
             if item is None:
@@ -47,6 +59,8 @@ class TrajectoryIntake:
             decided = None
             try:
                 decided = self._take_trajectory(raw)
+            except SetpointLimitError as exc:  # a point or segment outside the limits: protects the motors
+                self._reject("joint_trajectory", str(exc), Level.ERROR)
             except StateError as exc:
                 self._reject("joint_trajectory", str(exc))
             except Exception as exc:  # noqa: BLE001 - the worker must live on
@@ -68,13 +82,15 @@ class TrajectoryIntake:
         # waits only for the activation itself, which reads the time and the measured state.
         controller = self.controller
         while True:
-            margin = controller.policy.limit_margin
+            with self.lock:  # the bounds it is validated against: never read while a parameter set changes them
+                generation = controller.policy.bounds_generation
             prepared = prepare_trajectory(fields, controller.setpoints, controller.policy)
             with self.lock:
-                if controller.policy.limit_margin != margin:
+                if controller.policy.bounds_generation != generation:
                     continue  # the limits changed meanwhile: validate again against the new ones
                 now = self._now_ns()
-                intake = activate_trajectory(prepared, controller.setpoints, now, controller.measured)  # may refuse
+                intake = activate_trajectory(prepared, controller.setpoints, now, controller.measured,
+                                             controller.policy)  # may refuse (ended; lead segment)
                 replaced = {id(a): a for arm, a in controller.setpoints.active_trajectories().items()
                             if arm in intake.arms}.values()
                 self.setpoints_superseded += sum(a.received_ns > self._last_cycle_ns for a in replaced)

@@ -23,6 +23,7 @@ from lagrange_dynamics.ros.model_source import ModelSourceError, array_parameter
     load_model
 from lagrange_dynamics.feedforward.controller import RUNTIME_PARAMETERS
 from lagrange_dynamics.ros.hand_controller import declare_hand_parameters
+from lagrange_dynamics.ros.ros_io import setting_range
 
 __all__ = ["ConfigurationError", "NodeParameters", "NodeSettings", "TRIGGERS"]
 
@@ -89,16 +90,16 @@ class NodeParameters:
             additional_constraints="one of: " + ", ".join(STATE_SOURCES)))
         self.declare_parameter("setpoint_timeout", 0.1, d(
             description="max age of a streaming setpoint before gravity compensation [s]",
-            floating_point_range=_range(1e-4, 3600.0)))
+            floating_point_range=setting_range("setpoint_timeout")))
         self.declare_parameter("state_timeout", 0.05, d(
             description="max age of the measured joint state before zero torques [s]",
-            floating_point_range=_range(1e-4, 3600.0)))
+            floating_point_range=setting_range("state_timeout")))
         self.declare_parameter("torque_scale", 1.0, d(
-            description="factor on every command before clamping", floating_point_range=_range(0.0, 2.0)))
+            description="factor on every command before clamping", floating_point_range=setting_range("torque_scale")))
         self.declare_parameter("limit_margin", 0.05, d(
             description="states and setpoints outside the model's position/velocity/acceleration limits, widened "
                         "by this fraction (of the position range, of the bound), are rejected",
-            floating_point_range=_range(0.0, 1.0)))
+            floating_point_range=setting_range("limit_margin")))
         self.declare_parameter("check_state_stamps", True, d(
             description="refuse joint_states whose header.stamp is on the node's clock (non-zero, not in the "
                         "future) and older than state_timeout; false for drivers whose clock is not the node's"))
@@ -142,6 +143,7 @@ class NodeParameters:
         except ModelSourceError as exc:
             raise ConfigurationError(str(exc)) from None
         self.model_source = loaded.source
+        self.loaded_model = loaded  #: the model as a recording carries it (``record``, ``urdf``)
         return loaded.device
 
     def _read_settings(self) -> NodeSettings:
@@ -159,14 +161,21 @@ class NodeParameters:
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """One parameter set (``set_parameters_atomically``, or one of ``set_parameters``): validated
         whole, then applied whole by the controller, or refused with nothing changed."""
+        for p in params:  # the clock every deadline runs on is chosen once (node.py's docstring)
+            if p.name == "use_sim_time" and p.value != self._sim_time:
+                return SetParametersResult(successful=False, reason=(
+                    f"use_sim_time: fixed at start ({str(self._sim_time).lower()}); restart the node to change it"))
         changes = {p.name: p.value for p in params if p.name in RUNTIME_PARAMETERS}
         if not changes:
             return SetParametersResult(successful=True)
         try:
             with self.lock:
+                now = self._now_ns()
+                while self._send_watchdog_due_locked(now):  # due under the old deadlines: sent first, as replay
+                    now = self._now_ns()
                 self.controller.set_parameters(changes)
                 if self.recorder is not None:  # at the time the cycle changed: replay applies it there
-                    self._record_parameter_set(params, self._now_ns())
+                    self._record_parameter_set(params, now)
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)

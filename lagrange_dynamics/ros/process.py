@@ -39,8 +39,14 @@ def stop_on_signals() -> threading.Event:
     SCHED_FIFO: left running, it would hold a core until someone noticed).
     """
     stop = threading.Event()
+    stop.reason = "stopped"  # what set it, for the exit's log line and recorded stop event
+
+    def on_signal(signum, _frame) -> None:
+        stop.reason = signal.Signals(signum).name
+        stop.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, on_signal)
     parent = os.environ.get(PARENT_PID_ENV, "")
     if parent.isdigit() and int(parent) == os.getppid():
         def watch() -> None:
@@ -48,6 +54,7 @@ def stop_on_signals() -> threading.Event:
                 if os.getppid() != int(parent):
                     print(f"{os.path.basename(sys.argv[0])}: the process that started it (pid {parent}) is gone; "
                           "stopping", file=sys.stderr, flush=True)
+                    stop.reason = f"parent {parent} gone"
                     stop.set()
         threading.Thread(target=watch, name="lagrange_parent_watch", daemon=True).start()
     return stop

@@ -1,4 +1,5 @@
-"""Build the node's ROS output messages (parsing of inputs: :mod:`lagrange_dynamics.feedforward.messages`)."""
+"""Build the node's ROS output messages (parsing of inputs: :mod:`lagrange_dynamics.feedforward.messages`),
+and the descriptor ranges of its run-time settings (the library's, :data:`~lagrange_dynamics.feedforward.checks.SETTING_RANGES`)."""
 
 from __future__ import annotations
 
@@ -7,10 +8,13 @@ import array
 import yaml
 
 from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import FloatingPointRange
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-__all__ = ["TorqueMessages", "ns_to_time", "qos_profiles_yaml"]
+from lagrange_dynamics.feedforward.checks import SETTING_RANGES
+
+__all__ = ["TorqueMessages", "ns_to_time", "qos_profiles_yaml", "setting_range"]
 
 _INFINITE = {"sec": 9223372036, "nsec": 854775807}  # rosbag2's spelling of "no limit" (2**63 - 1 ns)
 
@@ -31,6 +35,12 @@ def qos_profiles_yaml(profiles) -> str:
         "liveliness": p.liveliness.name.lower(), "liveliness_lease_duration": _duration(p.liveliness_lease_duration),
         "avoid_ros_namespace_conventions": bool(p.avoid_ros_namespace_conventions),
     } for p in profiles], sort_keys=False)
+
+
+def setting_range(name: str) -> list[FloatingPointRange]:
+    """A run-time setting's ``floating_point_range``: the range the library checks it by (one home)."""
+    low, high, _ = SETTING_RANGES[name]
+    return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
 
 
 def ns_to_time(ns: int) -> Time:

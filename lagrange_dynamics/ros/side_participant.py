@@ -18,14 +18,14 @@ owner, with the owner's remaps, and QoS overrides (``qos_overrides.<topic>.subsc
 are declared as parameters of the owner, as if the owner had subscribed itself.
 
 Create it in the owner's constructor, before real-time options are applied: its DDS threads and
-its spinning thread start here, and are registered as auxiliary (:mod:`lagrange_dynamics.realtime`
-keeps them at normal scheduling, below the cycle);
+its spinning thread start here; the DDS threads (native, they never run Python) are registered to
+stay at normal scheduling, the spinner (a Python thread) runs at the cycle's priority under
+``thread_priority`` (:mod:`lagrange_dynamics.realtime`: no priority inversion through the GIL);
 :meth:`subscribe` adds the subscription (and, for a raw one, the child and its reading thread) later.
 """
 
 from __future__ import annotations
 
-import copy
 import inspect
 import sys
 import threading
@@ -36,28 +36,14 @@ from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-# rclpy's own helper behind create_subscription(qos_overriding_options=...): it declares the
-# override parameters on a node and applies them to the profile.
-from rclpy.qos_overriding_options import QoSOverridingOptions, _declare_qos_parameters
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 
+from lagrange_dynamics.ros.child_node import enclave_arguments as _enclave_arguments, overridden_qos
 from lagrange_dynamics.ros.intake_process import IntakeProcess
 from lagrange_dynamics.realtime import mark_auxiliary, register_auxiliary, reserve_heap, thread_ids
 
 __all__ = ["SideParticipant"]
-
-
-def _enclave_arguments(argv: list[str]) -> list[str]:
-    """The ``--enclave`` (``-e``) of the process's ROS arguments, for the side participant (SROS2:
-    the same identity and permissions as the owner's); [] without one."""
-    if "--ros-args" not in argv:
-        return []
-    ros = argv[argv.index("--ros-args") + 1:]
-    for k, token in enumerate(ros[:-1]):
-        if token in ("--enclave", "-e"):
-            return ["--ros-args", "--enclave", ros[k + 1]]
-    return []
 
 
 class SideParticipant:
@@ -99,7 +85,7 @@ class SideParticipant:
         self._thread = threading.Thread(target=self._spin, args=(reserved,), name=f"{suffix}_spin", daemon=True)
         self._thread.start()
         reserved.wait(timeout=10.0)  # so that the owner can report a refusal (reserve_refused)
-        register_auxiliary(thread_ids() - before)  # this participant's middleware threads and the spinner
+        register_auxiliary(thread_ids() - before)  # this participant's middleware threads (the spinner: mark_auxiliary)
 
     def _spin(self, reserved: threading.Event) -> None:
         mark_auxiliary(f"{self._suffix[:10]}_spin")
@@ -121,8 +107,7 @@ class SideParticipant:
         has it); its callback, as rclpy's, gets the serialised message (here a ``memoryview``) and,
         if it takes two arguments, the message info dict, on the intake's reading thread."""
         resolved = self._owner.resolve_topic_name(topic)
-        qos = copy.copy(qos)
-        _declare_qos_parameters(Subscription, self._owner, resolved, qos, QoSOverridingOptions.with_default_policies())
+        qos = overridden_qos(self._owner, resolved, qos)
         if not raw or not self._take_in_child or self.intake is not None:
             return self.node.create_subscription(msg_type, resolved, callback, qos, raw=raw)
         with_info = len(inspect.signature(callback).parameters) >= 2

@@ -12,8 +12,10 @@ Topics (relative names; remap as usual):
 * out ``/diagnostics`` every ``diagnostics_period``: counts, last rejection, saturations.
 
 A trajectory that the feedforward node would refuse (unknown or partial arms, non-finite values,
-outside the model's limits, too many points) is not forwarded: the log and diagnostics say why,
-and JTC keeps what it had. An empty trajectory (JTC: stop), with or without joint names, is
+outside the model's limits at a point or anywhere on a segment between points, too many points) is
+not forwarded: the log and diagnostics say why (ERROR for the limits, WARN for the rest), and JTC
+keeps what it had. This node knows no current state, so the lead segment from JTC's state to the
+first point is not checked here (:mod:`lagrange_dynamics.feedforward.effort_trajectory`). An empty trajectory (JTC: stop), with or without joint names, is
 forwarded as it is. The trajectory is taken as serialised bytes and its point count read from them
 first (:mod:`lagrange_dynamics.codecs.trajectory_cdr`): one over ``max_trajectory_points`` is refused before any message
 object is built, so a huge one costs milliseconds, and a stop sent after it is not held up.
@@ -34,7 +36,7 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.serialization import deserialize_message
 from trajectory_msgs.msg import JointTrajectory
 
-from lagrange_dynamics.errors import LagrangeError, StateError
+from lagrange_dynamics.errors import LagrangeError, SetpointLimitError, StateError
 from lagrange_dynamics.feedforward.effort_trajectory import point_efforts
 from lagrange_dynamics.feedforward.messages import trajectory_fields
 from lagrange_dynamics.feedforward.policy import CyclePolicy
@@ -75,9 +77,9 @@ class TrajectoryFeedforwardNode(Node):
             description="factor on every effort before clamping to the model's effort limits",
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=2.0, step=0.0)]))
         self.declare_parameter("limit_margin", 0.05, d(
-            description="points outside the model's position/velocity/acceleration limits, widened by this "
-                        "fraction, are refused", floating_point_range=[FloatingPointRange(
-                            from_value=0.0, to_value=1.0, step=0.0)]))
+            description="trajectories whose points, or segments between points, leave the model's "
+                        "position/velocity/acceleration limits widened by this fraction are refused",
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0, step=0.0)]))
         self.declare_parameter("max_trajectory_points", 50000, d(
             description="trajectories with more points are refused", read_only=True,
             integer_range=[IntegerRange(from_value=1, to_value=10_000_000, step=1)]))
@@ -97,7 +99,7 @@ class TrajectoryFeedforwardNode(Node):
         self.counts = {"received": 0, "forwarded": 0, "rejected": 0, "saturated_points": 0}
         self.last_rejection = ""
         self._last_warning = -1e9
-        self._problems: set[str] = set()
+        self._problems: dict[str, bytes] = {}  # the period's problems and their levels
         self.publisher = self.create_publisher(JointTrajectory, "~/effort_trajectory", TRAJECTORY_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.subscription = self.create_subscription(
@@ -132,6 +134,9 @@ class TrajectoryFeedforwardNode(Node):
             with self.lock:
                 efforts = point_efforts(fields, self.device, self.policy, self.store)
             msg = msg or deserialize_message(raw, JointTrajectory)  # only for a trajectory that is forwarded
+        except SetpointLimitError as exc:  # the limits protect the motors: ERROR
+            self._reject(str(exc), DiagnosticStatus.ERROR)
+            return
         except StateError as exc:
             self._reject(str(exc))
             return
@@ -143,22 +148,30 @@ class TrajectoryFeedforwardNode(Node):
         saturated = int(efforts.saturated.any(axis=1).sum())
         if saturated:
             self.counts["saturated_points"] += saturated
-            self._problems.add(f"{saturated} points clamped to the effort limits")
+            self._problem(f"{saturated} points clamped to the effort limits", DiagnosticStatus.WARN)
         self.publisher.publish(msg)
         self.counts["forwarded"] += 1
 
-    def _reject(self, reason: str) -> None:
+    def _problem(self, text: str, level: bytes) -> None:
+        self._problems[text] = max(level, self._problems.get(text, DiagnosticStatus.OK))
+
+    def _reject(self, reason: str, level: bytes = DiagnosticStatus.WARN) -> None:
         self.counts["rejected"] += 1
         self.last_rejection = reason
-        self._problems.add(f"rejected joint_trajectory: {reason}")
+        self._problem(f"rejected joint_trajectory: {reason}", level)
         now = time.monotonic()
         if now - self._last_warning >= WARN_THROTTLE_S:
             self._last_warning = now
-            self.get_logger().warning(f"rejected joint_trajectory message (not forwarded): {reason}")
+            text = f"rejected joint_trajectory message (not forwarded): {reason}"
+            if level == DiagnosticStatus.ERROR:  # one call site per severity (rclpy's logger refuses a second)
+                self.get_logger().error(text)
+            else:
+                self.get_logger().warning(text)
 
     def _publish_diagnostics(self) -> None:
-        problems, self._problems = sorted(self._problems), set()
-        level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+        found, self._problems = self._problems, {}
+        problems = sorted(found, key=lambda text: (-found[text][0], text))  # worst first
+        level = max(found.values()) if found else DiagnosticStatus.OK
         values = {**self.counts, "last_rejection": self.last_rejection, "torque_scale": self.policy.torque_scale}
         status = DiagnosticStatus(level=level, name=f"{self.get_name()}: trajectory feedforward",
                                   message="; ".join(problems) or "ok", hardware_id=self.device.name,

@@ -1,0 +1,131 @@
+"""Pieces shared by the node's input children (a process of the node's own that takes one kind of
+input with a normal rclpy subscription, so that the node process holds only the cycle): how a child
+is started, whom it is on the graph as, and how it leaves.
+
+* :func:`normal_priority_command`: the child's command line (:func:`~lagrange_dynamics.child_process.module_command`)
+  with, as its very first statements, normal scheduling (SCHED_OTHER) and the CPU affinity the
+  process started with: a child started from a SCHED_FIFO thread would otherwise inherit its policy and
+  pinning and run its 160 ms of imports there, above every normal process (issue 27);
+* :func:`enclave_arguments`: the ``--enclave`` of the process's ROS arguments (SROS2: the child has
+  the node's identity and permissions), and nothing else (a ``__node:=`` remap must not give it the
+  node's name);
+* :func:`overridden_qos`: the owner's ``qos_overrides.<topic>.subscription.*`` parameters declared
+  and applied, as if the owner had subscribed itself;
+* :func:`spin_until_stdin_closes` (in the child): spin until the parent closes the child's stdin
+  (or dies), then leave the DDS graph in rclpy's order.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from lagrange_dynamics.child_process import module_command
+
+__all__ = ["LEAVE_TIMEOUT_S", "enclave_arguments", "normal_priority_command", "overridden_qos", "qos_fields",
+           "qos_from_fields", "spin_until_stdin_closes", "stop_child"]
+
+LEAVE_TIMEOUT_S = 2.0  # the child's orderly leave after its stdin closes; then it exits regardless
+
+def normal_priority_command(module: str, *args: str) -> list[str]:
+    """argv that runs ``module`` as :func:`module_command` does, at normal scheduling on the CPUs the
+    process started with, from its first statement (``module_command(..., normal_scheduling=True)``:
+    the one rule, written there)."""
+    return module_command(module, *args, normal_scheduling=True)
+
+
+def enclave_arguments(argv: list[str]) -> list[str]:
+    """The ``--enclave`` (``-e``) of the process's ROS arguments, for a child or second participant
+    (SROS2: the same identity and permissions as the owner's); [] without one."""
+    if "--ros-args" not in argv:
+        return []
+    ros = argv[argv.index("--ros-args") + 1:]
+    for k, token in enumerate(ros[:-1]):
+        if token in ("--enclave", "-e"):
+            return ["--ros-args", "--enclave", ros[k + 1]]
+    return []
+
+
+def overridden_qos(owner, resolved_topic: str, qos):
+    """``qos`` with the owner's ``qos_overrides.<resolved_topic>.subscription.*`` parameters applied
+    (declared on ``owner`` here, as rclpy's ``create_subscription(qos_overriding_options=...)`` does)."""
+    # rclpy's own helper behind create_subscription(qos_overriding_options=...)
+    from rclpy.qos_overriding_options import QoSOverridingOptions, _declare_qos_parameters
+    from rclpy.subscription import Subscription
+
+    qos = copy.copy(qos)
+    _declare_qos_parameters(Subscription, owner, resolved_topic, qos, QoSOverridingOptions.with_default_policies())
+    return qos
+
+
+def qos_fields(qos) -> dict:
+    """A QoS profile as the JSON a child's configuration carries (rclpy's enum values)."""
+    return {"history": int(qos.history), "depth": int(qos.depth), "reliability": int(qos.reliability),
+            "durability": int(qos.durability)}
+
+
+def qos_from_fields(fields: dict):
+    """The QoS profile of :func:`qos_fields`' dict (in the child)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy(fields["history"]), depth=fields["depth"],
+                      reliability=ReliabilityPolicy(fields["reliability"]),
+                      durability=DurabilityPolicy(fields["durability"]))
+
+
+def stop_child(child: subprocess.Popen, timeout: float) -> None:
+    """Stop a child that leaves when its stdin closes: close it, wait half of ``timeout`` [s], then
+    SIGTERM, wait the other half, then SIGKILL."""
+    try:
+        child.stdin.close()
+    except OSError:
+        pass
+    try:
+        child.wait(timeout=timeout / 2)
+    except subprocess.TimeoutExpired:
+        child.send_signal(signal.SIGTERM)
+        try:
+            child.wait(timeout=timeout / 2)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+
+
+def spin_until_stdin_closes(node, beat=None, beat_period_s: float = 0.1) -> None:
+    """In a child: spin ``node`` until the parent closes our stdin (or dies), calling ``beat()`` (the
+    child's heartbeat) from the spinning loop at least every ``beat_period_s`` [s, steady clock]
+    while it spins (a hung loop stops the beats: the parent tells it from a quiet one), then leave the graph in
+    rclpy's order (no spinning, then the node, then the context): the participant says goodbye, so
+    its peers drop it at once instead of at the end of its lease, and Fast DDS unlinks its
+    shared-memory segment. A leave stuck for LEAVE_TIMEOUT_S ends the process regardless."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    leaving = threading.Event()
+
+    def watch_stdin() -> None:
+        sys.stdin.buffer.read()
+        leaving.set()
+        time.sleep(LEAVE_TIMEOUT_S)
+        os._exit(0)
+
+    threading.Thread(target=watch_stdin, daemon=True).start()
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    next_beat = time.monotonic()
+    try:
+        while not leaving.is_set():
+            if beat is not None and time.monotonic() >= next_beat:
+                beat()
+                next_beat = time.monotonic() + beat_period_s
+            executor.spin_once(timeout_sec=min(0.05, beat_period_s / 2))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    executor.shutdown(timeout_sec=1.0)
+    node.destroy_node()
+    rclpy.try_shutdown()
