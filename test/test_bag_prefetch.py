@@ -10,6 +10,7 @@ import pytest
 from rosbags.rosbag2 import StoragePlugin
 from test_replay import _foreign_bag
 
+from lagrange_dynamics import default_model_path
 from lagrange_dynamics.codecs import bag as bag_module
 from lagrange_dynamics.codecs.bag import BagSource
 from lagrange_dynamics.codecs.bag_prefetch import prefetched_messages
@@ -70,7 +71,8 @@ def test_replay_is_the_same_with_the_reading_process(tmp_path, monkeypatch):
     for threshold in (10**9, 0):  # never, always
         monkeypatch.setattr(bag_module, "PREFETCH_MESSAGES", threshold)
         csv = tmp_path / f"out_{threshold}.csv"
-        assert replay_main([str(path), "--state-source", "measured", "--csv", str(csv), "--no-progress"]) == 0
+        assert replay_main([str(path), "--model", str(default_model_path()), "--state-source", "measured", "--csv", str(csv),
+                            "--no-progress"]) == 0
         tables.append(np.loadtxt(csv, delimiter=",", skiprows=1))
     assert tables[0].shape == (40, 49)
     np.testing.assert_array_equal(tables[0], tables[1])

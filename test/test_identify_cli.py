@@ -119,8 +119,8 @@ def test_the_shared_iiwa_bags_cannot_identify_and_nothing_is_written(tmp_path, c
     # their torques as commanded (gravity-free Gazebo, a PD residual, 4.5 s of motion): a fit no better
     # than the URDF on the held-out bag is refused, saying where, and nothing is written
     out = tmp_path / "iiwa.urdf"
-    assert identify_main([str(bag), "--effort-topic", "/effort_controller/commands", "--out", str(out),
-                          "--validate", str(bag.parent / "iiwa14_sim_effort_opspace")]) == 2
+    assert identify_main([str(bag), "--effort-topic", "/effort_controller/commands", "--out", str(out), "--trim", "0.5",
+                          "--validate", str(bag.parent / "iiwa14_sim_effort_opspace")]) == 2  # 1.9 s held out: 0.5 s trims
     said = capsys.readouterr()
     assert "torques from /effort_controller/commands (810 messages)" in said.out
     assert "note: condition number" in said.out

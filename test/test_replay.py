@@ -21,6 +21,7 @@ from lagrange_dynamics.replay.report import TorqueStatistics
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 DEVICE = load_device(default_model_path())
+MODEL = ("--model", str(default_model_path()))  # for the foreign bags written here: they carry no model
 NAMES = list(DEVICE.joint_names)
 
 
@@ -49,8 +50,8 @@ def _record_session(path, state_source):
     peer.spin_for(0.3)  # the streaming setpoint goes stale
     states(2)
     p, v, a = rng.uniform(-0.5, 0.5, (3, 3, 12))
-    start = peer.now_ns() - 500_000_000  # quintic, already running
-    peer.trajectory_pub.publish(make_trajectory(NAMES, [0.0, 1.0, 30.0], p, v, a, start_ns=start))
+    start = peer.now_ns() - 500_000_000  # quintic, already running (to 5 s: to 30 s it left the limits, refused)
+    peer.trajectory_pub.publish(make_trajectory(NAMES, [0.0, 1.0, 5.0], p, v, a, start_ns=start))
     peer.spin_for(0.1)
     states(6)
     peer.trajectory_pub.publish(make_trajectory(NAMES[:6], [20.0], [p[0, :6]]))  # left only, from the current setpoint
@@ -133,16 +134,16 @@ def test_replay_of_one_joint_state_per_arm_matches_the_node(tmp_path):
     for key, node_msg in recorded.items():
         np.testing.assert_allclose(replayed[key].effort, node_msg.effort, rtol=0, atol=1e-9)
         np.testing.assert_allclose(replayed[key].position, node_msg.position, rtol=0, atol=1e-12)
-    # the watchdog's: replay puts each at its deadline, the node's thread sent it a little later
+    # the watchdog's: replay stamps each when the node sent it (its recorded ~/watchdog_sends)
     node_stops = [(t, m) for t, m in read(recording, "/feedforward/torques") if t not in state_times]
     replay_stops = [(t, m) for t, m in read(out, "/feedforward/torques") if t not in state_times]
     assert len(node_stops) == len(replay_stops) >= 1
     assert any(not np.any(np.asarray(m.effort)[:6]) and np.any(np.asarray(m.effort)[6:]) for _, m in node_stops)
     for (node_t, node_msg), (replay_t, replay_msg) in zip(node_stops, replay_stops):
-        before = max(t for t in state_times if t < node_t)
-        assert before < replay_t <= node_t
+        assert replay_t == node_t and replay_msg.header.stamp == node_msg.header.stamp
         np.testing.assert_allclose(replay_msg.effort, node_msg.effort, rtol=0, atol=1e-9)
         np.testing.assert_allclose(replay_msg.position, node_msg.position, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(replay_msg.velocity, node_msg.velocity, rtol=0, atol=1e-12)
     sent = [(t, list(m.data)) for t, m in read(recording, "/feedforward/effort_commands")]
     again = [(t, list(m.data)) for t, m in read(out, "/feedforward/effort_commands")]
     assert len(sent) == len(again)
@@ -231,7 +232,8 @@ def test_replay_reproduces_the_node_when_estimates_are_implausible(tmp_path):
     state_times = {t for t, _ in read(recording, "/joint_states")}
     recorded = {(m.header.stamp.sec, m.header.stamp.nanosec): m for t, m in read(recording, "/feedforward/torques")
                 if t in state_times}
-    replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in read(out, "/feedforward/torques")}
+    replayed = {(m.header.stamp.sec, m.header.stamp.nanosec): m for t, m in read(out, "/feedforward/torques")
+                if t in state_times}  # (and the zero of the node's exit, after the last state)
     assert len(recorded) >= 60 and set(recorded) == set(replayed)
     for key, node_msg in recorded.items():
         np.testing.assert_allclose(replayed[key].effort, node_msg.effort, rtol=0, atol=1e-9)
@@ -275,7 +277,7 @@ def test_bag_written_by_rosbags_replays_correctly(tmp_path, storage, bare):
     path, states, (q_d, qd_d, qdd_d) = _foreign_bag(tmp_path, storage, rng)
     target = next(path.glob("*.mcap" if storage == StoragePlugin.MCAP else "*.db3")) if bare else path
     csv = tmp_path / "out.csv"
-    assert replay_main([str(target), "--state-source", "measured", "--setpoint-timeout", "1.0",
+    assert replay_main([str(target), *MODEL, "--state-source", "measured", "--setpoint-timeout", "1.0",
                         "--csv", str(csv), "--no-progress"]) == 0
     table = np.loadtxt(csv, delimiter=",", skiprows=1)
     assert table.shape == (40, 1 + 48)
@@ -294,7 +296,7 @@ def test_chunk_size_does_not_change_the_result(tmp_path):
     outs = []
     for chunk in (3, 100_000):
         csv = tmp_path / f"chunk_{chunk}.csv"
-        assert replay_main([str(path), "--chunk", str(chunk), "--csv", str(csv), "--no-progress"]) == 0
+        assert replay_main([str(path), *MODEL, "--chunk", str(chunk), "--csv", str(csv), "--no-progress"]) == 0
         outs.append(np.loadtxt(csv, delimiter=",", skiprows=1))
     np.testing.assert_array_equal(outs[0], outs[1])
 
@@ -303,7 +305,7 @@ def test_plot_is_a_png_with_one_panel_per_joint_and_marked_extremes(tmp_path, ca
     rng = np.random.default_rng(5)
     path, _, _ = _foreign_bag(tmp_path, StoragePlugin.MCAP, rng)
     png = tmp_path / "torques.png"
-    assert replay_main([str(path), "--plot", str(png), "--no-progress"]) == 0
+    assert replay_main([str(path), *MODEL, "--plot", str(png), "--no-progress"]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     image = matplotlib.image.imread(png)
     assert image.shape[0] > 300 and image.shape[1] > 300
@@ -355,7 +357,7 @@ def test_missing_bag_is_refused(tmp_path, capsys):
 def test_bag_without_the_topic_lists_what_it_has(tmp_path, capsys):
     rng = np.random.default_rng(8)
     path, _, _ = _foreign_bag(tmp_path, StoragePlugin.MCAP, rng)
-    assert replay_main([str(path), "--joint-states-topic", "/robot/joint_states"]) == 2
+    assert replay_main([str(path), *MODEL, "--joint-states-topic", "/robot/joint_states"]) == 2
     err = capsys.readouterr().err
     assert "no topic /robot/joint_states" in err and "/joint_states (sensor_msgs/msg/JointState)" in err
 
@@ -363,9 +365,9 @@ def test_bag_without_the_topic_lists_what_it_has(tmp_path, capsys):
 def test_joints_missing_from_the_model_are_named_and_model_suggested(capsys):
     bag = str(need_shared_bags() / "iiwa14_sim_effort_jointspace")
     assert replay_main([bag, "--no-progress", "--model", str(default_model_path())]) == 2
-    err = capsys.readouterr().err
-    assert "missing required joints ['left_joint_1'" in err and "joint_a1" in err
-    assert "give the bag's own model with --model" in err
+    err = capsys.readouterr().err  # refused before any state: the bag's own URDF has other joints (both named)
+    assert "its joints ['left_joint_1'" in err and "are not those of the URDF on /robot_description" in err, err
+    assert "'joint_a1'" in err, err
 
 
 def test_a_bag_with_robot_description_replays_with_its_own_urdf_and_gravity_can_be_overridden(tmp_path, capsys):
@@ -415,20 +417,27 @@ def test_existing_output_is_not_overwritten(tmp_path, capsys):
     path, _, _ = _foreign_bag(tmp_path, StoragePlugin.MCAP, rng)
     csv = tmp_path / "out.csv"
     csv.write_text("keep")
-    assert replay_main([str(path), "--csv", str(csv)]) == 2
+    assert replay_main([str(path), *MODEL, "--csv", str(csv)]) == 2
     assert csv.read_text() == "keep" and "not overwritten" in capsys.readouterr().err
+    plot = tmp_path / "torques.png"
+    plot.write_text("keep")  # every output, the plot too (it used to be overwritten silently)
+    assert replay_main([str(path), *MODEL, "--plot", str(plot)]) == 2 and plot.read_text() == "keep"
+    assert replay_main([str(path), *MODEL, "--csv", str(csv), "--plot", str(plot), "--force", "--no-progress"]) == 0
+    assert csv.read_text().startswith("time_s,") and matplotlib.image.imread(plot).ndim == 3
+    assert replay_main([str(path), *MODEL, "--mcap", str(path), "--force"]) == 2  # the input itself: never
+    assert "is an input" in capsys.readouterr().err
 
 
 def test_replay_commands_follow_torque_scale_and_clamp(tmp_path):
     rng = np.random.default_rng(5)
     path, states, _ = _foreign_bag(tmp_path, StoragePlugin.MCAP, rng)
     csv = tmp_path / "scaled.csv"
-    assert replay_main([str(path), "--state-source", "measured", "--setpoint-timeout", "1.0", "--torque-scale", "2.0",
+    assert replay_main([str(path), *MODEL, "--state-source", "measured", "--setpoint-timeout", "1.0", "--torque-scale", "2.0",
                         "--csv", str(csv), "--no-progress"]) == 0
     table = np.loadtxt(csv, delimiter=",", skiprows=1)
     limit = DEVICE.effort_limit
     np.testing.assert_allclose(table[:, 37:49], np.clip(2.0 * table[:, 1:13], -limit, limit), rtol=0, atol=1e-9)
-    assert replay_main([str(path), "--torque-scale", "5.0", "--no-progress"]) == 2  # as the node: [0, 2]
+    assert replay_main([str(path), *MODEL, "--torque-scale", "5.0", "--no-progress"]) == 2  # as the node: [0, 2]
 
 
 def test_replay_applies_the_recorded_parameter_changes_at_the_cycle_the_node_did(tmp_path):
@@ -519,9 +528,10 @@ def test_replay_zeroes_a_non_finite_torque_as_the_node_did(tmp_path):
 
 def test_replay_reconstructs_the_watchdogs_zero_commands_and_writes_the_commands(tmp_path):
     """Issue 17 point 9: where the states paused longer than state_timeout, the node's watchdog sent
-    one zero command between two states; replay puts one there too (at the deadline, which the
-    node's thread reached a little later), counts it, and its MCAP carries ~/effort_commands: every
-    command for a state equal to the node's to 1e-9, every watchdog zero a zero."""
+    one zero command between two states; replay puts one there too (stamped when the node sent it:
+    issue 27 item 8), counts it, and its MCAP carries ~/effort_commands: every command for a state
+    equal to the node's to 1e-9, every watchdog zero a zero, its ~/torques row (the measured q, q̇)
+    the node's."""
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64MultiArray
     from mcap.reader import make_reader
@@ -533,9 +543,10 @@ def test_replay_reconstructs_the_watchdogs_zero_commands_and_writes_the_commands
     peer.trajectory_pub.publish(make_trajectory(NAMES, [0.0], [q], [qd], [qdd]))
     peer.spin_for(0.1)
     pauses = 3
-    for _ in range(pauses):
-        for _ in range(5):
-            peer.exchange(NAMES, q + rng.uniform(-0.01, 0.01, 12), rng.uniform(-0.1, 0.1, 12))
+    for pause in range(pauses):
+        for _ in range(5):  # the last states before the last pause carry no velocity: the zero's row has q̇ 0
+            peer.exchange(NAMES, q + rng.uniform(-0.01, 0.01, 12),
+                          rng.uniform(-0.1, 0.1, 12) if pause < pauses - 1 else None)
         peer.spin_for(0.25)  # longer than state_timeout: the watchdog's zero
     peer.exchange(NAMES, q, np.zeros(12))
     peer.spin_for(0.02)  # the recording ends before this last state's deadline: no zero after it
@@ -545,18 +556,26 @@ def test_replay_reconstructs_the_watchdogs_zero_commands_and_writes_the_commands
         for _, channel, message in make_reader(stream).iter_messages(topics=["/feedforward/effort_commands"]):
             sent[message.log_time] = list(deserialize_message(message.data, Float64MultiArray).data)
     state_times = sorted(t for t, _ in read(recording, "/joint_states"))
-    watchdog = sorted(t for t in sent if t not in set(state_times))
+    exit_zero = {t for t, _ in read(recording, "/feedforward/stop_events")}  # close(): the zero of the way out
+    watchdog = sorted(t for t in sent if t not in set(state_times) | exit_zero)
     assert len(watchdog) >= pauses and all(not any(sent[t]) for t in watchdog)  # + the harness's warm-up state
     out = tmp_path / "replayed.mcap"
     assert replay_main([str(recording), "--mcap", str(out), "--no-progress"]) == 0
     replayed = {t: list(m.data) for t, m in read(out, "/feedforward/effort_commands")}
-    zeros = sorted(t for t in replayed if t not in set(state_times))
+    zeros = sorted(t for t in replayed if t not in set(state_times) | exit_zero)
+    assert all(not any(replayed[t]) for t in exit_zero & set(replayed))
     assert len(zeros) == len(watchdog) and all(not any(replayed[t]) for t in zeros)
     for node_t, replay_t in zip(watchdog, zeros):
         before = max(t for t in state_times if t < node_t)
-        assert before + 50_000_000 < replay_t <= node_t, (before, replay_t, node_t)  # the deadline, then the node
-        print(f"watchdog zero: node {(node_t - before) * 1e-6:.2f} ms after the last state, replay at the deadline "
-              f"{(replay_t - before) * 1e-6:.2f} ms")
+        assert before + 50_000_000 < replay_t == node_t, (before, replay_t, node_t)  # after the deadline, when sent
+        print(f"watchdog zero: sent {(node_t - before) * 1e-6:.2f} ms after the last state, replayed at that time")
+    node_rows = {t: m for t, m in read(recording, "/feedforward/torques") if t in set(watchdog)}
+    replay_rows = {t: m for t, m in read(out, "/feedforward/torques") if t in set(zeros)}
+    assert set(node_rows) == set(replay_rows) == set(watchdog)
+    for t, m in node_rows.items():  # the zero's row: the measured q and q̇ (0.5 live and 0 in replay before)
+        np.testing.assert_allclose(replay_rows[t].position, m.position, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(replay_rows[t].velocity, m.velocity, rtol=0, atol=1e-12)
+        assert not any(m.effort) and not any(replay_rows[t].effort)
     for t in state_times:
         np.testing.assert_allclose(replayed[t], sent[t], rtol=0, atol=1e-9)
 
@@ -586,7 +605,7 @@ def test_a_stopped_replay_ends_after_a_whole_chunk_and_every_output_holds_the_sa
     out, csv = tmp_path / "torques.mcap", tmp_path / "torques.csv"
     errors = (tmp_path / "stderr").open("w+")
     from pathlib import Path
-    replay = subprocess.Popen([str(Path(sys.executable).parent / "lagrange-replay"), str(bag), "--state-source",
+    replay = subprocess.Popen([str(Path(sys.executable).parent / "lagrange-replay"), str(bag), *MODEL, "--state-source",
                                "measured", "--chunk", str(chunk), "--mcap", str(out), "--csv", str(csv),
                                "--no-progress"], stdout=subprocess.DEVNULL, stderr=errors)
     children: set[int] = set()
@@ -616,3 +635,28 @@ def test_a_stopped_replay_ends_after_a_whole_chunk_and_every_output_holds_the_sa
     while any(running(pid) for pid in children) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not [pid for pid in children if running(pid)]
+
+
+def test_a_timer_triggered_recording_is_refused_by_name(tmp_path, capsys):
+    """Issue 27 item 8: the node records its trigger and rate with the parameters it starts with;
+    a recording of ``trigger: timer`` (a cycle per tick, not per state) is refused, naming the
+    trigger, instead of replayed as if each state had started a cycle."""
+    recording = tmp_path / "timer.mcap"
+    ros = InProcess(record_path=str(recording), trigger="timer", rate_hz=200.0)
+    for _ in range(5):
+        ros.peer.state_pub.publish(joint_state(ros.names, [0.0] * 12))
+        ros.peer.spin_for(0.01)
+    ros.close()
+    start = next(m for _, m in read(recording, "/parameter_events"))
+    recorded = {p.name: p.value for p in start.changed_parameters}
+    assert recorded["trigger"].string_value == "timer" and recorded["rate_hz"].double_value == 200.0
+    assert replay_main([str(recording), "--mcap", str(tmp_path / "out.mcap"), "--no-progress"]) != 0
+    assert "trigger 'timer'" in capsys.readouterr().err
+
+
+def test_a_bag_without_a_model_is_refused_naming_what_is_missing(tmp_path, capsys):
+    """Issue 28, item 1: no default device in the place of the model a run used."""
+    path, _, _ = _foreign_bag(tmp_path, StoragePlugin.MCAP, np.random.default_rng(3))
+    assert replay_main([str(path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "the recording carries no model (no <node>/model, no /robot_description)" in err and "--model" in err, err

@@ -40,7 +40,8 @@ def test_replay_reproduces_every_command_with_streamed_setpoints(tmp_path, peer)
     live = {t: list(deserialize_message(data, Float64MultiArray).data)
             for t, data in recorded(record, "/feedforward/effort_commands").items() if t in states}
     assert counts.trajectories >= 0.9 * sent["setpoints"], (counts, sent)
-    assert len(live) >= 0.8 * sent["states"] and set(live) <= set(replayed)
+    assert len(live) >= 0.8 * sent["states"], (f"{len(states)} states recorded, {len(live)} commands at them", sent)
+    assert set(live) <= set(replayed)
     differ = [t for t, command in live.items() if np.abs(np.asarray(replayed[t]) - command).max() > 1e-9]
     latency = setpoint_latency(record, 1 / 500.0)
     print(f"{len(live)} commands, {counts.trajectories} trajectories; {len(differ)} differ; latency {latency}")

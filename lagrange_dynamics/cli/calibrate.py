@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from lagrange_dynamics.errors import LagrangeError
+from lagrange_dynamics.outputs import add_force_argument, claim_outputs
 from lagrange_dynamics.stopping import stop_on_signals_once, stopped_before_writing
 from lagrange_dynamics.identification.gravity import fit_gravity
 from lagrange_dynamics.identification.holds import find_holds
@@ -42,6 +43,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--min-duration", type=float, default=0.5, help="a hold lasts at least this [s] (default %(default)g)")
     parser.add_argument("--settle", type=float, default=0.2,
                         help="the first seconds of each hold not averaged (default %(default)g)")
+    add_force_argument(parser)
     return parser
 
 
@@ -56,8 +58,9 @@ def _run(args) -> int:
         print(f"lagrange-calibrate: {message}", file=sys.stderr)
         return 2
 
-    if args.out.exists():
-        return fail(f"--out {args.out}: exists already (not overwritten)")
+    refusal = claim_outputs([("--out", args.out)], args.force, inputs=[args.bag, *([Path(args.model)] if args.model else [])])
+    if refusal is not None:
+        return fail(refusal)
     for flag, value in (("--still-speed", args.still_speed), ("--min-duration", args.min_duration)):
         if not value > 0:
             return fail(f"{flag} must be > 0, got {value}")

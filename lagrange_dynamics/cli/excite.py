@@ -25,6 +25,7 @@ import numpy as np
 import yaml
 
 from lagrange_dynamics.errors import LagrangeError
+from lagrange_dynamics.outputs import add_force_argument, claim_outputs
 from lagrange_dynamics.stopping import stop_on_signals_once, stopped_before_writing
 from lagrange_dynamics.resources import default_model_path
 
@@ -45,6 +46,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--rate", type=float, default=100.0, help="trajectory points per second (default %(default)g)")
     parser.add_argument("--lead", type=float, default=3.0, help="seconds to the first point (default %(default)g)")
     parser.add_argument("--iterations", type=int, default=300, help="optimiser evaluations per arm (default %(default)s)")
+    add_force_argument(parser)
     return parser
 
 
@@ -59,8 +61,9 @@ def _run(args) -> int:
         print(f"lagrange-excite: {message}", file=sys.stderr)
         return 2
 
-    if args.out.exists():
-        return fail(f"--out {args.out}: exists already (not overwritten)")
+    refusal = claim_outputs([("--out", args.out)], args.force, inputs=[Path(args.model)], folders=True)
+    if refusal is not None:
+        return fail(refusal)
     for flag, value in (("--harmonics", args.harmonics), ("--base-hz", args.base_hz), ("--periods", args.periods),
                         ("--rate", args.rate)):
         if not value > 0:

@@ -1,7 +1,7 @@
 """``lagrange-identify``: every dynamic parameter of a model fitted to recorded motion with torques.
 
     lagrange-identify BAG... --model M --out identified.yaml [--validate BAG...] [--cutoff 10]
-                      [--trim 0.5] [--topic /joint_states] [--report report.json] [--plot fit.png]
+                      [--trim 1.0] [--topic /joint_states] [--report report.json] [--plot fit.png]
                       [--effort-topic /effort_controller/commands [--effort-joints a,b,...]]
 
 Reads each bag's JointStates (an MCAP file, a rosbag2 directory or a ``.db3``): position,
@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from lagrange_dynamics.errors import LagrangeError
+from lagrange_dynamics.outputs import add_force_argument, claim_outputs
 from lagrange_dynamics.stopping import stop_on_signals_once, stopped_before_writing
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -57,9 +58,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--effort-joints", help="comma-separated: the joint of each value of a Float64MultiArray "
                                                 "--effort-topic (default: the model's joints in order)")
     parser.add_argument("--cutoff", type=float, default=10.0, help="the filters' cut-off [Hz] (default %(default)g)")
-    parser.add_argument("--trim", type=float, default=0.5, help="seconds dropped at each end of a bag (default %(default)g)")
+    parser.add_argument("--trim", type=float, default=1.0, help="seconds dropped at each end of a bag, where the "
+                        "zero-phase filter's start-up and end spoil q̈ (default %(default)g, the identify demo's)")
     parser.add_argument("--report", type=Path, help="the report (JSON; default: beside --out, <stem>_report.json)")
     parser.add_argument("--plot", type=Path, help="measured against predicted torque (PNG; default <stem>_fit.png)")
+    add_force_argument(parser)
     return parser
 
 
@@ -164,9 +167,10 @@ def _run(args) -> int:
 
     report_path = args.report or args.out.with_name(args.out.stem + "_report.json")
     plot_path = args.plot or args.out.with_name(args.out.stem + "_fit.png")
-    for flag, path in (("--out", args.out), ("--report", report_path), ("--plot", plot_path)):
-        if path.exists():
-            return fail(f"{flag} {path}: exists already (not overwritten)")
+    refusal = claim_outputs((("--out", args.out), ("--report", report_path), ("--plot", plot_path)), args.force,
+                            inputs=[*args.bags, *(args.validate or []), *([Path(args.model)] if args.model else [])])
+    if refusal is not None:
+        return fail(refusal)
     from lagrange_dynamics.dynamics.chain import Chain
     from lagrange_dynamics.dynamics.device import Device
     from lagrange_dynamics.identification.dynamic import fit_dynamics
@@ -216,7 +220,8 @@ def _run(args) -> int:
                                 entry["units"])
         said = entry.get("validation_rms", entry["training_rms"])
         where = "held out" if held_out else "training"
-        print(f"arm {arm_spec.name}: {fit.base.count} base parameters, condition {fit.condition:.0f}, {fit.consistency}; "
+        print(f"arm {arm_spec.name}: {fit.base.count} base parameters, condition {fit.condition:.0f} (of the recorded "
+              f"data's weighted base regressor), {fit.consistency}; "
               f"RMS torque error ({where}) nominal {np.array2string(np.asarray(said['nominal']), precision=4)} → "
               f"identified {np.array2string(np.asarray(said['identified']), precision=4)} [N m | N]")
         for note in fit.notes:

@@ -5,7 +5,8 @@
     lagrange-replay BAG.mcap --recover FIXED.mcap      # a killed recording → a complete file
 
 BAG is a rosbag2 directory (.mcap or .db3), a bare .mcap or a bare .db3. The model: --model,
-else the URDF the bag carries on /robot_description, else the default device. Exit status: 0 done;
+else the one the recording carries (the node's ~/model, else a URDF on /robot_description); a bag
+without one is refused unless --model is given. Exit status: 0 done;
 1 the bag broke off (what was read is reported and written); 2 bad input; 128 + the signal when
 stopped by SIGINT, SIGTERM or SIGHUP (what was replayed is reported and written, the files complete).
 """
@@ -23,6 +24,7 @@ import numpy as np
 from lagrange_dynamics.errors import LagrangeError, RecordingError, ReplayError
 from lagrange_dynamics.feedforward import STATE_SOURCES, FeedforwardController
 from lagrange_dynamics.feedforward.compensation import CompensationGains
+from lagrange_dynamics.outputs import add_force_argument, claim_outputs, existing_outputs, input_refusal
 from lagrange_dynamics.recording import recover_mcap
 from lagrange_dynamics.recording.block_writer_process import BlockWriterProcess
 from lagrange_dynamics.codecs.bag import BagSource
@@ -32,7 +34,6 @@ from lagrange_dynamics.codecs.joint_state_cdr import JointStateEncoder
 from lagrange_dynamics.replay.model_choice import choose_model
 from lagrange_dynamics.replay.plot import TorquePlot
 from lagrange_dynamics.replay.report import TorqueStatistics
-from lagrange_dynamics.resources import default_model_path
 from lagrange_dynamics.stopping import stop_on_signals_once
 from lagrange_dynamics.urdf import locked_joints_line, parse_locked_joints
 
@@ -41,7 +42,8 @@ __all__ = ["main"]
 PLAIN_HELP = """Torques for every joint state of a recorded bag, as tables, files and plots.
 
 BAG is a rosbag2 directory (.mcap or .db3), a bare .mcap or a bare .db3. The model: --model, else
-the URDF the bag carries on /robot_description, else the default device. Exit status: 0 done;
+the one the recording carries (the node's ~/model, else a URDF on /robot_description); a bag without
+one is refused unless --model is given. Exit status: 0 done;
 1 the bag broke off (what was read is reported and written); 2 bad input; 128 + the signal when
 stopped (Ctrl-C, SIGTERM, SIGHUP: what was replayed is reported and written, the files complete).
 
@@ -64,8 +66,8 @@ TORQUES_QOS = """- history: keep_last
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lagrange-replay", description=PLAIN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bag", help="rosbag2 directory, .mcap or .db3 file")
-    p.add_argument("--model", help="device model, YAML or URDF (default: the URDF the bag has on /robot_description, "
-                                   f"else {default_model_path().name})")
+    p.add_argument("--model", help="device model, YAML or URDF (default: the one the recording carries: the node's "
+                                   "~/model, else the URDF on /robot_description; required for a bag without one)")
     p.add_argument("--arm", action="append", default=[], metavar="NAME:BASE:TIP",
                    help="with a URDF model: one arm from link BASE to link TIP (repeat per arm; default: its single chain)")
     p.add_argument("--lock", action="append", default=[], metavar="JOINT:POSITION",
@@ -101,14 +103,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk", type=int, default=50_000, help="joint states per batch (memory bound)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
     p.add_argument("--recover", type=Path, metavar="OUT", help="copy the readable part of a cut-short MCAP to OUT")
+    add_force_argument(p)
     return p
 
 
 def _new_file(path: Path, what: str):
-    try:
+    try:  # claimed by claim_outputs before the run: existing only if made meanwhile
         return open(path, "x", encoding="utf-8")
     except FileExistsError:
-        raise ReplayError(f"{path}: exists, not overwritten (choose another --{what})") from None
+        raise ReplayError(f"--{what} {path}: exists already, not overwritten (another name, or --force)") from None
     except OSError as exc:
         raise ReplayError(f"{path}: cannot create: {exc.strerror or exc}") from None
 
@@ -121,8 +124,6 @@ class _Outputs:
         self.mcap = self.csv = None
         self.written: list[Path] = []
         if args.mcap is not None:
-            if args.mcap.exists():
-                raise ReplayError(f"{args.mcap}: exists, not overwritten (choose another --mcap)")
             try:  # on the other core: writing is the largest stage of a long replay
                 self.mcap = BlockWriterProcess(args.mcap, engine="fastest")  # published at its log time
             except RecordingError as exc:
@@ -197,7 +198,19 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None, stopped: Callable[[], int | None]) -> int:
     args = _parser().parse_args(argv)
+    asked = [("--recover", args.recover), ("--mcap", args.mcap), ("--csv", args.csv), ("--plot", args.plot)]
+    inputs = [args.bag, *([Path(args.model)] if args.model else [])]
+    # before any work, so that a long replay never fails at its end on a name; --force removes only
+    # once everything else is validated (below), so that a refused run leaves the old outputs
+    refusal = input_refusal(asked, inputs) or (None if args.force else existing_outputs(asked))
+    if refusal is not None:
+        print(f"lagrange-replay: {refusal}", file=sys.stderr)
+        return 2
     if args.recover is not None:
+        refusal = claim_outputs(asked, args.force, inputs=inputs)
+        if refusal is not None:
+            print(f"lagrange-replay: {refusal}", file=sys.stderr)
+            return 2
         return _recover(args)
     if args.chunk < 1:
         print("lagrange-replay: --chunk must be ≥ 1", file=sys.stderr)
@@ -205,7 +218,8 @@ def _main(argv: list[str] | None, stopped: Callable[[], int | None]) -> int:
     try:
         arms = [_arm(text) for text in args.arm]
         source = BagSource(args.bag)
-        choice = choose_model(source, args.model, args.gravity, arms, parse_locked_joints(args.lock, "--lock"))
+        choice = choose_model(source, args.model, args.gravity, arms, parse_locked_joints(args.lock, "--lock"),
+                              node_name=args.trajectory_topic.rsplit("/", 1)[0] or "/")
     except LagrangeError as exc:
         print(f"lagrange-replay: {exc}", file=sys.stderr)
         return 2
@@ -239,6 +253,10 @@ def _main(argv: list[str] | None, stopped: Callable[[], int | None]) -> int:
     plot = TorquePlot(names, device.effort_limit, source.start_ns, source.end_ns,
                       units=device.units(-1)) if args.plot else None
     failure: ReplayError | None = None
+    refusal = claim_outputs(asked, args.force, inputs=inputs)  # everything is valid: now --force removes
+    if refusal is not None:
+        print(f"lagrange-replay: {refusal}", file=sys.stderr)
+        return 2
     try:
         outputs = _Outputs(args, names)
     except ReplayError as exc:
@@ -294,6 +312,8 @@ def _report(args, source: BagSource, counts: ReplayCounts, stats: TorqueStatisti
     zeros = f", {counts.watchdog_zeros} state-watchdog zero commands" if counts.watchdog_zeros else ""
     if counts.watchdog_arm_stops:
         zeros += f", {counts.watchdog_arm_stops} state-watchdog stops of one arm"
+    if counts.stop_zeros:
+        zeros += f", {counts.stop_zeros} zero commands of the node's stop events (exit, failed cycle)"
     print(f"{source.path}: {counts.states} joint states over {span:.3f} s{zeros}, {counts.trajectories} "
           f"trajectories{changes}, state_source {args.state_source} at the start; rejected: {rejected}")
     for reason in counts.reasons:

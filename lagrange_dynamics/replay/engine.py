@@ -17,6 +17,7 @@ and the recorded wrenches add their force feedback as in the node. Memory holds 
 
 from __future__ import annotations
 
+import collections
 from dataclasses import dataclass, field
 from typing import Iterator
 
@@ -30,8 +31,9 @@ from lagrange_dynamics.feedforward.compensation import CompensationGains, compen
     force_feedback, wrench_is_fresh
 from lagrange_dynamics.feedforward.controller import RUNTIME_PARAMETERS
 from lagrange_dynamics.feedforward.messages import JointIndex, check_layout, non_finite_reason, take_trajectory
-from lagrange_dynamics.feedforward.policy import model_inputs_many
+from lagrange_dynamics.feedforward.policy import model_inputs_many, placeholder_position
 from lagrange_dynamics.codecs.bag import BagSource
+from lagrange_dynamics.recording.names import FAILED_CYCLE, START_PARAMETERS, WATCHDOG_SENDS, WATCHDOG_SENDS_TYPE
 from lagrange_dynamics.codecs.joint_state_cdr import decode_joint_states
 
 __all__ = ["ReplayChunk", "ReplayCounts", "ReplaySettings", "replay_chunks"]
@@ -42,6 +44,8 @@ PARAMETER_EVENT = "rcl_interfaces/msg/ParameterEvent"
 PARAMETER_EVENTS_TOPIC = "/parameter_events"
 TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
 WRENCH = "geometry_msgs/msg/WrenchStamped"
+STOP_EVENT = "std_msgs/msg/String"
+STOP_EVENTS_SUFFIX = "/stop_events"  # the node's ~/stop_events: its exit, a failed cycle (a zero command there)
 
 
 @dataclass(frozen=True)
@@ -98,6 +102,7 @@ class ReplayCounts:
     trajectories: int = 0
     watchdog_zeros: int = 0  # the state watchdog's zero commands reconstructed
     watchdog_arm_stops: int = 0  # its commands that stopped one arm while another ran on (one state per arm)
+    stop_zeros: int = 0  # the zero commands of the node's stop events (its exit, a failed cycle)
     parameter_changes: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
     reasons: list[str] = field(default_factory=list)
@@ -134,6 +139,7 @@ class _ArmCarry:
     t_ns: np.ndarray
     stamp_ns: np.ndarray = None  # (A,) each arm's newest state's header.stamp (0: none)
     watch: tuple | None = None  # the newest cycle, for the watchdog: arms fresh then, t_ns, stamp_ns (A,); q, q̇ measured; its q, q̇, P, command (n,)
+    sends: collections.deque = field(default_factory=collections.deque)  # recorded ~/watchdog_sends times [ns], not yet used
     derivatives: dict = field(default_factory=dict)  # arm → its DerivativeEstimator (compensation), as the node's
     wrench: dict = field(default_factory=dict)  # arm → (log time, (6,) wrench, frame)
 
@@ -239,6 +245,14 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
     if PARAMETER_EVENTS_TOPIC in source.topics and settings.apply_parameter_changes:
         source.require(PARAMETER_EVENTS_TOPIC, PARAMETER_EVENT)
         topics.append(PARAMETER_EVENTS_TOPIC)
+    stop_topic = settings.node_name.rstrip("/") + STOP_EVENTS_SUFFIX
+    if stop_topic in source.topics:
+        source.require(stop_topic, STOP_EVENT)
+        topics.append(stop_topic)
+    sends_topic = f"{settings.node_name.rstrip('/')}/{WATCHDOG_SENDS}"
+    if sends_topic in source.topics:
+        source.require(sends_topic, WATCHDOG_SENDS_TYPE)
+        topics.append(sends_topic)
     controller = FeedforwardController(device, state_source=settings.state_source,
                                        setpoint_timeout=settings.setpoint_timeout, state_timeout=settings.state_timeout,
                                        torque_scale=settings.torque_scale, limit_margin=settings.limit_margin,
@@ -250,22 +264,80 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
     events: list[tuple[str, int, bytes]] = []
     pending_states = 0
     arm_count = len(device.arms)
-    carry = _ArmCarry(np.clip(np.zeros(device.n), controller.policy.lower, controller.policy.upper),
+    carry = _ArmCarry(placeholder_position(device),
                       np.zeros(device.n), np.zeros(arm_count, dtype=bool), np.full(arm_count, -1, dtype=np.int64),
                       np.zeros(arm_count, dtype=np.int64))
+    # A failed cycle's stop event comes before its state (the node records the state after its cycle):
+    # its zero carries that state's q, so it waits for it (the node times of such zeros still owed).
+    failed_cycles: list[int] = []
+
+    def failed_cycle(state_event) -> Iterator[ReplayChunk]:
+        """The state of a failed cycle: taken as the node took it, its cycle's row left out (the node
+        sent none), then the stop's zero at its q, and nothing watched after it (every arm zeroed)."""
+        for chunk in _compute([state_event], device, controller, settings, counts, carry):
+            rest = np.flatnonzero(chunk.stamp_ns != state_event[1])  # the state's own row is at its time
+            if rest.size:
+                yield ReplayChunk(chunk.stamp_ns[rest], chunk.q[rest], chunk.qd[rest], chunk.effort[rest],
+                                  chunk.command[rest])
+        stopped = _stop_zero(device, controller, carry, state_event[1], counts)
+        if stopped is not None:
+            yield stopped
+        carry.watch = None
+
     for event in source.messages(topics):
+        if event[0] == sends_topic:  # when the node sent a watchdog output: replay stamps it so
+            carry.sends.append(event[1])
+            continue
         if event[0] == PARAMETER_EVENTS_TOPIC:  # the node changed its cycle here: so does replay
             changes = _parameter_changes(event[2], settings.node_name)
+            trigger = changes.pop("trigger", "joint_states")
+            changes.pop("rate_hz", None)
+            if trigger != "joint_states":
+                raise ReplayError(f"{source.path}: recorded with trigger {trigger!r} (cycles on a timer, not one per "
+                                  "joint state): replay computes the node's cycle per joint state, and would not "
+                                  "give what this node sent")
             if changes:
                 if events:
                     yield from _compute(events, device, controller, settings, counts, carry)
                     events, pending_states = [], 0
+                due = _watchdog_due_before(device, controller, carry, event[1], counts)  # as the node, first
+                if due is not None:
+                    yield due
                 try:
                     controller.set_parameters(changes)  # the node's own function: all or nothing
                 except ValueError as exc:
                     counts.reject(PARAMETER_EVENTS_TOPIC, str(exc))
                 else:
                     counts.parameter_changes += 1
+            continue
+        if event[0] == stop_topic:  # the node left the motors at zero here (FeedforwardController.stop)
+            if events:
+                yield from _compute(events, device, controller, settings, counts, carry)
+                events, pending_states = [], 0
+            if _STORE.deserialize_cdr(event[2], STOP_EVENT).data.startswith(FAILED_CYCLE):
+                before = _watchdog_zero(device, controller, carry, event[1], counts)  # what was owed before it
+                if before is not None:
+                    yield before
+                failed_cycles.append(event[1])  # its zero comes with its state, next at this time
+                continue
+            stopped = _stop_zero(device, controller, carry, event[1], counts)
+            if stopped is not None:
+                yield stopped
+            continue
+        while failed_cycles and event[1] > failed_cycles[0]:  # its state never came (not recorded): the zero alone
+            if events:
+                yield from _compute(events, device, controller, settings, counts, carry)
+                events, pending_states = [], 0
+            stopped = _stop_zero(device, controller, carry, failed_cycles.pop(0), counts)
+            if stopped is not None:
+                yield stopped
+            carry.watch = None
+        if failed_cycles and event[0] == settings.joint_states_topic and event[1] == failed_cycles[0]:
+            if events:
+                yield from _compute(events, device, controller, settings, counts, carry)
+                events, pending_states = [], 0
+            failed_cycles.pop(0)
+            yield from failed_cycle(event)
             continue
         events.append(event)
         if event[0] == settings.joint_states_topic:
@@ -275,7 +347,14 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
                 events, pending_states = [], 0
     if events:
         yield from _compute(events, device, controller, settings, counts, carry)
-    last = _watchdog_zero(device, controller, carry, source.end_ns, counts)  # after the last state, if the node ran on
+    for t in failed_cycles:  # failed cycles whose state the recording does not hold
+        stopped = _stop_zero(device, controller, carry, t, counts)
+        if stopped is not None:
+            yield stopped
+        carry.watch = None
+    # after the last state, what the node's watchdog sent before the recording ended: with
+    # ~/watchdog_sends recorded, the outputs it recorded sending (not those due after the node stopped)
+    last = _watchdog_zero(device, controller, carry, source.end_ns, counts, sent_only=sends_topic in source.topics)
     if last is not None:
         yield last
     if counts.states == 0:
@@ -290,9 +369,14 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
 def _compute(events, device: Device, controller: FeedforwardController, settings: ReplaySettings,
              counts: ReplayCounts, carry: _ArmCarry) -> Iterator[ReplayChunk]:
     wrench_topics = _wrench_topics(device, settings)
-    wrenches = _take_wrenches([e for e in events if e[0] in wrench_topics], wrench_topics, controller, counts, carry)
-    events = [e for e in events if e[0] not in wrench_topics]
+    # log order decides which wrench a state's cycle took (the node records the wrenches a cycle takes
+    # before the state, recorded after its cycle): node times alone tie under a coarse (simulated) clock
+    wrenches = _take_wrenches([(k, e) for k, e in enumerate(events) if e[0] in wrench_topics], wrench_topics,
+                              controller, counts, carry)
+    kept = [(k, e) for k, e in enumerate(events) if e[0] not in wrench_topics]
+    events = [e for _, e in kept]
     is_state = [topic == settings.joint_states_topic for topic, _, _ in events]
+    state_order = np.asarray([k for k, e in kept if e[0] == settings.joint_states_topic], dtype=np.int64)
     times_all = np.asarray([t for (_, t, _), s in zip(events, is_state) if s], dtype=np.int64)
     states = _decode_states(device, [raw for (_, _, raw), s in zip(events, is_state) if s], times_all,
                             controller, settings.joint_states_topic, counts)
@@ -330,6 +414,7 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
     measure(valid.size - 1)
     counts.states += int(valid.size)
     stamp = times_all[valid]
+    order = state_order[valid]  # each valid state's place in the log
     segment_of = np.searchsorted([first for first, _ in segments], valid, side="right") - 1
     q_used, effort = q_all.copy(), np.zeros_like(q_all)
     qd_used = np.where(np.repeat(has_qd, [chain.n for chain in device.arms.values()], axis=1), qd_all, 0.0)
@@ -349,7 +434,8 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
                 qd_arm[implausible], qdd_arm[implausible] = 0.0, 0.0
                 effort[idx, part] = compensation_torques(chain, q_all[idx, part], qd_arm, qdd_arm, controller.gains)
                 qd_used[idx, part] = qd_arm
-            _add_force_feedback(effort, q_all, stamp, idx, name, chain, part, wrenches.get(name, []), controller)
+            _add_force_feedback(effort, q_all, stamp, order, idx, name, chain, part, wrenches.get(name, []), controller,
+                                carry)
             continue
         source = np.full(valid.size, -1)  # per state: index into `actives`, −1 = gravity compensation
         actives = []
@@ -374,13 +460,19 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
                 continue
             sq, sqd, sqdd = active.trajectory.sample_many(stamp[idx])
             pick = active.picks[name]
+            implausible = controller.policy.setpoint_violations(part, sq[:, pick], sqd[:, pick], sqdd[:, pick])
+            if implausible.any():  # the node's rule at sample time: gravity compensation at the measured q
+                rows = idx[implausible]
+                effort[rows, part] = chain.gravity_forces(q_all[rows, part])
+                qd_used[rows, part] = 0.0
+                idx, sq, sqd, sqdd = idx[~implausible], sq[~implausible], sqd[~implausible], sqdd[~implausible]
             q_in, qd_in, qdd_in = model_inputs_many(controller.state_source, q_all[idx, part], qd_all[idx, part],
                                                     has_qd[idx, a], (sq[:, pick], sqd[:, pick], sqdd[:, pick]),
                                                     active.trajectory.is_hold)
             effort[idx, part] = chain.inverse_dynamics(q_in, qd_in, qdd_in)
             q_used[idx, part], qd_used[idx, part] = q_in, qd_in
-        _add_force_feedback(effort, q_all, stamp, np.nonzero(source >= -1)[0], name, chain, part,
-                            wrenches.get(name, []), controller)
+        _add_force_feedback(effort, q_all, stamp, order, np.nonzero(source >= -1)[0], name, chain, part,
+                            wrenches.get(name, []), controller, carry)
     command, _, finite = controller.policy.commands(effort)
     effort[~finite] = 0.0  # rule 4 as the node: ~/torques, and so every replay output, carries no non-finite P
     # The watchdog (its thread, at each deadline; trigger joint_states): after a cycle, each arm fresh
@@ -393,8 +485,8 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
         watched = fresh_all[:-1]
         first = np.where(watched, until[:-1], np.iinfo(np.int64).max).min(axis=1)  # the first arm to go stale
         rows = np.nonzero(watched.any(axis=1) & (first < stamp[1:]))[0]
-        extra = [_watchdog_outputs(device, watched[k], until[k], int(stamp[k + 1]), counts, q_all[k], measured_qd[k],
-                                   q_used[k], qd_used[k], effort[k], command[k]) for k in rows]
+        extra = [_watchdog_outputs(device, watched[k], until[k], int(stamp[k]), int(stamp[k + 1]), counts, carry.sends,
+                                   q_all[k], measured_qd[k], q_used[k], qd_used[k], effort[k], command[k]) for k in rows]
         if extra:  # merged in time order (at a tie the state's own cycle first)
             stamp = np.concatenate([stamp] + [e.stamp_ns for e in extra])
             order = np.argsort(stamp, kind="stable")
@@ -406,13 +498,26 @@ def _compute(events, device: Device, controller: FeedforwardController, settings
     yield ReplayChunk(stamp, q_used, qd_used, effort, command)
 
 
-def _watchdog_outputs(device: Device, fresh: np.ndarray, until: np.ndarray, next_ns: int, counts: ReplayCounts,
-                      q: np.ndarray, measured_qd: np.ndarray, q_used: np.ndarray, qd_used: np.ndarray,
-                      effort: np.ndarray, command: np.ndarray) -> ReplayChunk:
-    """What the node's watchdog sent after one cycle and before the next state at ``next_ns``, as the
-    controller's ``watchdog`` does: at each deadline (``until`` (A,) of the arms ``fresh`` (A,) then)
-    + 1 ns, that cycle's output with the arms stale by then zeroed; once every one is, the zero command
-    (the measured q, q̇). The cycle's rows: q, measured_qd, q_used, qd_used, effort, command (n,)."""
+def _send_times(sends: collections.deque, after_ns: int, until_ns: int, count: int) -> list[int]:
+    """The recorded send times of the watchdog's outputs in (after_ns, until_ns], at most ``count``,
+    in order, taken from ``sends`` (older ones are dropped: outputs replay did not owe)."""
+    while sends and sends[0] <= after_ns:
+        sends.popleft()
+    out = []
+    while sends and len(out) < count and sends[0] <= until_ns:
+        out.append(sends.popleft())
+    return out
+
+
+def _watchdog_outputs(device: Device, fresh: np.ndarray, until: np.ndarray, cycle_ns: int, next_ns: int,
+                      counts: ReplayCounts, sends: collections.deque, q: np.ndarray, measured_qd: np.ndarray,
+                      q_used: np.ndarray, qd_used: np.ndarray, effort: np.ndarray, command: np.ndarray) -> ReplayChunk:
+    """What the node's watchdog sent after one cycle at ``cycle_ns`` and before the next state at
+    ``next_ns``, as the controller's ``watchdog_due`` does: at each deadline (``until`` (A,) of the
+    arms ``fresh`` (A,) then) + 1 ns, that cycle's output with the arms stale by then zeroed; once
+    every one is, the zero command (the measured q, q̇). Each is stamped when the node sent it (the
+    recorded ``~/watchdog_sends`` in between, in order), or at its deadline + 1 ns in a recording
+    without them (inputs only). The cycle's rows: q, measured_qd, q_used, qd_used, effort, command (n,)."""
     rows = []
     for deadline in sorted(set(until[fresh].tolist())):
         if deadline >= next_ns:
@@ -427,11 +532,14 @@ def _watchdog_outputs(device: Device, fresh: np.ndarray, until: np.ndarray, next
         rows.append((deadline + 1, q_used, qd_used, np.where(keep, effort, 0.0), np.where(keep, command, 0.0)))
     if not rows:
         return ReplayChunk(np.zeros(0, np.int64), *(np.zeros((0, device.n)) for _ in range(4)))
-    return ReplayChunk(np.asarray([r[0] for r in rows], dtype=np.int64), *(np.stack([r[k] for r in rows]) for k in range(1, 5)))
+    stamps = [r[0] for r in rows]
+    sent = _send_times(sends, cycle_ns, next_ns, len(rows))
+    stamps[:len(sent)] = sent
+    return ReplayChunk(np.asarray(stamps, dtype=np.int64), *(np.stack([r[k] for r in rows]) for k in range(1, 5)))
 
 
 def _watchdog_zero(device: Device, controller: FeedforwardController, carry: _ArmCarry, next_ns: int,
-                   counts: ReplayCounts) -> ReplayChunk | None:
+                   counts: ReplayCounts, sent_only: bool = False) -> ReplayChunk | None:
     """The watchdog's outputs after the previous chunk's last cycle (``carry.watch``) and before
     ``next_ns`` (the next state, or the end of the bag): :func:`_watchdog_outputs`, with the deadlines
     of the policy of now (a parameter set in between moves the node's deadlines too)."""
@@ -439,18 +547,60 @@ def _watchdog_zero(device: Device, controller: FeedforwardController, carry: _Ar
     if watch is None or not watch[0].any():
         return None
     until = controller.policy.fresh_until_many(watch[1], watch[2], controller.check_stamps)
-    out = _watchdog_outputs(device, watch[0], until, next_ns, counts, *watch[3:])
+    cycle_ns = int(watch[1].max())  # the newest state's receipt: that cycle's time
+    if sent_only:  # no later than the last recorded send
+        next_ns = min(next_ns, max((t for t in carry.sends if t > cycle_ns), default=cycle_ns))
+    out = _watchdog_outputs(device, watch[0], until, cycle_ns, next_ns, counts, carry.sends, *watch[3:])
     return out if out.stamp_ns.size else None
 
 
+def _stop_zero(device: Device, controller: FeedforwardController, carry: _ArmCarry, t_ns: int,
+               counts: ReplayCounts) -> ReplayChunk | None:
+    """The node's stop event at ``t_ns``: the watchdog's outputs before it, then, if an arm was still
+    commanded at ``t_ns``, the zero command (the measured q, q̇), as ``FeedforwardController.stop``."""
+    watch = carry.watch
+    before = _watchdog_zero(device, controller, carry, t_ns, counts)  # and nothing is watched after it
+    if watch is None or not watch[0].any():
+        return before
+    until = controller.policy.fresh_until_many(watch[1], watch[2], controller.check_stamps)
+    if not (watch[0] & (until >= t_ns)).any():  # every arm zeroed by the watchdog already
+        return before
+    counts.stop_zeros += 1
+    zeros = np.zeros((1, device.n))
+    zero = ReplayChunk(np.asarray([t_ns], dtype=np.int64), watch[3][None, :], watch[4][None, :], zeros, zeros.copy())
+    if before is None:
+        return zero
+    return ReplayChunk(*(np.concatenate([a, b]) for a, b in zip(
+        (before.stamp_ns, before.q, before.qd, before.effort, before.command),
+        (zero.stamp_ns, zero.q, zero.qd, zero.effort, zero.command))))
+
+
+def _watchdog_due_before(device: Device, controller: FeedforwardController, carry: _ArmCarry, at_ns: int,
+                         counts: ReplayCounts) -> ReplayChunk | None:
+    """The watchdog's outputs due before a parameter set at ``at_ns`` (the node sends them first,
+    under the deadlines of then): :func:`_watchdog_outputs`; the arms stopped are taken out of
+    ``carry.watch`` (the rest go on under the new deadlines), which the zero command ends."""
+    watch = carry.watch
+    if watch is None or not watch[0].any():
+        return None
+    until = controller.policy.fresh_until_many(watch[1], watch[2], controller.check_stamps)
+    out = _watchdog_outputs(device, watch[0], until, int(watch[1].max()), at_ns, counts, carry.sends, *watch[3:])
+    if not out.stamp_ns.size:
+        return None
+    stopped = watch[0] & (until < at_ns)
+    carry.watch = None if stopped.sum() == watch[0].sum() else (watch[0] & ~stopped,) + watch[1:]
+    return out
+
+
 def _parameter_changes(raw: bytes, node_name: str) -> dict:
-    """The run-time parameters a recorded ParameterEvent of ``node_name`` changed (name → value)."""
+    """The run-time parameters a recorded ParameterEvent of ``node_name`` changed (name → value),
+    and the START_PARAMETERS the node records with them at start (``trigger``, ``rate_hz``)."""
     msg = _STORE.deserialize_cdr(raw, PARAMETER_EVENT)
     if msg.node != node_name:
         return {}
     kinds = {1: "bool_value", 2: "integer_value", 3: "double_value", 4: "string_value"}
     return {p.name: getattr(p.value, kinds[p.value.type]) for p in msg.changed_parameters
-            if p.name in RUNTIME_PARAMETERS and p.value.type in kinds}
+            if p.name in RUNTIME_PARAMETERS + START_PARAMETERS and p.value.type in kinds}
 
 
 def _wrench_topics(device: Device, settings: ReplaySettings) -> dict[str, str]:
@@ -460,10 +610,11 @@ def _wrench_topics(device: Device, settings: ReplaySettings) -> dict[str, str]:
 
 def _take_wrenches(events, wrench_topics: dict[str, str], controller: FeedforwardController,
                    counts: ReplayCounts, carry: _ArmCarry) -> dict[str, list]:
-    """Per arm, the accepted wrenches [(log time, (6,) wrench, frame)] in order, the carried one first;
-    refused ones are counted as the node counts them (frame, bounds, non-finite)."""
-    out: dict[str, list] = {arm: [carry.wrench[arm]] for arm in carry.wrench}
-    for topic, t, raw in events:
+    """Per arm, the accepted wrenches [(place in the chunk's log, (log time, (6,) wrench, frame))] in
+    order, the carried one first (place −1); ``events``: (place, event) of the chunk's wrenches.
+    Refused ones are counted as the node counts them (frame, bounds, non-finite)."""
+    out: dict[str, list] = {arm: [(-1, carry.wrench[arm])] for arm in carry.wrench}
+    for place, (topic, t, raw) in events:
         arm = wrench_topics[topic]
         try:
             msg = _STORE.deserialize_cdr(raw, WRENCH)
@@ -474,24 +625,32 @@ def _take_wrenches(events, wrench_topics: dict[str, str], controller: Feedforwar
             counts.reject(topic, f"{arm}: {exc}")
             continue
         entry = (t, np.array([f.x, f.y, f.z, m.x, m.y, m.z], float), frame)
-        out.setdefault(arm, []).append(entry)
+        out.setdefault(arm, []).append((place, entry))
         carry.wrench[arm] = entry
     return out
 
 
-def _add_force_feedback(effort: np.ndarray, q_all: np.ndarray, stamp: np.ndarray, rows: np.ndarray, arm: str,
-                        chain, part: slice, wrenches: list, controller: FeedforwardController) -> None:
-    """effort[rows, part] += s · J(q)ᵀ w for the samples whose newest wrench is fresh (as the node)."""
+def _add_force_feedback(effort: np.ndarray, q_all: np.ndarray, stamp: np.ndarray, order: np.ndarray, rows: np.ndarray,
+                        arm: str, chain, part: slice, wrenches: list, controller: FeedforwardController,
+                        carry: _ArmCarry) -> None:
+    """effort[rows, part] += s · J(q)ᵀ w for the samples whose newest wrench (the last before them in
+    the log, ``order``) is fresh at their time (as the node). A wrench a cycle found stale is dropped,
+    as the node drops it: no later ``wrench_timeout`` revives it."""
     if not wrenches or not rows.size:
         return
-    times = np.asarray([w[0] for w in wrenches], dtype=np.int64)
-    newest = np.searchsorted(times, stamp[rows], side="right") - 1
+    places = np.asarray([w[0] for w in wrenches], dtype=np.int64)
+    newest = np.searchsorted(places, order[rows], side="right") - 1
     timeout_ns = controller.wrench_timeout_ns
     for k in np.unique(newest[newest >= 0]):
-        t, wrench, frame = wrenches[k]
-        idx = rows[(newest == k) & wrench_is_fresh(t, stamp[rows], timeout_ns)]
+        entry = wrenches[k][1]
+        t, wrench, frame = entry
+        uses = newest == k
+        fresh = uses & wrench_is_fresh(t, stamp[rows], timeout_ns)
+        idx = rows[fresh]
         if idx.size:
             effort[idx, part] += force_feedback(chain, q_all[idx, part], wrench, frame, controller.force_feedback_scale)
+        if (uses & ~fresh).any() and carry.wrench.get(arm) is entry:
+            del carry.wrench[arm]  # the carried one went stale at a cycle: the node dropped it there
 
 
 def _estimate_derivatives(device: Device, states: _States, valid: np.ndarray, times_all: np.ndarray,
