@@ -47,6 +47,7 @@ setup(
             "colcon-common-extensions",  # the test that the package builds as a ROS package
             "ros-jazzy-ament-package",
             "websockets>=12",  # a WebSocket client speaking Foxglove's protocol, to test lagrange-live
+            "hypothesis>=6",  # property-based and stateful tests of the rules with many inputs
         ],
     },
     zip_safe=True,

@@ -26,6 +26,22 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ["LAGRANGE_PARENT_PID"] = str(os.getpid())
 
 
+FULL_SUITE = os.environ.get("LAGRANGE_FULL_SUITE") == "1"
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``slow`` (the long end-to-end demo runs, the colcon build: about 2.5 minutes
+    together) skip, saying so, unless LAGRANGE_FULL_SUITE=1: the README's test command is what CI runs,
+    within its 15-minute budget; run the full suite before a release or after touching what they cover."""
+    if FULL_SUITE:
+        return
+    skip = pytest.mark.skip(reason="slow end-to-end run, left out of the default suite (CI's 15-minute "
+                                   "budget): LAGRANGE_FULL_SUITE=1 runs it")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
+
+
 @pytest.fixture
 def peer():
     """A peer node (ros_harness.Peer) in a private rclpy context, for talking to the node as a process."""
@@ -38,15 +54,6 @@ def peer():
     yield p
     p.destroy()
     rclpy.try_shutdown(context=context)
-
-
-@pytest.fixture(scope="session", autouse=True)
-def _shared_ros_contexts():
-    """The session's shared rclpy contexts (ros_harness.shared_context) end once, after every test."""
-    yield
-    import sys
-    if "ros_harness" in sys.modules:
-        sys.modules["ros_harness"].close_shared_contexts()
 
 
 

@@ -1,6 +1,7 @@
 """The closed-loop demo: simulator physics, the model error, and the whole demo over DDS."""
 
 import json
+import re
 import os
 import signal
 import subprocess
@@ -265,6 +266,7 @@ def hand_run(tmp_path_factory):
     return summary, folder
 
 
+@pytest.mark.slow
 def test_hand_scenario_over_dds_compensation_relieves_the_hand_and_renders_the_wall(hand_run):
     """A short hand run: compensation must cut the hand's force clearly and the wall must be felt
     close to what was commanded. The 5x target is a benchmark figure of the full-length run
@@ -301,6 +303,7 @@ def test_hand_scenario_over_dds_compensation_relieves_the_hand_and_renders_the_w
             {c.topic for c in reader.connections}
 
 
+@pytest.mark.slow
 def test_hand_scenario_with_gravity_calibration_renders_the_wall_within_five_percent(hand_run, tmp_path):
     """--calibrate: the model's gravity identified on the plant from static holds; the node runs on the
     written calibrated_model.yaml and the wall is felt within the issue's 5 % (uncalibrated: ~8 %)."""
@@ -385,6 +388,7 @@ def test_the_report_names_every_note_and_degrades_runs_that_cannot_be_compared()
     assert _summary(DemoOptions("m", Path("out")), device, results)["degraded"] == []
 
 
+@pytest.mark.slow
 def test_identify_demo_learns_the_plant_and_tracks_better_and_its_runs_replay_exactly(tmp_path):
     """Issue 19 point 4: excitation on the simulated device, lagrange-identify on its recording, the
     closed loop with the nominal and the identified model, all in lock step with the node on
@@ -535,3 +539,45 @@ def test_a_signal_to_the_demo_alone_stops_every_process_it_started(tmp_path, sig
         assert code == 128 + signum, stderr
         assert f"stopped by {signal.Signals(signum).name}" in stderr
     assert not left, f"still running after the demo ended: {left}"
+
+
+@pytest.mark.slow
+def test_the_live_view_stays_until_ctrl_c_with_the_device_at_rest_under_compensation(tmp_path):
+    """Issue 28, item 3: ``--live`` ended with the demo (~33 s), before a viewer could connect. Now,
+    after the report, the view stays with the simulated device at rest under the node in
+    compensation mode until Ctrl-C (exit with the demo's verdict, nothing left running); the view's
+    start line names the URL, the import step and both layout files."""
+    import time
+
+    errors = (tmp_path / "stderr").open("w+")
+    demo = subprocess.Popen([str(BIN / "lagrange-demo"), "--live", "--no-feedforward", "--duration", "2",
+                             "--device-rate", f"{SUITE_DEVICE_RATE_HZ:g}", "--out", str(tmp_path / "demo")],
+                            stdout=subprocess.PIPE, stderr=errors, text=True)
+    lines: list[str] = []
+    try:
+        for line in demo.stdout:
+            lines.append(line)
+            if "the live view stays on" in line:
+                break
+        assert lines and "the live view stays on" in lines[-1], "".join(lines)[-3000:]
+        time.sleep(3.0)
+        left = {program for pid in descendants(demo.pid) if running(pid)
+                for program in [Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[1].decode().rsplit("/", 1)[-1]]}
+        assert {"lagrange_device_sim", "lagrange_feedforward_node", "lagrange-live"} <= left, left
+        started = {pid for pid in descendants(demo.pid) if running(pid)}
+        demo.send_signal(signal.SIGINT)
+        rest = demo.communicate(timeout=60)[0]
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+    assert demo.returncode == 0, "".join(lines)[-2000:] + rest
+    assert "stopped by SIGINT: the live view and the device at rest are stopped" in rest
+    deadline = time.monotonic() + 15
+    while any(running(pid) for pid in started) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [pid for pid in started if running(pid)]
+    start_line = next(line for line in lines if line.startswith("lagrange-live: serving"))
+    assert "Import from file" in start_line and "foxglove_layout.json" in start_line \
+        and "foxglove_layout.lichtblick.json" in start_line, start_line
+    hold_log = (tmp_path / "demo" / "live_hold_feedforward.log").read_text()
+    assert "mode compensation" in hold_log and re.search(r"stopped: [1-9][0-9]* cycles", hold_log), hold_log[-1500:]

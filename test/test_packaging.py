@@ -6,10 +6,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 SOURCES = ["package.xml", "setup.py", "setup.cfg", "README.md", "resource", "lagrange_dynamics", "config", "launch"]
 
 
+@pytest.mark.slow
 def test_colcon_build_installs_data_files_and_scripts(tmp_path):
     source = tmp_path / "src" / "lagrange_dynamics"
     source.mkdir(parents=True)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from lagrange_dynamics import LagrangeError, default_model_path, load_device
+from lagrange_dynamics.outputs import add_force_argument, claim_outputs
 from lagrange_dynamics.stopping import Stopped, stop_on_signals_once
 
 PLAIN_HELP = ("The closed-loop demo of the dual-arm master device, no robot needed: a simulated device, a "
@@ -59,7 +60,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="lagrange-demo", description=PLAIN_HELP)
     parser.add_argument("--model", default=str(default_model_path()), help="device model YAML (default: %(default)s)")
     parser.add_argument("--duration", type=float, help="seconds of motion per run (default 10; hand scenario 8)")
-    parser.add_argument("--out", type=Path, help="output folder (default: ./lagrange_demo_<date-time>)")
+    parser.add_argument("--out", type=Path, help="output folder (default: ./lagrange_demo_<date-time>, and "
+                        "./lagrange_demo_latest links to it); an existing one that holds anything is refused "
+                        "(--force: emptied first)")
+    add_force_argument(parser)
     parser.add_argument("--no-feedforward", action="store_true", help="only the PD-only run")
     parser.add_argument("--mass-error", type=float, help="plant masses = model × (1 + this) "
                         "(default 0.1; hand scenario 0.05)")
@@ -103,10 +107,24 @@ def main(argv: list[str] | None = None) -> int:
     if not 10.0 <= args.device_rate <= 20000.0:
         print("lagrange-demo: --device-rate must be in [10, 20000] Hz", file=sys.stderr)
         return 2
+    if args.scenario == "hand":
+        from lagrange_dynamics.demo.hand_run import MIN_WINDOW_S, minimum_duration
+        if args.duration < minimum_duration():
+            print(f"lagrange-demo: --duration {args.duration:g} is too short for the hand scenario: its scoring "
+                  f"windows (free motion, then contact) need at least {minimum_duration():.2f} s "
+                  f"({MIN_WINDOW_S:g} s each)", file=sys.stderr)
+            return 2
     if args.calibrate and args.scenario != "hand":
         print("lagrange-demo: --calibrate is for --scenario hand", file=sys.stderr)
         return 2
     out = (args.out or Path(f"lagrange_demo_{time.strftime('%Y%m%d-%H%M%S')}")).resolve()
+    held = out if out.is_dir() and any(out.iterdir()) else None  # an empty folder is a fine place to write
+    refusal = claim_outputs([("--out", held)], args.force, inputs=[Path(args.model)], folders=True)
+    if refusal is not None:
+        print(f"lagrange-demo: {refusal}", file=sys.stderr)
+        return 2
+    if args.out is None:
+        _point_latest_at(out)
     model = str(Path(args.model).resolve())
     hand = args.scenario == "hand"
     mass_error = args.mass_error if args.mass_error is not None else (0.05 if hand else 0.1)
@@ -129,22 +147,70 @@ def main(argv: list[str] | None = None) -> int:
     from lagrange_dynamics.demo.processes import stop_started
     with stop_on_signals_once():  # the demo's rclpy contexts install no handlers of their own
         try:
-            if args.live:
-                _start_live(model, out)
+            live = _start_live(model, out) if args.live else None
             summary = run()
         except RuntimeError as exc:
+            stop_started()
             print(f"lagrange-demo: {exc}", file=sys.stderr)
             return 1
         except Stopped as stopped:
+            stop_started()
             print(f"lagrange-demo: stopped by {stopped}; the processes it started are stopped (their logs and "
                   f"what was recorded are in {out})", file=sys.stderr)
             return 128 + stopped.signum
-        finally:
+        except BaseException:
             stop_started()
-    print(describe(summary))
-    for what, path in summary["files"].items():
-        print(f"{what}: {path}")
-    return 1 if summary.get("degraded") or summary.get("factor", math.inf) < summary.get("target", 0.0) else 0
+            raise
+        if live is None:
+            stop_started()
+        print(describe(summary))
+        for what, path in summary["files"].items():
+            print(f"{what}: {path}")
+        verdict = 1 if summary.get("degraded") or summary.get("factor", math.inf) < summary.get("target", 0.0) else 0
+        if args.live:  # the view stays until Ctrl-C: a viewer connects after the demo, not within its 30 s
+            try:
+                _hold_at_rest(model, out)
+            except Stopped as stopped:
+                print(f"lagrange-demo: stopped by {stopped}: the live view and the device at rest are stopped",
+                      flush=True)
+            finally:
+                stop_started()
+    return verdict
+
+
+def _hold_at_rest(model: str, out: Path) -> None:
+    """After the demo's runs, with ``--live``: the simulated device at rest under the node in
+    compensation mode (its weight carried), for the live view, until a signal (Stopped)."""
+    from lagrange_dynamics.demo.processes import demo_env, spawn_node
+    env = demo_env()
+    spawn_node("lagrange_device_sim", {"model_file": model, "diagnostics_period": 0.5},
+               {"effort_commands": "/feedforward/effort_commands"}, env, out / "live_hold_device_sim.log")
+    spawn_node("lagrange_feedforward_node", {"model_file": model, "mode": "compensation"}, {}, env,
+               out / "live_hold_feedforward.log")
+    print("lagrange-demo: the live view stays on, the device at rest under compensation (the node in mode "
+          "compensation); Ctrl-C to stop", flush=True)
+    while True:
+        time.sleep(0.5)
+
+
+LATEST = "lagrange_demo_latest"
+"""A symbolic link beside the default output folders, to the newest (as ``ros2 launch``'s log ``latest``):
+the docs' next steps name it, so they run as written however many demos ran before."""
+
+
+def _point_latest_at(out: Path) -> None:
+    """``./lagrange_demo_latest`` → ``out`` (a relative link); never replaces anything but such a link."""
+    out.mkdir(parents=True, exist_ok=True)
+    link = out.parent / LATEST
+    try:
+        if link.is_symlink():
+            link.unlink()
+        elif link.exists():
+            print(f"lagrange-demo: {link} is not a link: left alone (the docs' next steps use it)", file=sys.stderr)
+            return
+        link.symlink_to(out.name, target_is_directory=True)
+    except OSError as exc:
+        print(f"lagrange-demo: cannot point {link} at {out.name}: {exc}", file=sys.stderr)
 
 
 if __name__ == "__main__":

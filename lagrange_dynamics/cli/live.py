@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from lagrange_dynamics.errors import LagrangeError
+from lagrange_dynamics.outputs import add_force_argument, claim_outputs
 from lagrange_dynamics.resources import default_model_path
 
 __all__ = ["main"]
@@ -37,6 +38,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--layout", type=Path, default=Path("lagrange_live_layout.json"),
                         help="where to write the Foxglove layout (default ./lagrange_live_layout.json)")
     parser.add_argument("--report", type=float, default=10.0, help="seconds between progress lines (0: none)")
+    add_force_argument(parser)
     return parser
 
 
@@ -58,6 +60,12 @@ def main(argv: list[str] | None = None) -> int:
     except LagrangeError as exc:
         print(f"lagrange-live: {exc}", file=sys.stderr)
         return 2
+    lichtblick = args.layout.with_name(f"{args.layout.stem}.lichtblick.json")
+    refusal = claim_outputs([("--layout", args.layout), ("--layout (Lichtblick's)", lichtblick)], args.force,
+                            inputs=[Path(args.model)])
+    if refusal is not None:
+        print(f"lagrange-live: {refusal}", file=sys.stderr)
+        return 2
     from lagrange_dynamics.live.bridge import LiveBridge, live_topics
     from lagrange_dynamics.live.layout import device_layout, device_points, write_layout
 
@@ -77,9 +85,10 @@ def main(argv: list[str] | None = None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
         return 2
+    lichtblick = Path(layout).with_name(f"{Path(layout).stem}.lichtblick.json")
     print(f"lagrange-live: serving {len(topics)} topics of /{args.node.strip('/')} (model {spec.name}) on "
-          f"ws://{args.host}:{bridge.port} — in Foxglove: Open connection → Foxglove WebSocket; layout: {layout}",
-          flush=True)
+          f"ws://{args.host}:{bridge.port} — in Foxglove or Lichtblick: Open connection → Foxglove WebSocket → that "
+          f"URL; then Layouts → Import from file: {layout} (Foxglove) or {lichtblick} (Lichtblick)", flush=True)
     executor = make_executor("events")
     executor.add_node(node)
     last = time.monotonic()

@@ -52,6 +52,9 @@ class GripParameters:
     amplitude: tuple[float, float, float] = (0.03, 0.015, 0.01)  # per axis [m]: the device is heavy in z
 
 
+CONTACT_SHARE = 0.4  # the last share of a hand run: the left arm at the wall
+
+
 class HandScenario:
     """The plant, the hand path and the wall.
 
@@ -61,7 +64,7 @@ class HandScenario:
     """
 
     def __init__(self, plant: Device, q0: np.ndarray, duration: float, grip: GripParameters = GripParameters(),
-                 contact_share: float = 0.4, seed: int = 0) -> None:
+                 contact_share: float = CONTACT_SHARE, seed: int = 0) -> None:
         self.plant, self.grip, self.duration = plant, grip, duration
         self.q, self.qd, self.t = np.array(q0, float), np.zeros(plant.n), 0.0
         self.arms = list(plant.arms)

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from lagrange_dynamics.demo.calibration import calibrate_gravity, write_holds_bag
-from lagrange_dynamics.demo.hand import HandScenario
+from lagrange_dynamics.demo.hand import CONTACT_SHARE, HandScenario
 from lagrange_dynamics.demo.plant import perturbed_spec
 from lagrange_dynamics.demo.processes import demo_env, spawn_node
 from lagrange_dynamics.demo.sim_node import HOME
@@ -184,6 +184,15 @@ def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gain
 
 
 FORCE_TOPICS = {"wall": "/hand_demo/wall_force"}  # and /hand_demo/<arm>/hand_force
+
+
+MIN_WINDOW_S = 0.25  # the shortest scoring window a figure may rest on [s]
+
+
+def minimum_duration(contact_share: float = CONTACT_SHARE) -> float:
+    """The shortest run [s] whose every scoring window (:func:`scoring_windows`) lasts MIN_WINDOW_S:
+    the left arm's free window [1, contact_from − 1] and the contact's last second inside the contact."""
+    return max((2.0 + MIN_WINDOW_S) / (1.0 - contact_share), 1.0 / contact_share)
 
 
 def scoring_windows(duration: float, contact_from: float, arms: list[str]) -> dict[str, list[float]]:

@@ -23,6 +23,7 @@ so the figures are the models', not this machine's load. Three steps:
 from __future__ import annotations
 
 import json
+import shlex
 import time
 from pathlib import Path
 
@@ -162,9 +163,9 @@ def run_identify_demo(model_file: str, out: Path, duration: float, mass_error: f
     excited = _run("excitation", out, model_file, plant, gains, home, excitation, excitation_s)
     states = _write_states(out / "excitation_states.mcap", list(device.joint_names), excited)
     identified = out / "identified_model.yaml"
-    print(f"identification from {states} (lagrange-identify) ...", flush=True)
-    if identify_main([str(states), "--model", model_file, "--out", str(identified), "--cutoff", "10",
-                      "--trim", "1.0"]) != 0:
+    arguments = [str(states), "--model", model_file, "--out", str(identified), "--cutoff", "10", "--trim", "1.0"]
+    print(f"identification from {states}: lagrange-identify {shlex.join(arguments)}", flush=True)  # the tool as run
+    if identify_main(arguments) != 0:
         raise RuntimeError("lagrange-identify refused the excitation recording (its message above)")
     report = json.loads((out / "identified_model_report.json").read_text())
     motion = SumOfSines(device, home)

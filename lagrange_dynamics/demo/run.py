@@ -52,6 +52,7 @@ NO_SETPOINT = "no fresh setpoint"  # the node's diagnostics (feedforward/control
 # took 88-99 % of a core at 1 kHz and the demo ran it at 250 Hz.
 DEVICE_RATE_HZ = 1000.0
 DEVICE_PRIORITY = 30
+START_RETRY_S = 0.6  # the start's SetParameters asked again after this long without an answer (LEAD_S ahead)
 COMMAND_TIMEOUT_S = 0.05  # lagrange_device_sim's default command_timeout: older feedforward is dropped
 # No thread_priority for the node here: measured on the 2-core machine, a SCHED_FIFO node starved the
 # simulated device beside it (870 instead of ~2000 device states in 2.5 s): the demo's load is its own.
@@ -154,8 +155,14 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
                     print(f"  ready after {record.ready_s:.1f} s ({who} the setpoint source, the device holds its "
                           f"rate): the motion starts in {LEAD_S:g} s", flush=True)
                     pending_start = node.get_clock().now().nanoseconds + int(LEAD_S * 1e9)
-                    started = set_start.call_async(SetParameters.Request(parameters=[
-                        Parameter("start_ns", Parameter.Type.INTEGER, pending_start).to_parameter_msg()]))
+                    start_request = SetParameters.Request(parameters=[
+                        Parameter("start_ns", Parameter.Type.INTEGER, pending_start).to_parameter_msg()])
+                    started, asked_at = set_start.call_async(start_request), now
+                elif started is not None and not started.done() and now - asked_at > START_RETRY_S \
+                        and node.get_clock().now().nanoseconds < pending_start - int(START_RETRY_S * 1e9):
+                    # a service response lost under load (Fast DDS: "failed to send response (timeout)"):
+                    # the same start again (the same value: the source starts once), while it is still ahead
+                    started, asked_at = set_start.call_async(start_request), now
                 elif started is not None and started.done():
                     result = started.result().results[0]
                     if not result.successful:
