@@ -28,7 +28,7 @@ def one_run(folder: Path, rate: float, duration: float) -> dict:
                            "--device-rate", f"{rate:g}", "--out", str(out)], capture_output=True, text=True,
                           timeout=600)
     summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
-    p99 = [float(m) for m in re.findall(r"compute time p99 (\d+) us", " ".join(summary.get("notes", [])))]
+    p99 = [float(m) for m in re.findall(r"(?:compute time \(CPU\)|answer time) p99 (\d+) us", " ".join(summary.get("notes", [])))]
     return {"exit": done.returncode, "summary": summary, "p99_max_us": max(p99) if p99 else None,
             "stderr": done.stderr[-500:]}
 

@@ -241,11 +241,12 @@ def test_diagnostics_report_cycle_times_counts_and_ages(ros):
     assert ros.peer.spin_until(lambda: ros.peer.diagnostics and status_values(ros.peer.latest_status())["cycles_run"] != "0",
                                timeout=5)
     values = status_values(ros.peer.latest_status())
-    for key in ("compute_p50_us", "compute_p99_us", "compute_max_us", "cycles_skipped", "missed_timer_ticks",
+    for key in ("compute_p50_us", "compute_p99_us", "compute_max_us", "answer_p99_us", "answer_max_us", "cycles_skipped", "missed_timer_ticks",
                 "state_age_s", "setpoint_age_s", "saturations", "rejected_joint_states", "rejected_trajectories"):
         assert key in values
     assert int(values["cycles_run"]) >= 5
     assert float(values["compute_p50_us"]) > 0
+    assert float(values["answer_max_us"]) >= float(values["compute_max_us"]) * 0.99  # CPU time within wall time
 
 
 # --- bad messages: rejected, counted, and the node still answers right ------------------------------------

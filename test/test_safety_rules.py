@@ -317,12 +317,41 @@ def test_rate_rules_warn_on_slow_cycles_long_compute_and_losses():
                                                  rate_hz=1000.0)
     assert (expected, achieved) == (1000.0, 9.0)
     assert any("cycle rate 9 Hz below 90 % of the input rate 1000 Hz" in p for p in problems)
-    assert any("compute time p99 120000 us above half the cycle period (1.00 ms: the period of the states as they "
-               "arrived, 1000 Hz)" in p for p in problems)
+    assert any("compute time (CPU) p99 120000 us above half the cycle period (1.00 ms: the period of the states as "
+               "they arrived, 1000 Hz)" in p for p in problems)
     assert any("991 joint_states lost before the node" in p for p in problems)
     timer = rate_problems(trigger="timer", period_s=1.0, cycles=850, compute_p99_us=100.0, inputs=healthy,
                           rate_hz=1000.0)[2]
     assert timer == ["cycle rate 850 Hz below 90 % of the timer rate 1000 Hz"]
+
+
+def test_waiting_for_a_cpu_is_not_called_compute_time():
+    """Issue 28 point 8: a healthy demo said "compute time p99 3884 us" of a cycle that computes
+    in ~80 us: the wall time, most of it waiting beside the other processes on two cores. The CPU
+    time is judged against half the period, the answer time against the whole period, each named."""
+    healthy = {"count": 1000, "lost": 0, "interval_s": 1e-3, "regular": True}
+    judge = lambda compute, answer: rate_problems(trigger="joint_states", period_s=1.0, cycles=1000,  # noqa: E731
+                                                  compute_p99_us=compute, inputs=healthy, rate_hz=1000.0,
+                                                  answer_p99_us=answer)[2]
+    assert judge(80.0, 700.0) == []  # late, but before the next state
+    waited = judge(80.0, 3884.0)
+    assert len(waited) == 1 and waited[0].startswith("answer time p99 3884 us above the cycle period (1.00 ms")
+    assert "the compute itself p99 80 us: the cycle waited for a CPU" in waited[0] and "compute time" not in waited[0]
+    slow = judge(600.0, 3884.0)  # the cycle itself too slow: said once, as that
+    assert len(slow) == 1 and slow[0].startswith("compute time (CPU) p99 600 us above half the cycle period")
+
+
+def test_cycle_times_keep_cpu_and_wall_apart():
+    from lagrange_dynamics.feedforward import CycleTimes
+    times = CycleTimes()
+    for k in range(100):
+        times.add(80_000, 80_000 + 30_000 * k)
+    summary = times.summary()
+    assert summary["count"] == 100 and summary["p99_us"] == pytest.approx(80.0)
+    assert summary["answer_max_us"] == pytest.approx(80.0 + 30.0 * 99) and summary["answer_p99_us"] > 2900.0
+    assert times.summary()["count"] == 0  # a new window
+    times.add(5_000)
+    assert times.summary()["answer_p99_us"] == pytest.approx(5.0)  # without a wall time: the same
 
 
 def test_losses_by_dds_sequence_number_where_known():

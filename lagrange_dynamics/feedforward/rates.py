@@ -65,14 +65,18 @@ class InputRate:
 
 
 def rate_problems(*, trigger: str, period_s: float, cycles: int, compute_p99_us: float, inputs: dict,
-                  rate_hz: float) -> tuple[float, float, list[str]]:
+                  rate_hz: float, answer_p99_us: float | None = None) -> tuple[float, float, list[str]]:
     """The diagnostics rules on rates (README "Safety behaviour", rule 8), for one period.
 
     Args: trigger ``joint_states`` or ``timer``; period_s: the diagnostics period; cycles: cycles
-    computed in it; compute_p99_us; inputs: :meth:`InputRate.summary` of the period; rate_hz: the
-    timer rate. Returns (expected rate [Hz], achieved rate [Hz], problems: each a WARN).
-    WARN when the cycle rate is below 90 % of the input (publisher) or timer rate, when compute time
-    (p99) exceeds half the cycle period, or when inputs were lost before the node.
+    computed in it; compute_p99_us: the cycle's CPU time, answer_p99_us: its wall time, receipt to
+    command (:class:`~lagrange_dynamics.feedforward.stats.CycleTimes`; None: not measured); inputs:
+    :meth:`InputRate.summary` of the period; rate_hz: the timer rate. Returns (expected rate [Hz],
+    achieved rate [Hz], problems: each a WARN). WARN when the cycle rate is below 90 % of the input
+    (publisher) or timer rate, when the compute time (p99) exceeds half the cycle period (the node
+    cannot keep up however it is scheduled), when the answer time (p99) exceeds the cycle period
+    (the next state came before the answer: the cycle waited for a CPU), or when inputs were lost
+    before the node.
     """
     achieved = cycles / period_s
     if trigger == "timer":
@@ -85,8 +89,13 @@ def rate_problems(*, trigger: str, period_s: float, cycles: int, compute_p99_us:
         problems.append(f"cycle rate {achieved:.0f} Hz below 90 % of the {source} rate {expected:.0f} Hz")
     if cycles and cycle_period == cycle_period and compute_p99_us * 1e-6 > 0.5 * cycle_period:
         basis = "timer period" if trigger == "timer" else f"period of the states as they arrived, {1.0 / cycle_period:.0f} Hz"
-        problems.append(f"compute time p99 {compute_p99_us:.0f} us above half the cycle period "
+        problems.append(f"compute time (CPU) p99 {compute_p99_us:.0f} us above half the cycle period "
                         f"({cycle_period * 1e3:.2f} ms: the {basis})")
+    elif cycles and cycle_period == cycle_period and answer_p99_us is not None and answer_p99_us * 1e-6 > cycle_period:
+        basis = "timer period" if trigger == "timer" else f"period of the states as they arrived, {1.0 / cycle_period:.0f} Hz"
+        problems.append(f"answer time p99 {answer_p99_us:.0f} us above the cycle period ({cycle_period * 1e3:.2f} ms: "
+                        f"the {basis}), the compute itself p99 {compute_p99_us:.0f} us: the cycle waited for a CPU "
+                        "(a loaded machine; thread_priority gives the cycle a real-time priority)")
     if inputs["lost"]:
         problems.append(f"{inputs['lost']} joint_states lost before the node (gaps in their stamps)")
     return expected, achieved, problems

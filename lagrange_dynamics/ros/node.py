@@ -327,7 +327,7 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
                 f"rejected: {rejected}")
 
     def _on_joint_state(self, msg: JointState, info: dict | None = None) -> None:
-        started = time.perf_counter_ns()
+        started, cpu_started = time.perf_counter_ns(), time.thread_time_ns()
         stamp = stamp_to_ns(msg.header.stamp)
         self.state_rate.add(stamp, info.get("publication_sequence_number") if info else None)
         out = failure = None
@@ -359,16 +359,16 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
                 if age is not None:
                     self._state_ages_ns.append(age)
                 if self.settings.trigger == "joint_states":
-                    self._after_cycle(out, started)
+                    self._after_cycle(out, started, cpu_started)
         if self.recorder is not None:
             self._record_input(self.state_sub, "sensor_msgs/msg/JointState", msg, info or {}, now)
 
     def _on_timer(self) -> None:
-        started = time.perf_counter_ns()
+        started, cpu_started = time.perf_counter_ns(), time.thread_time_ns()
         self.times.tick(time.monotonic_ns())
         with self.lock:
             out = self._cycle_locked(self._now_ns())
-        self._after_cycle(out, started)
+        self._after_cycle(out, started, cpu_started)
 
     def _watchdog_loop(self) -> None:
         """The state watchdog, in every trigger mode and independent of any input: a thread that sleeps
@@ -428,8 +428,9 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
             return exc
         return out
 
-    def _after_cycle(self, out: CycleOutput | Exception | None, started_ns: int) -> None:
-        """What follows a cycle outside the lock: failures and levels reported, the time measured."""
+    def _after_cycle(self, out: CycleOutput | Exception | None, started_ns: int, cpu_started_ns: int) -> None:
+        """What follows a cycle outside the lock: failures and levels reported, its times measured
+        (``started_ns`` perf_counter, ``cpu_started_ns`` the thread's CPU time, at the callback's start)."""
         if isinstance(out, Exception):
             self.internal_errors += 1
             self._note(Level.ERROR, f"cycle failed: {type(out).__name__}: {out}: zero torques sent")
@@ -439,8 +440,8 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
             return
         if not out.zero and not self._state_event.is_set():
             self._state_event.set()  # something to stop now: the watchdog reads its deadline
-        elapsed = time.perf_counter_ns() - started_ns
-        self.times.add(elapsed)
+        answer, compute = time.perf_counter_ns() - started_ns, time.thread_time_ns() - cpu_started_ns
+        self.times.add(compute, answer)
         if out.level > Level.OK:
             self._note(out.level, out.message)
 

@@ -119,7 +119,7 @@ class NodeDiagnostics:
         self._state_ages_ns = []
         expected, achieved, problems = rate_problems(
             trigger=self.settings.trigger, period_s=period, cycles=stats["count"], compute_p99_us=stats["p99_us"],
-            inputs=inputs, rate_hz=self.settings.rate_hz)
+            inputs=inputs, rate_hz=self.settings.rate_hz, answer_p99_us=stats["answer_p99_us"])
         return {"expected_hz": expected, "achieved_hz": achieved, "inputs": inputs, "problems": problems,
                 "age_p50": float(np.median(ages)) if ages.size else float("nan"),
                 "age_max": float(ages.max()) if ages.size else float("nan")}
@@ -138,6 +138,7 @@ class NodeDiagnostics:
             "cycles_run": c.cycles_run, "cycles_skipped": c.cycles_skipped, "missed_timer_ticks": self.times.missed_ticks,
             "cycles_in_period": stats["count"], "compute_p50_us": f"{stats['p50_us']:.1f}",
             "compute_p99_us": f"{stats['p99_us']:.1f}", "compute_max_us": f"{stats['max_us']:.1f}",
+            "answer_p99_us": f"{stats['answer_p99_us']:.1f}", "answer_max_us": f"{stats['answer_max_us']:.1f}",
             "state_age_s": "never" if state_age is None else f"{state_age:.4f}",
             "state_stamp_age_p50_s": f"{rates['age_p50']:.4f}", "state_stamp_age_max_s": f"{rates['age_max']:.4f}",
             "input_rate_hz": f"{rates['expected_hz']:.1f}", "cycle_rate_hz": f"{rates['achieved_hz']:.1f}",
