@@ -239,6 +239,47 @@ def run_demo_healthy(tmp_path, *args, attempts: int = 3):
     pytest.fail(f"no healthy demo run in {attempts} attempts (the demo said why): {reasons}")
 
 
+def figures_from_files(out: Path) -> dict:
+    """The closed-loop report's figures recomputed from what the demo wrote, as a user would: each
+    run's ``<run>_monitor.mcap`` and the windows and motion in summary.json (q_d by the formula of
+    demo/setpoints.py, written out here); no state of the demo's process."""
+    summary = json.loads((out / "summary.json").read_text())
+    motion = {k: np.asarray(v, float) for k, v in summary["motion"].items() if k not in ("formula", "ramp_s")}
+    ramp = summary["motion"]["ramp_s"]
+
+    def q_d(t):
+        x = np.clip(t / ramp, 0.0, 1.0)[:, None]
+        fade = x ** 3 * (10 - 15 * x + 6 * x ** 2)
+        waves = (motion["amp"] * np.sin(motion["omega"] * t[:, None, None] + motion["phase"])).sum(-2)
+        return motion["q0"] + fade * waves
+
+    rms, squares, rates = {}, {}, {}
+    for run, windows in summary["runs"].items():
+        first, last = windows["scored_ns"]
+        stamps, q, published = [], [], []
+        with AnyReader([out / f"{run}_monitor.mcap"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+            for c, t, raw in reader.messages():
+                msg = reader.deserialize(raw, c.msgtype)
+                if c.topic == "/joint_states":
+                    stamp = msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
+                    if first <= stamp <= last:
+                        stamps.append(stamp), q.append(msg.position)
+                    continue
+                for status in msg.status:
+                    values = {kv.key: kv.value for kv in status.values}
+                    if status.name == "device_sim" and t >= windows["device_rate_from_ns"]:
+                        window = float(values["window_s"])
+                        if t - int(window * 1e9) <= last:
+                            published.append((window, float(values["publish_rate_hz"])))
+        t = (np.asarray(stamps, dtype=np.int64) - windows["motion_start_ns"]) * 1e-9
+        error = np.asarray(q) - q_d(t)
+        squares[run] = error ** 2
+        rms[run] = dict(zip(summary["joints"], np.sqrt((error ** 2).mean(axis=0)).tolist()))
+        rates[run] = sum(w * r for w, r in published) / sum(w for w, _ in published)
+    overall = {run: float(np.sqrt(sq.mean())) for run, sq in squares.items()}
+    return {"rms": rms, "factor": overall["pd_only"] / overall["feedforward"], "device_rate_hz": rates}
+
+
 def test_demo_runs_end_to_end_and_feedforward_cuts_tracking_error(tmp_path):
     done, out = run_demo_healthy(tmp_path, "--duration", "3")
     print(done.stdout)
@@ -247,6 +288,16 @@ def test_demo_runs_end_to_end_and_feedforward_cuts_tracking_error(tmp_path):
     # the plant is 10 % heavier than the model: feedforward leaves ~10 % of the torque to the PD loop
     assert summary["overall_factor"] >= 3.0
     assert "feedforward reduces tracking error" in done.stdout
+    # every printed figure from the files alone (issue 28 point 5): both runs' states and device rates
+    figures = figures_from_files(out)
+    np.testing.assert_allclose(figures["factor"], summary["overall_factor"], rtol=1e-9)
+    assert f"feedforward reduces tracking error {figures['factor']:.1f}×" in done.stdout
+    for run, rate in figures["device_rate_hz"].items():
+        assert f"{round(rate, 1):.0f} states/s ({run})" in done.stdout  # the summary's rounding, then the print's
+        assert abs(rate - summary["device_rate_achieved_hz"][run]) <= 0.05 + 1e-9
+    for joint, entry in summary["joints"].items():
+        for run in ("feedforward", "pd_only"):
+            np.testing.assert_allclose(figures["rms"][run][joint], entry[run]["rms"], rtol=1e-9)
     assert (out / "demo.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with AnyReader([out / "recording.mcap"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         topics = {c.topic for c in reader.connections}

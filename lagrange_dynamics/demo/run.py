@@ -10,6 +10,12 @@ LEAD_S ahead (a parameter call), so a slow start-up or a late DDS match delays t
 spoiling it (READY_TIMEOUT_S at most). Then a report per joint (RMS and max error, both runs, the factor), a JSON
 summary and a PNG (tracking error and torque per joint).
 
+Every printed figure can be recomputed from the files alone (issue 28 point 5): each run's
+monitor writes ``<run>_monitor.mcap`` (the device's /joint_states as the monitor got them, logged at
+their stamps, and every /diagnostics message at its receipt, the device's rate among them);
+``summary.json`` holds each run's motion start and scored window [ns], the window its device rate
+is averaged over, and the motion's parameters (q_d(t) by the formula in ``demo/setpoints.py``).
+
 A factor is only a measurement when both runs were healthy: :func:`run_health` checks each run
 for missing device states, a simulated device that fell behind its rate (its own diagnostics),
 gaps longer than the device's command watchdog, commands the device dropped or never got, the
@@ -89,6 +95,8 @@ class RunRecord:
     """Seconds from spawning the processes until every one of them was ready."""
     device_healthy_since: int | None = None
     """Receipt time [ns] of the first of the device's latest run of healthy windows (None: the last was not)."""
+    diagnostics_raw: list[tuple[int, bytes]] = field(default_factory=list)
+    """Every /diagnostics message the monitor got: (receipt time [ns], CDR bytes), for its recording."""
 
 
 def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict) -> tuple[RunRecord, int, Path | None]:
@@ -201,13 +209,31 @@ def _one_run(options: DemoOptions, name: str, with_feedforward: bool, env: dict)
     record.stamp_ns = [int(g.stamp_ns[j]) for _, g, j in rows]
     record.q = [g.position[j].tolist() for _, g, j in rows]
     record.applied = [g.effort[j].tolist() for _, g, j in rows]
+    _record_monitor(options.out / f"{name}_monitor.mcap", [(int(g.stamp_ns[j]), raws[k]) for k, g, j in rows],
+                    record.diagnostics_raw)
     return record, start_ns, recording
+
+
+def _record_monitor(path: Path, states: list[tuple[int, bytes]], diagnostics: list[tuple[int, bytes]]) -> Path:
+    """The monitor's side of a run as MCAP: /joint_states (CDR as received, logged at their stamps)
+    and /diagnostics (logged at receipt): what the report's RMS errors and device rates come from."""
+    from lagrange_dynamics.recording.mcap_file import Ros2McapFile
+    with Ros2McapFile(path) as out:
+        out.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        out.add_topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray")
+        for stamp, data in states:
+            out.write("/joint_states", data, stamp, stamp)
+        for t, data in diagnostics:
+            out.write("/diagnostics", data, t, t)
+    return path
 
 
 def _on_diagnostics(node, record: RunRecord, msg) -> None:
     """Keep the simulated device's own account of its rate (sim_node.py's ``device_sim`` status), and
     note who has the setpoint source's windows (the device's and the node's ``setpoint_age_s``)."""
     from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.serialization import serialize_message
+    record.diagnostics_raw.append((node.get_clock().now().nanoseconds, serialize_message(msg)))
     for status in msg.status:
         values = {kv.key: kv.value for kv in status.values}
         if status.name == "device_sim":
@@ -333,7 +359,7 @@ def _device_rate_problems(record: RunRecord, first: int, last: int, rate_hz: flo
 def _errors(record: RunRecord, start_ns: int, motion: SumOfSines, duration: float) -> tuple[np.ndarray, np.ndarray]:
     stamp = np.asarray(record.stamp_ns, dtype=np.int64)
     t = (stamp - start_ns) * 1e-9
-    keep = (t >= SETTLE_S) & (t <= duration)
+    keep = (stamp >= start_ns + int(SETTLE_S * 1e9)) & (stamp <= start_ns + int(duration * 1e9))  # _windows' "scored_ns"
     if keep.sum() < 10:
         raise RuntimeError(f"run {record.name}: only {int(keep.sum())} joint states in the scored window")
     q = np.asarray(record.q)[keep]
@@ -361,13 +387,14 @@ def run_demo(options: DemoOptions, device: Device) -> dict:
         results[name] = {"record": record, "start_ns": start_ns, "t": t, "error": error, "recording": recording,
                          "health": run_health(record, start_ns, options.duration, diagnostics,
                                               options.device_rate_hz)}
-    summary = _summary(options, device, results)
+    summary = _summary(options, device, results, motion)
     (options.out / "summary.json").write_text(json.dumps(summary, indent=2))
     png = _plot(options, device, results, motion)
     summary["files"] = {"summary": str(options.out / "summary.json"), "plot": str(png)}
     for name, result in results.items():
         if result["recording"] is not None:
             summary["files"]["recording"] = str(result["recording"])
+        summary["files"][f"{name} monitor"] = str(options.out / f"{name}_monitor.mcap")
     (options.out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
 
@@ -379,7 +406,17 @@ def _achieved(result: dict, options: DemoOptions) -> float | None:
     return None if during is None else round(during[0], 1)
 
 
-def _summary(options: DemoOptions, device: Device, results: dict) -> dict:
+def _windows(result: dict, options: DemoOptions) -> dict:
+    """A run's times [ns] (its recordings' clock): motion start, the scored window (the RMS errors:
+    states stamped within it, inclusive) and the start of the device-rate window (its diagnostics
+    received from then, whose window overlaps the scored one: :func:`device_rate_during`)."""
+    start = result["start_ns"]
+    first, last = start + int(SETTLE_S * 1e9), start + int(options.duration * 1e9)
+    return {"motion_start_ns": start, "scored_ns": [first, last],
+            "device_rate_from_ns": first - int((SETTLE_S + 1.0) * 1e9)}
+
+
+def _summary(options: DemoOptions, device: Device, results: dict, motion: SumOfSines) -> dict:
     joints = {}
     for k, joint in enumerate(device.joint_names):
         entry = {}
@@ -395,7 +432,11 @@ def _summary(options: DemoOptions, device: Device, results: dict) -> dict:
                "ready_s": {n: round(r["record"].ready_s, 2) for n, r in results.items() if "record" in r},
                "device_rate_achieved_hz": {n: _achieved(r, options) for n, r in results.items() if "record" in r},
                "samples": {n: int(len(r["t"])) for n, r in results.items()},
-               "joints": joints, "overall_rms": overall}
+               "joints": joints, "overall_rms": overall,
+               "runs": {n: _windows(r, options) for n, r in results.items()},
+               "motion": {"formula": "lagrange_dynamics/demo/setpoints.py (SumOfSines)", "q0": motion.q0.tolist(),
+                          "omega": motion.omega.tolist(), "phase": motion.phase.tolist(), "amp": motion.amp.tolist(),
+                          "ramp_s": motion.ramp}}
     if "feedforward" in overall:
         summary["overall_factor"] = overall["pd_only"] / overall["feedforward"]
     summary["degraded"] = [problem for r in results.values() for problem in r["health"][0]]
