@@ -77,9 +77,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", choices=("closed-loop", "hand"), default="closed-loop",
                         help="closed-loop: setpoints, PD and feedforward (default); hand: an operator's hand drives "
                              "the device with and without compensation, and feels a rendered wall (doc/demo.md)")
-    parser.add_argument("--calibrate", action="store_true",
+    parser.add_argument("--calibrate", action=argparse.BooleanOptionalAction, default=None,
                         help="hand scenario: identify the model's gravity on the simulated device first, from "
-                             "static holds (doc/demo.md)")
+                             "static holds, as a haptic device's maker does (default; --no-calibrate: the model as "
+                             "given, its missed targets marked expected; doc/demo.md)")
     parser.add_argument("--identify", action="store_true",
                         help="identify the simulated device's dynamic parameters first (an excitation run, "
                              "lagrange-identify), then compare tracking with the nominal and the identified model; "
@@ -114,8 +115,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"windows (free motion, then contact) need at least {minimum_duration():.2f} s "
                   f"({MIN_WINDOW_S:g} s each)", file=sys.stderr)
             return 2
-    if args.calibrate and args.scenario != "hand":
-        print("lagrange-demo: --calibrate is for --scenario hand", file=sys.stderr)
+    if args.calibrate is not None and args.scenario != "hand":
+        print("lagrange-demo: --calibrate and --no-calibrate are for --scenario hand", file=sys.stderr)
         return 2
     out = (args.out or Path(f"lagrange_demo_{time.strftime('%Y%m%d-%H%M%S')}")).resolve()
     held = out if out.is_dir() and any(out.iterdir()) else None  # an empty folder is a fine place to write
@@ -132,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     if hand:
         from lagrange_dynamics.demo.hand_run import HandOptions, hand_report, run_hand_demo
         run = lambda: run_hand_demo(HandOptions(model, out, args.duration, mass_error, payload,  # noqa: E731
-                                                args.calibrate))
+                                                args.calibrate is not False))
         describe = hand_report
     elif args.identify:
         from lagrange_dynamics.demo.identify_run import identify_report, run_identify_demo
@@ -166,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         print(describe(summary))
         for what, path in summary["files"].items():
             print(f"{what}: {path}")
-        verdict = 1 if summary.get("degraded") or summary.get("factor", math.inf) < summary.get("target", 0.0) else 0
+        verdict = 1 if (summary.get("degraded") or summary.get("factor", math.inf) < summary.get("target", 0.0)
+                        or summary.get("unexpected_failures")) else 0
         if args.live:  # the view stays until Ctrl-C: a viewer connects after the demo, not within its 30 s
             try:
                 _hold_at_rest(model, out)

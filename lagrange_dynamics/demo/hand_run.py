@@ -43,7 +43,7 @@ from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.model_files import read_device_file
 from lagrange_dynamics.model_export import write_device_yaml
 
-__all__ = ["HandOptions", "RUNS", "hand_report", "run_hand_demo"]
+__all__ = ["HandOptions", "RUNS", "expected_failure", "hand_report", "run_hand_demo", "score_runs"]
 
 RUNS = {
     "none": None,
@@ -55,15 +55,24 @@ TARGET_FACTOR = 5.0  # compensation cuts the hand's RMS force at least this much
 TARGET_CONTACT_PERCENT = 5.0  # the felt wall force within this of the commanded one
 ANSWER_TIMEOUT_S = 5.0
 PROGRESS_STEPS = 1000  # a progress line per 2 s simulated
-#: wall-clock seconds per simulated second of a run with the node, measured on the 2-core development
-#: machine (8 s runs: 95 s for the three; the run without the node is faster): the start line's estimate
-SECONDS_PER_SIMULATED_SECOND = 3.5
 
 
-def _progress(name: str, simulated: float, duration: float, elapsed: float) -> None:
-    left = elapsed / simulated * (duration - simulated)
-    print(f"  hand run {name}: {simulated:.0f} of {duration:g} s simulated, {elapsed:.0f} s so far, "
-          f"about {left:.0f} s to go", flush=True)
+def _progress(name: str, simulated: float, duration: float, stepping: float, setup: float,
+              runs_after: int | None) -> None:
+    """A progress line whose estimate is what this machine measured so far in this run: `stepping`
+    [s] the wall time since its first step, `setup` [s] the time before it (the node's start-up).
+    runs_after: how many runs with the node follow, or None in the run without the node (faster than
+    the others, so it gives no estimate for them)."""
+    rate = stepping / simulated  # wall seconds per simulated second, here, now
+    left = rate * (duration - simulated)
+    if runs_after is None:
+        rest = "; the runs with the node take longer: their estimate follows in the first of them"
+    elif runs_after:
+        rest = f", about {left + runs_after * (setup + rate * duration):.0f} s to go in the scenario"
+    else:
+        rest = ""
+    print(f"  hand run {name}: {simulated:.0f} of {duration:g} s simulated, {setup + stepping:.0f} s so far, "
+          f"about {left:.0f} s to go in this run{rest} (measured here)", flush=True)
 
 
 @dataclass(frozen=True)
@@ -76,10 +85,11 @@ class HandOptions:
     duration: float = 8.0
     mass_error: float = 0.05
     payload_kg: float = 0.02
-    calibrate: bool = False
+    calibrate: bool = True
 
 
-def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gains: dict | None) -> dict:
+def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gains: dict | None,
+             runs_after: int = 0) -> dict:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
     from rclpy.context import Context
@@ -129,6 +139,7 @@ def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gain
                     raise RuntimeError("the feedforward node did not come up (see its log in the output folder)")
                 executor.spin_once(timeout_sec=0.05)
             executor.spin_once(timeout_sec=0.3)
+        stepping_started = time.monotonic()
         for k in range(steps):
             command = np.zeros(model.n)
             if process is not None:
@@ -148,7 +159,8 @@ def _one_run(options: HandOptions, model: Device, plant: Device, name: str, gain
                 command = commands[-1]
             scenario.step(command, STEP_S)
             if (k + 1) % PROGRESS_STEPS == 0 and k + 1 < steps:
-                _progress(name, (k + 1) * STEP_S, options.duration, time.monotonic() - started)
+                _progress(name, (k + 1) * STEP_S, options.duration, time.monotonic() - stepping_started,
+                          stepping_started - started, runs_after if process is not None else None)
             for arm, f in scenario.hand_forces().items():
                 hand[arm][k] = f
             wall[k] = scenario.wall_force()
@@ -238,16 +250,15 @@ def run_hand_demo(options: HandOptions) -> dict:
     plant = Device(perturbed_spec(spec, options.mass_error, options.payload_kg, (0.0, 0.0, 0.03)))
     options.out.mkdir(parents=True, exist_ok=True)
     calibration = None
-    expected = len(RUNS) * options.duration * SECONDS_PER_SIMULATED_SECOND + (20.0 if options.calibrate else 0.0)
     print(f"hand scenario: {len(RUNS)} runs of {options.duration:g} s{' after a gravity calibration' if options.calibrate else ''}"
-          f"; about {expected:.0f} s on an idle 2-core machine (more on a busy one)", flush=True)
+          "; an estimate of its time, measured on this machine, follows 2 s into the first run with the node", flush=True)
     if options.calibrate:
         print("calibration: holding the simulated device still at 40 poses ...", flush=True)
         calibrated, fits, holds = calibrate_gravity(plant, model, HOME(model))
         holds_bag = write_holds_bag(options.out / "calibration_holds.mcap", list(model.joint_names), holds)
         path = write_device_yaml(calibrated, options.out / "calibrated_model.yaml", comment=(
             f"{spec.name} with gravity identified from {len(holds.q)} static holds on the demo's plant "
-            "(lagrange-demo --scenario hand --calibrate)"))
+            "(lagrange-demo --scenario hand)"))
         calibration = {"model_file": str(path), "holds_recording": str(holds_bag), "holds": int(len(holds.q)),
                        "residual_speed": holds.residual_speed,
                        "arms": {name: {"rank": fit.rank, "rank_of": 4 * len(fit.prior),
@@ -257,11 +268,11 @@ def run_hand_demo(options: HandOptions) -> dict:
         options = replace(options, model_file=str(path))
         model = Device(calibrated)
     results = {}
-    for name, gains in RUNS.items():
+    for k, (name, gains) in enumerate(RUNS.items()):
         said = "off" if gains is None else ", ".join(f"{k.removeprefix('compensation_')} {v:g}" for k, v in gains.items()) \
             or "gravity only"
         print(f"hand run {name}: {options.duration:g} s, compensation {said} ...", flush=True)
-        results[name] = _one_run(options, model, plant, name, gains)
+        results[name] = _one_run(options, model, plant, name, gains, len(RUNS) - 1 - k)
         print(f"hand run {name}: done in {results[name]['seconds']:.0f} s", flush=True)
     summary = {
         "duration_s": options.duration, "mass_error": options.mass_error, "payload_kg": options.payload_kg,
@@ -272,17 +283,50 @@ def run_hand_demo(options: HandOptions) -> dict:
                         **({"contact": r["contact"]} if "contact" in r else {})}
                  for name, r in results.items()},
     }
-    for name in ("gravity", "dynamic"):
-        run = summary["runs"][name]
-        run["factor"] = {arm: results["none"]["forces"][arm]["rms_n"] / results[name]["forces"][arm]["rms_n"]
-                         for arm in results[name]["forces"]}
-        run["verdict"] = {**{f"factor_{arm}": "pass" if f >= TARGET_FACTOR else "fail" for arm, f in run["factor"].items()},
-                          "contact": "pass" if run["contact"]["error_percent"] <= TARGET_CONTACT_PERCENT else "fail"}
+    summary["unexpected_failures"] = score_runs(summary["runs"], expected_failure(options, calibration is not None))
     (options.out / "hand_summary.json").write_text(json.dumps(summary, indent=2))
     summary["files"] = {"summary": str(options.out / "hand_summary.json"), "plot": str(_plot(options, results))}
     summary["files"].update({f"{name} {what.replace('_', ' ')}": path for name, r in results.items()
                              for what, path in r["files"].items()})
     return summary
+
+
+def score_runs(runs: dict, excuse: str | None) -> list[str]:
+    """Fill each compensated run's ``factor`` (per arm: the uncompensated run's RMS hand force over
+    this run's), ``verdict`` (pass/fail per target) and, where ``excuse`` (:func:`expected_failure`)
+    is given, ``expected_failures``; returns the failures that are not expected ("gravity factor_right")."""
+    unexpected = []
+    for name in ("gravity", "dynamic"):
+        run = runs[name]
+        run["factor"] = {arm: runs["none"]["forces"][arm]["rms_n"] / run["forces"][arm]["rms_n"] for arm in run["forces"]}
+        run["verdict"] = {**{f"factor_{arm}": "pass" if f >= TARGET_FACTOR else "fail" for arm, f in run["factor"].items()},
+                          "contact": "pass" if run["contact"]["error_percent"] <= TARGET_CONTACT_PERCENT else "fail"}
+        failed = [what for what, verdict in run["verdict"].items() if verdict == "fail"]
+        if excuse is not None and failed:
+            run["expected_failures"] = {what: excuse for what in failed}
+        else:
+            unexpected += [f"{name} {what}" for what in failed]
+    return unexpected
+
+
+def expected_failure(options: HandOptions, calibrated: bool) -> str | None:
+    """Why a missed target is expected in this run, or None (then a miss is a failure, exit 1): the
+    targets are for a model whose gravity is the device's, which an uncalibrated model on a plant
+    unlike it (mass error, unmodelled handle) is not; no compensation computed from it can remove
+    the weight it does not know."""
+    if calibrated or (options.mass_error == 0.0 and options.payload_kg == 0.0):
+        return None
+    return (f"expected: the model's gravity is uncalibrated, the plant's masses {options.mass_error * 100:+.0f} % "
+            f"and a {options.payload_kg * 1000:.0f} g handle it does not know (this run: --no-calibrate; by default the "
+            "demo identifies the gravity on the device first)")
+
+
+def _verdict(run: dict, what: str, target: str) -> str:
+    verdict = run.get("verdict", {}).get(what)
+    if verdict is None:
+        return ""
+    excuse = run.get("expected_failures", {}).get(what)
+    return f"  {verdict.upper()} ({target}{'; ' + excuse.split(':')[0] if excuse else ''})"
 
 
 def hand_report(summary: dict) -> str:
@@ -294,11 +338,10 @@ def hand_report(summary: dict) -> str:
     windows = summary["scoring_windows_s"]
     for arm in runs["none"]["forces"]:
         for name, run in runs.items():
-            factor = run.get("factor", {}).get(arm)
-            verdict = run.get("verdict", {}).get(f"factor_{arm}")
+            factor = run.get("factor", {}).get(arm)  # two decimals: a 4.96 must not read "5.0x FAIL"
             lines.append(f"{arm:8} {name:10} {run['forces'][arm]['rms_n']:8.2f} {run['forces'][arm]['peak_n']:8.2f} "
-                         f"{'' if factor is None else f'{factor:12.1f}x'}"
-                         f"{'' if verdict is None else f'  {verdict.upper()} (>= {TARGET_FACTOR:g}x)'}")
+                         f"{'' if factor is None else f'{factor:12.2f}x'}"
+                         + _verdict(run, f"factor_{arm}", f">= {TARGET_FACTOR:g}x"))
     lines.append("scored over " + ", ".join(f"{arm} {w[0]:g}-{w[1]:g} s" for arm, w in windows.items()
                                             if arm != "contact") + f" of {summary['duration_s']:g} s")
     calibration = summary.get("calibration")
@@ -314,13 +357,17 @@ def hand_report(summary: dict) -> str:
     for name in ("gravity", "dynamic"):
         c = runs[name]["contact"]
         lines.append(f"  {name:10} commanded {c['commanded_n']:6.2f} N, felt {c['felt_n']:6.2f} N, "
-                     f"error {c['error_percent']:.1f} %  {runs[name]['verdict']['contact'].upper()} "
-                     f"(<= {TARGET_CONTACT_PERCENT:g} %)")
+                     f"error {c['error_percent']:.2f} %" + _verdict(runs[name], "contact", f"<= {TARGET_CONTACT_PERCENT:g} %"))
     lines.append(f"targets: compensation cuts the hand's RMS force >= {TARGET_FACTOR:g}x; steady contact within "
                  f"{TARGET_CONTACT_PERCENT:g} % of the commanded force. Recordings: hand_<run>.mcap (the node's), "
                  "hand_<run>_forces.mcap (/hand_demo/<arm>/hand_force, /hand_demo/wall_force)")
-    if not calibration:
-        lines.append("(the model's gravity is uncalibrated here: --calibrate identifies it on the device first)")
+    excused = sorted({why for run in runs.values() for why in run.get("expected_failures", {}).values()})
+    lines += [f"FAIL {why}" for why in excused]
+    if not calibration and not excused:
+        lines.append("(the model's gravity is uncalibrated here, --no-calibrate: by default it is identified on the device first)")
+    unexpected = summary.get("unexpected_failures", [])
+    lines.append("verdict: " + ("targets missed: " + ", ".join(unexpected) + " (exit 1)" if unexpected else
+                                "every target met" if not excused else "every miss expected (exit 0)"))
     return "\n".join(lines)
 
 
