@@ -22,7 +22,9 @@ joint's frame after the motion; ``<inertial>`` gives the COM and inertia in the 
   has none; ``<limit lower upper>`` of a revolute or prismatic joint → ``position_limits`` (lower >
   upper is refused; lower = upper, URDF's default 0 0: the ``<safety_controller>`` soft limits
   where it has them, else none; continuous joints have none). URDF has no acceleration limit;
-  ``<dynamics damping friction>`` is not read (friction: 0).
+  ``<dynamics damping friction>`` → the joint's viscous [N m s/rad | N s/m] and Coulomb [N m | N]
+  friction (as Pinocchio's ``model.damping`` and ``model.friction``; finite, ≥ 0, as in YAML;
+  absent: 0), part of the non-drive forces Y.
 * the body each movable joint moves (merged as above) obeys :func:`~lagrange_dynamics.model.check_body`,
   the YAML's rule: mass > 0, inertia positive definite, triangle inequality. Each ``<inertial>``
   merged into it must be a possible part of a body: mass ≥ 0, inertia positive semi-definite
@@ -104,7 +106,7 @@ def _finite(values, what: str, where: str, *, low: float = -math.inf, rule: str 
 def check_urdf_numbers(robot, where: str) -> None:
     """Every number of ``robot`` the model is built from is finite (and limits, masses ≥ 0), else
     ModelError naming the joint or link and the element: ``<origin>``, ``<axis>``, ``<limit>``,
-    ``<safety_controller>``, ``<inertial>`` (origin, mass, inertia)."""
+    ``<safety_controller>``, ``<dynamics>``, ``<inertial>`` (origin, mass, inertia)."""
     for joint in robot.joints:
         at = f"joint '{joint.name}'"
         if joint.origin is not None:
@@ -117,6 +119,9 @@ def check_urdf_numbers(robot, where: str) -> None:
                 _finite(getattr(joint.limit, key, None), f"{at}: field 'limit/{key}'", where)
             for key in ("effort", "velocity"):
                 _finite(getattr(joint.limit, key, None), f"{at}: field 'limit/{key}'", where, low=0.0, rule=" ≥ 0")
+        if getattr(joint, "dynamics", None) is not None:
+            for key in ("damping", "friction"):
+                _finite(getattr(joint.dynamics, key, None), f"{at}: field 'dynamics/{key}'", where, low=0.0, rule=" ≥ 0")
         safety = getattr(joint, "safety_controller", None)
         if safety is not None:
             for key in ("soft_lower_limit", "soft_upper_limit", "k_position", "k_velocity"):
@@ -329,6 +334,7 @@ def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None
                              "(URDF requires it; urdfdom refuses the file without it)")
         effort = check_limit(None if joint.limit is None else joint.limit.effort, f"{at}: field 'limit/effort'")
         velocity = check_limit(None if joint.limit is None else joint.limit.velocity, f"{at}: field 'limit/velocity'")
+        viscous, coulomb = (float(getattr(getattr(joint, "dynamics", None), key, None) or 0.0) for key in ("damping", "friction"))
         body = f"{at}: the body it moves (link{'s' if len(frames) > 1 else ''} {', '.join(map(repr, frames))})"
         check_body(mass, inertia, body, "inertial/mass", "inertial/inertia")
         links.append(LinkSpec(
@@ -337,6 +343,7 @@ def arm_from_urdf(source, base_link: str, tip_link: str, name: str | None = None
             r_e=tuple((next_point - com).tolist()),
             effort_limit=effort, origin_rotation=_mat(rotation_into),
             position_limits=_position_limits(joint, at), velocity_limit=velocity,
+            viscous_friction=viscous, coulomb_friction=coulomb,
         ))
         rotation_into = next_rotation
     chain = {j.name for j in path}
@@ -400,7 +407,8 @@ def _single_tip(robot, where: str) -> str:
     tips = {leaf for leaf in leaves if any(j.type in MOVABLE for j in tree.path(robot.get_root(), leaf))}
     if len(tips) != 1:
         raise ModelError(f"{where}: the URDF has {len(tips)} chain ends {sorted(tips)}: name the arms "
-                         "(base_link and tip_link of each)")
+                         "(base_link and tip_link of each: --arm NAME:BASE:TIP on a tool's command line, the "
+                         "node's arm_* parameters, or arms: in a YAML that names the URDF)")
     return tips.pop()
 
 
@@ -446,8 +454,8 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
     Each link is drawn as a cylinder from its joint to the next (a sphere at each joint), the tool
     as a sphere: the geometry comes from the model, so a 3D view shows the arm as it computes it.
     URDF requires effort, velocity and position limits on these joints: where the model has none,
-    it writes ±NO_LIMIT (1e9), which reads back as that finite limit, never reached. Friction has
-    no place here (the reader takes none from ``<dynamics>``): a model with friction reads back without it."""
+    it writes ±NO_LIMIT (1e9), which reads back as that finite limit, never reached. Friction is
+    written as ``<dynamics damping friction>`` (viscous, Coulomb), which the reader takes back."""
     out = ['<?xml version="1.0"?>', f'<robot name="{spec.name}">', '  <link name="world"/>']
 
     def fmt(values) -> str:
@@ -486,6 +494,9 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
             effort = float(link.effort_limit) if math.isfinite(link.effort_limit) else NO_LIMIT
             velocity = float(link.velocity_limit) if math.isfinite(link.velocity_limit) else NO_LIMIT
             out.append(f'    <limit effort="{effort!r}" lower="{lower!r}" upper="{upper!r}" velocity="{velocity!r}"/>')
+            if link.viscous_friction or link.coulomb_friction:
+                out.append(f'    <dynamics damping="{float(link.viscous_friction)!r}" '
+                           f'friction="{float(link.coulomb_friction)!r}"/>')
             out.append('  </joint>')
             parent = child
             origin_xyz = -np.asarray(link.r_a) + np.asarray(link.r_e)  # joint i+1 in link i's frame

@@ -6,9 +6,9 @@ position limits (none, lower < upper, lower > upper) — and a gravity vector (g
 1e300, NaN). The same numbers are written as the YAML schema (``device_from_dict``) and as URDF
 (``spec_to_urdf`` of the same values, unvalidated, read back by ``device_from_urdf``): both forms
 refuse it, or both accept it and give the same torques, the same limits and the same plausibility
-bounds. What URDF cannot say is left out of the draw: friction (URDF's ``<dynamics>`` is not
-read), acceleration limits (URDF has none) and position limits with lower = upper (URDF's
-default 0 0, read as "none given").
+bounds. Friction too (YAML ``friction: {viscous, coulomb}``, URDF ``<dynamics damping friction>``;
+good, 0, negative, NaN). What URDF cannot say is left out of the draw: acceleration limits (URDF
+has none) and position limits with lower = upper (URDF's default 0 0, read as "none given").
 """
 
 from __future__ import annotations
@@ -76,6 +76,10 @@ def links(draw, index: int) -> dict:
                          st.tuples(st.floats(0.1, 3.0), st.floats(-3.0, -0.1))))
     if bounds is not None:
         link["position_limits"] = list(bounds)
+    friction = draw(mostly(st.one_of(st.none(), st.tuples(st.floats(0.0, 2.0), st.floats(0.0, 2.0))),
+                           st.sampled_from([(-0.1, 0.0), (0.0, -0.5), (float("nan"), 0.1), (0.1, float("inf"))])))
+    if friction is not None:
+        link["friction"] = {"viscous": friction[0], "coulomb": friction[1]}
     return link
 
 
@@ -101,7 +105,9 @@ def _unvalidated_spec(data: dict) -> DeviceSpec:
                         inertia=((i[0], i[3], i[4]), (i[3], i[1], i[5]), (i[4], i[5], i[2])),
                         r_a=tuple(d["r_a"]), r_e=tuple(d["r_e"]), origin_rpy=tuple(d["origin_rpy"]),
                         effort_limit=d.get("effort_limit", math.inf), velocity_limit=d.get("velocity_limit", math.inf),
-                        position_limits=tuple(d.get("position_limits", (-math.inf, math.inf))))
+                        position_limits=tuple(d.get("position_limits", (-math.inf, math.inf))),
+                        viscous_friction=d.get("friction", {}).get("viscous", 0.0),
+                        coulomb_friction=d.get("friction", {}).get("coulomb", 0.0))
     arm = data["arms"][0]
     return DeviceSpec(name=data["name"], gravity=(0.0, 0.0, -9.81), arms=(ArmSpec(
         name=arm["name"], links=tuple(link(d) for d in arm["links"]), base_xyz=tuple(arm["base"]["xyz"]),
