@@ -21,19 +21,28 @@ from lagrange_dynamics.urdf import device_from_urdf
 __all__ = ["read_device_file", "urdf_yaml_arguments"]
 
 
-def read_device_file(path: str | Path) -> DeviceSpec:
+def read_device_file(path: str | Path, arms: list[tuple[str, str, str]] | None = None,
+                     locked_joints: Mapping[str, float] | None = None) -> DeviceSpec:
     """Read and validate a device model: a YAML file (the seed's form, or ``urdf:`` + arms) or a ``.urdf``.
 
     A YAML with ``urdf: file.urdf`` (relative to the YAML) takes its chains from the URDF:
     ``arms: [{name, base_link, tip_link}, …]`` (without arms: the URDF's single chain), and
     ``locked_joints: {joint: position}`` for movable joints off the chains (others are locked at 0).
 
+    Args:
+        arms: for a ``.urdf``: (name, base link, tip link) per arm (the tools' ``--arm``); None or
+            empty: its single chain. locked_joints: for a ``.urdf``, as in the YAML (``--lock``).
+
     Raises:
-        ModelError: the file is missing, not YAML/URDF, or invalid (the message names the file).
+        ModelError: the file is missing, not YAML/URDF, or invalid (the message names the file);
+            arms or locked joints given for a YAML model (it names its own).
     """
     path = Path(path)
     if path.suffix.lower() == ".urdf":
-        return device_from_urdf(path)
+        return device_from_urdf(path, list(arms) if arms else None, locked_joints=dict(locked_joints or {}))
+    if arms or locked_joints:
+        raise ModelError(f"{path}: --arm and --lock are for a URDF model; a YAML model names its own arms "
+                         "(arms:, locked_joints:)")
     text = read_text_file(path, "model file")  # a regular file of bounded size: never a device or a FIFO
     try:
         data = yaml.safe_load(text)

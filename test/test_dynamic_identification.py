@@ -139,3 +139,66 @@ def test_the_consistent_fits_jacobian_is_the_derivative_of_its_parametrisation()
     numeric = np.column_stack([(_unpack(x + step * e, n) - _unpack(x - step * e, n)) / (2 * step)
                                for e in np.eye(x.size)])
     np.testing.assert_allclose(analytic, numeric, rtol=0, atol=1e-7 * max(1.0, np.abs(numeric).max()))
+
+
+def test_a_pause_is_split_not_bridged_and_short_gaps_are_bridged():
+    """Issue 29 point 4: a 0.5 s pause in the samples (the arm moved on meanwhile) bridged by
+    interpolation invents motion and torque; split there, each piece is estimated on its own and
+    agrees with the true q̈ as an even recording does. Gaps up to max_bridged_gap stay bridged."""
+    from lagrange_dynamics.identification.motion import estimate_motion, estimate_motions, max_bridged_gap
+    rate, cutoff = 250.0, 5.0
+    t = np.arange(0.0, 20.0, 1.0 / rate)
+    q, qd, qdd = fourier_motion(5, seconds=20.0, rate=rate)
+    tau = PLANT.inverse_dynamics(q, qd, qdd)
+    keep = np.ones(t.size, bool)
+    keep[2000:2003] = False  # 16 ms between samples: bridged (the limit: 20 ms at 5 Hz)
+    keep[3000:3125] = False  # a 0.5 s pause
+    assert max_bridged_gap(rate, cutoff) == 0.1 / cutoff
+    split = estimate_motions(t[keep], q[keep], qd[keep], tau[keep], cutoff_hz=cutoff, trim_s=1.0)
+    assert len(split.pieces) == 2 and split.dropped == [] and len(split.gaps_s) == 1
+    np.testing.assert_allclose(split.gaps_s[0], 126 / rate)
+    assert "1 gap(s)" in split.describe() and "split into 2 pieces" in split.describe()
+    scale = np.abs(qdd).max(axis=0)
+    for piece in split.pieces:
+        assert not ((piece.t > 12.0) & (piece.t < 12.5)).any()  # nothing inside the pause
+        truth = qdd[np.isin(np.round(t * rate), np.round(piece.t * rate))]
+        assert (np.abs(piece.qdd - truth).max(axis=0) < 0.01 * scale).all()
+    bridged = estimate_motion(t[keep], q[keep], qd[keep], tau[keep], cutoff_hz=cutoff, trim_s=1.0)  # the old way
+    inside = (bridged.t > 12.0) & (bridged.t < 12.5)
+    assert inside.any()  # invented samples
+    # (the truth there exists only because this test knows it: the recording did not)
+    assert (np.abs(bridged.qdd[inside] - qdd[np.isin(np.round(t * rate), np.round(bridged.t[inside] * rate))])
+            .max(axis=0) > 0.05 * scale).any()
+
+
+def test_pieces_too_short_after_trimming_are_dropped_and_said_and_nothing_left_is_refused():
+    import pytest
+
+    from lagrange_dynamics.errors import LagrangeError
+    from lagrange_dynamics.identification.motion import estimate_motions
+    rate = 250.0
+    t = np.arange(0.0, 10.0, 1.0 / rate)
+    q, qd, qdd = fourier_motion(6, seconds=10.0, rate=rate)
+    tau = PLANT.inverse_dynamics(q, qd, qdd)
+    keep = (t < 1.5) | (t > 2.0)  # 1.5 s, then 8 s: the first is too short for 1 s trims
+    split = estimate_motions(t[keep], q[keep], qd[keep], tau[keep], cutoff_hz=5.0, trim_s=1.0)
+    assert len(split.pieces) == 1 and split.dropped[0][0] == 0.0 and "1 too short" in split.describe()
+    with pytest.raises(LagrangeError, match="none is long enough"):
+        estimate_motions(t[keep], q[keep], qd[keep], tau[keep], cutoff_hz=5.0, trim_s=5.0)
+    with pytest.raises(LagrangeError, match="max gap"):
+        estimate_motions(t, q, qd, tau, cutoff_hz=5.0, max_gap_s=float("nan"))
+
+
+def test_the_held_out_tail_is_apart_from_the_fit_by_a_guard_on_each_side():
+    from lagrange_dynamics.identification.motion import estimate_motions, split_tail
+    rate = 250.0
+    t = np.arange(0.0, 20.0, 1.0 / rate)
+    q, qd, qdd = fourier_motion(7, seconds=20.0, rate=rate)
+    tau = PLANT.inverse_dynamics(q, qd, qdd)
+    pieces = estimate_motions(t, q, qd, tau, cutoff_hz=5.0, trim_s=1.0).pieces
+    before, after = split_tail(pieces, 0.2)
+    span = pieces[-1].t[-1] - pieces[0].t[0]
+    at = pieces[-1].t[-1] - 0.2 * span
+    assert before[-1].t[-1] < at - 0.2 and after[0].t[0] > at + 0.2  # guard: one cut-off period, 0.2 s
+    assert sum(p.t.size for p in before) + sum(p.t.size for p in after) < pieces[0].t.size
+    assert split_tail(pieces, 0.0) == (pieces, [])

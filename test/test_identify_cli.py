@@ -6,6 +6,7 @@ held-out motion's torques within 1 % RMS of the truth, where the nominal model i
 import json
 
 import numpy as np
+import recorded_motion
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
@@ -21,31 +22,12 @@ SPEC = read_device_file(default_model_path())
 PLANT = Device(perturbed_spec(SPEC, 0.1, 0.05, (0.0, 0.0, 0.03)))
 
 
-def fourier(seed: int, t: np.ndarray, n: int = 12, harmonics: int = 5, base_hz: float = 0.1):
-    rng = np.random.default_rng(seed)
-    w = 2 * np.pi * base_hz * np.arange(1, harmonics + 1)
-    a, b = rng.uniform(-0.3, 0.3, (2, harmonics, n))
-    size = np.where(PLANT.revolute, 1.0, 0.2)
-    s, c = np.sin(np.outer(t, w)), np.cos(np.outer(t, w))
-    return ((s @ (a / w[:, None]) - c @ (b / w[:, None])) * size, (c @ a + s @ b) * size,
-            (-s @ (a * w[:, None]) + c @ (b * w[:, None])) * size)
+def fourier(seed: int, t: np.ndarray):
+    return recorded_motion.fourier(seed, t, PLANT.revolute)
 
 
 def record(path, seed: int, seconds: float = 20.0, rate: float = 250.0, corrupt=lambda q, qd, tau: None):
-    t = np.arange(0.0, seconds, 1.0 / rate)
-    q, qd, qdd = fourier(seed, t)
-    tau = PLANT.inverse_dynamics(q, qd, qdd)
-    corrupt(q, qd, tau)
-    start = 1_700_000_000_000_000_000
-    message = JointState(name=list(PLANT.joint_names))
-    with Ros2McapFile(path) as out:
-        out.add_topic("/joint_states", "sensor_msgs/msg/JointState")
-        for k, seconds_k in enumerate(t):
-            stamp = start + int(round(seconds_k * 1e9))
-            message.header.stamp = ns_to_time(stamp)
-            message.position, message.velocity, message.effort = q[k].tolist(), qd[k].tolist(), tau[k].tolist()
-            out.write("/joint_states", serialize_message(message), stamp, stamp)
-    return path
+    return recorded_motion.record(path, PLANT, seed, seconds, rate, corrupt=corrupt)
 
 
 def test_identify_from_bags_predicts_a_held_out_motion_within_one_percent(tmp_path, capsys):
@@ -228,3 +210,43 @@ def test_a_model_from_a_urdf_is_written_as_urdf_and_reads_back(tmp_path, capsys)
     truth = PLANT.inverse_dynamics(*(np.concatenate([x, np.zeros((50, 6))], axis=1) for x in (q, qd, qdd)))[:, :6]
     error = np.sqrt(((identified.inverse_dynamics(q, qd, qdd) - truth) ** 2).mean(axis=0))
     assert (error <= 0.01 * np.sqrt((truth ** 2).mean(axis=0))).all(), error
+
+
+def test_a_urdf_with_several_tips_takes_its_arms_from_the_command_line(tmp_path, capsys):
+    """Issue 29 point 6: a URDF with two chain ends is refused until --arm names each chain, on
+    lagrange-identify, -excite and -calibrate alike; a malformed --arm, or one for a YAML model, is named."""
+    from lagrange_dynamics.cli.calibrate import main as calibrate_main
+    from lagrange_dynamics.cli.excite import main as excite_main
+    from lagrange_dynamics.urdf import spec_to_urdf
+    model = tmp_path / "device.urdf"
+    model.write_text(spec_to_urdf(SPEC))  # both arms under one root: two tips
+    arms = [f"--arm={a.name}:{a.base_frame_name}:{a.tool_frame_name}" for a in SPEC.arms]
+    train = record(tmp_path / "excite.mcap", 0)
+    identify = [str(train), "--model", str(model), "--cutoff", "5"]
+    assert identify_main([*identify, "--out", str(tmp_path / "a.urdf")]) == 2
+    assert "name the arms" in capsys.readouterr().err and not (tmp_path / "a.urdf").exists()
+    assert identify_main([*identify, "--arm", "left:left_base", "--out", str(tmp_path / "a.urdf")]) == 2
+    assert "--arm 'left:left_base': expected NAME:BASE_LINK:TIP_LINK" in capsys.readouterr().err
+    out = tmp_path / "identified.urdf"
+    assert identify_main([*identify, *arms, "--out", str(out)]) == 0
+    capsys.readouterr()
+    identified = Device(read_device_file(out, [(a.name, a.base_frame_name, a.tool_frame_name) for a in SPEC.arms]))
+    assert identified.joint_names == PLANT.joint_names
+    rng = np.random.default_rng(4)
+    q, qd, qdd = rng.uniform(-1, 1, (3, 50, 12)) * np.where(PLANT.revolute, 1.0, 0.2)
+    truth = PLANT.inverse_dynamics(q, qd, qdd)
+    error = np.sqrt(((identified.inverse_dynamics(q, qd, qdd) - truth) ** 2).mean(axis=0))
+    assert (error <= 0.01 * np.sqrt((truth ** 2).mean(axis=0))).all(), error
+
+    excite = ["--model", str(model), "--iterations", "2", "--periods", "1"]
+    assert excite_main([*excite, "--out", str(tmp_path / "e1")]) == 2
+    assert "name the arms" in capsys.readouterr().err
+    assert excite_main([*excite, *arms, "--out", str(tmp_path / "e2")]) == 0
+    assert "arm right: condition number" in capsys.readouterr().out
+    assert excite_main(["--model", str(default_model_path()), *arms, "--out", str(tmp_path / "e3")]) == 2
+    assert "--arm and --lock are for a URDF model" in capsys.readouterr().err
+
+    assert calibrate_main([str(train), "--model", str(model), "--out", str(tmp_path / "c.yaml")]) == 2
+    assert "name the arms" in capsys.readouterr().err
+    calibrate_main([str(train), "--model", str(model), *arms, "--out", str(tmp_path / "c.yaml")])
+    assert "name the arms" not in capsys.readouterr().err  # the chains were taken (what follows is the holds')

@@ -2,6 +2,7 @@
 
     lagrange-calibrate BAG [--model M] --out calibrated.yaml [--topic /joint_states]
                        [--still-speed 0.002] [--min-duration 0.5] [--settle 0.2]
+                       [--arm NAME:BASE:TIP ...] [--lock JOINT:POSITION ...]
 
 Reads the bag's JointStates (an MCAP file, a rosbag2 directory or a ``.db3``), finds per arm the
 stretches where it stood still (:mod:`lagrange_dynamics.identification.holds`), takes the mean
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from lagrange_dynamics.errors import LagrangeError
+from lagrange_dynamics.cli.chain_arguments import add_chain_arguments, chain_arguments
 from lagrange_dynamics.outputs import add_force_argument, claim_outputs
 from lagrange_dynamics.stopping import stop_on_signals_once, stopped_before_writing
 from lagrange_dynamics.identification.gravity import fit_gravity
@@ -43,6 +45,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--min-duration", type=float, default=0.5, help="a hold lasts at least this [s] (default %(default)g)")
     parser.add_argument("--settle", type=float, default=0.2,
                         help="the first seconds of each hold not averaged (default %(default)g)")
+    add_chain_arguments(parser)
     add_force_argument(parser)
     return parser
 
@@ -72,7 +75,7 @@ def _run(args) -> int:
     from lagrange_dynamics.replay.model_choice import choose_model
     try:
         source = BagSource(args.bag)
-        choice = choose_model(source, args.model)
+        choice = choose_model(source, args.model, None, *chain_arguments(args))
         info = source.topics.get(args.topic)
         if info is None or info.msgtype != JOINT_STATE:
             return fail(f"{args.bag}: no {JOINT_STATE} topic {args.topic} (topics: {sorted(source.topics)}; --topic)")

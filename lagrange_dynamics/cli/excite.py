@@ -1,7 +1,7 @@
 """``lagrange-excite``: a periodic excitation motion for identifying a model, as a trajectory to play.
 
     lagrange-excite --model M --out excite/ [--harmonics 5] [--base-hz 0.1] [--fraction 0.5]
-                    [--periods 3] [--rate 100] [--lead 3]
+                    [--periods 3] [--rate 100] [--lead 3] [--arm NAME:BASE:TIP ...] [--lock JOINT:POSITION ...]
 
 Per arm, a finite Fourier series optimised for the condition number of the stacked base
 regressor inside the model's position, velocity and acceleration limits × ``--fraction``
@@ -25,6 +25,7 @@ import numpy as np
 import yaml
 
 from lagrange_dynamics.errors import LagrangeError
+from lagrange_dynamics.cli.chain_arguments import add_chain_arguments, chain_arguments
 from lagrange_dynamics.outputs import add_force_argument, claim_outputs
 from lagrange_dynamics.stopping import stop_on_signals_once, stopped_before_writing
 from lagrange_dynamics.resources import default_model_path
@@ -46,6 +47,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--rate", type=float, default=100.0, help="trajectory points per second (default %(default)g)")
     parser.add_argument("--lead", type=float, default=3.0, help="seconds to the first point (default %(default)g)")
     parser.add_argument("--iterations", type=int, default=300, help="optimiser evaluations per arm (default %(default)s)")
+    add_chain_arguments(parser)
     add_force_argument(parser)
     return parser
 
@@ -72,7 +74,7 @@ def _run(args) -> int:
         return fail(f"--fraction must be in (0, 1], got {args.fraction}")
     from lagrange_dynamics.model_files import read_device_file
     try:
-        spec = read_device_file(args.model)
+        spec = read_device_file(args.model, *chain_arguments(args))
     except LagrangeError as exc:
         return fail(str(exc))
     from lagrange_dynamics.identification.excitation import optimise_excitation

@@ -1,8 +1,10 @@
 """``lagrange-identify``: every dynamic parameter of a model fitted to recorded motion with torques.
 
-    lagrange-identify BAG... --model M --out identified.yaml [--validate BAG...] [--cutoff 10]
-                      [--trim 1.0] [--topic /joint_states] [--report report.json] [--plot fit.png]
+    lagrange-identify BAG... --model M --out identified.yaml [--validate BAG...] [--holdout 0.2]
+                      [--cutoff 10] [--trim 1.0] [--max-gap S] [--topic /joint_states]
+                      [--report report.json] [--plot fit.png]
                       [--effort-topic /effort_controller/commands [--effort-joints a,b,...]]
+                      [--arm NAME:BASE:TIP ...] [--lock JOINT:POSITION ...]
 
 Reads each bag's JointStates (an MCAP file, a rosbag2 directory or a ``.db3``): position,
 velocity where there is one, effort (the drives' torque). Where the torques are on another topic
@@ -10,10 +12,14 @@ velocity where there is one, effort (the drives' torque). Where the torques are 
 ``--effort-topic`` names it: each state takes the latest torque logged before it
 (:mod:`lagrange_dynamics.identification.effort_source`); ``--effort-joints`` says the joint of
 each value of a Float64MultiArray (default: the model's joints in order). A fit that does no
-better than the input model is reported and nothing is written. Per arm, every bag is filtered and
-differentiated on its own (:mod:`lagrange_dynamics.identification.motion`: zero-phase Butterworth
-at ``--cutoff``, q̈ by central differences, ``--trim`` s dropped at each end), the samples are
-stacked and the base parameters fitted (:mod:`lagrange_dynamics.identification.dynamic`:
+better than the input model on held-out data is reported and nothing is written: held out are
+the ``--validate`` bags and, by default, the last ``--holdout`` share (0.2; 0 with ``--validate``)
+of every training bag, which the fit never sees (``--holdout 0`` without ``--validate``: the
+gate judges the training data, which the fit was made to match, and says so). Per arm, every
+bag is filtered and differentiated on its own, split at gaps longer than ``--max-gap`` (each
+piece on its own; :mod:`lagrange_dynamics.identification.motion`: zero-phase Butterworth at
+``--cutoff``, q̈ by central differences, ``--trim`` s dropped at each end of a piece), the samples
+are stacked and the base parameters fitted (:mod:`lagrange_dynamics.identification.dynamic`:
 weighted least squares, standard errors, a physically consistent model). Writes the model as
 YAML, or URDF where ``--out`` ends in ``.urdf`` (a URDF's frames have no YAML form; never over a file), a report (JSON: the base parameters by name with their standard errors,
 the condition number, RMS per joint on the training bags and on ``--validate`` bags, nominal
@@ -32,12 +38,14 @@ from pathlib import Path
 import numpy as np
 
 from lagrange_dynamics.errors import LagrangeError
+from lagrange_dynamics.cli.chain_arguments import add_chain_arguments, chain_arguments
 from lagrange_dynamics.outputs import add_force_argument, claim_outputs
 from lagrange_dynamics.stopping import stop_on_signals_once, stopped_before_writing
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 WORSE_TOLERANCE = 0.05  # a joint predicted worse by more than this share of its RMS torque: nothing written
 UNEXPLAINED = 0.3  # a joint whose residual is above this share of its RMS torque gets a note
+DEFAULT_HOLDOUT = 0.2  # without --validate, this share of each training bag's span, its tail, is held out
 CONDITION_WARNING = 1e6  # above it, the output says the recordings do not excite every base parameter
 
 __all__ = ["main"]
@@ -52,6 +60,10 @@ def _parser() -> argparse.ArgumentParser:
                                         "/robot_description, else config/master_arm.yaml)")
     parser.add_argument("--out", type=Path, required=True, help="the identified model to write: YAML, or URDF for NAME.urdf; not overwritten")
     parser.add_argument("--validate", nargs="*", type=Path, default=[], help="held-out recordings to predict")
+    parser.add_argument("--holdout", type=float, help="the share of each training bag's span, its tail, held out "
+                        "of the fit and predicted (default 0.2 without --validate, 0 with it)")
+    parser.add_argument("--max-gap", type=float, help="split a bag where samples are further apart than this [s] "
+                        "(default: the longer of 3 sample periods and a tenth of the cut-off's period)")
     parser.add_argument("--topic", default="/joint_states", help="the JointState topic (default %(default)s)")
     parser.add_argument("--effort-topic", help="the torques from this topic instead of the JointStates' effort "
                                                "(std_msgs/msg/Float64MultiArray or sensor_msgs/msg/JointState)")
@@ -62,19 +74,21 @@ def _parser() -> argparse.ArgumentParser:
                         "zero-phase filter's start-up and end spoil q̈ (default %(default)g, the identify demo's)")
     parser.add_argument("--report", type=Path, help="the report (JSON; default: beside --out, <stem>_report.json)")
     parser.add_argument("--plot", type=Path, help="measured against predicted torque (PNG; default <stem>_fit.png)")
+    add_chain_arguments(parser)
     add_force_argument(parser)
     return parser
 
 
 def _load(paths, topic: str, device, cutoff: float, trim: float, effort_topic: str | None = None,
-          effort_joints: list[str] | None = None) -> dict[str, list]:
-    """Per arm, the estimated motion of each bag (of each stretch with torques, with ``effort_topic``)."""
+          effort_joints: list[str] | None = None, max_gap: float | None = None) -> dict[str, list]:
+    """Per arm and bag, the pieces of its estimated motion (split at gaps, and per stretch with
+    torques with ``effort_topic``): ``{arm: [[EstimatedMotion, …] per bag]}``."""
     from tqdm import tqdm
 
     from lagrange_dynamics.codecs.bag import BagSource
     from lagrange_dynamics.identification.effort_source import read_efforts
     from lagrange_dynamics.identification.joint_samples import arm_samples, read_joint_states
-    from lagrange_dynamics.identification.motion import estimate_motion
+    from lagrange_dynamics.identification.motion import estimate_motions
     out: dict[str, list] = {arm: [] for arm in device.arms}
     for path in paths:
         source = BagSource(path)
@@ -104,11 +118,16 @@ def _load(paths, topic: str, device, cutoff: float, trim: float, effort_topic: s
             if not any(np.any(s.effort) for s in stretches):
                 where = f"every torque on {effort_topic} is zero" if effort_topic else "every effort is zero"
                 raise LagrangeError(f"{path}: arm '{arm}': {where}: the recording carries no torques")
+            pieces = []
             for stretch in stretches:
                 try:
-                    out[arm].append(estimate_motion(stretch.t, stretch.q, stretch.qd, stretch.effort, cutoff, trim))
+                    split = estimate_motions(stretch.t, stretch.q, stretch.qd, stretch.effort, cutoff, trim, max_gap)
                 except LagrangeError as exc:
                     raise LagrangeError(f"{path}: arm '{arm}': {exc}") from None
+                if split.describe():
+                    print(f"{path}: arm '{arm}': {split.describe()}", flush=True)
+                pieces += split.pieces
+            out[arm].append(pieces)
     return out
 
 
@@ -128,6 +147,27 @@ def _with_torques(path, arm: str, samples, stream) -> list:
                             f"{hold * 1e3:.0f} ms before it")
     return [replace(samples, t=samples.t[a:b], log_t=samples.log_t[a:b], q=samples.q[a:b], effort=effort[a:b],
                     qd=None if samples.qd is None else samples.qd[a:b]) for a, b in runs]
+
+
+def _hold_out(loaded: dict[str, list], validation: dict[str, list], share: float, bags) -> tuple[dict, dict]:
+    """Per arm, (the pieces to fit, the pieces held out): each training bag's tail ``share`` (split_tail)
+    held out, with every --validate bag's pieces; held out is {} when nothing is."""
+    from lagrange_dynamics.identification.motion import split_tail
+    training, held_out = {}, {}
+    for arm, per_bag in loaded.items():
+        training[arm], held_out[arm] = [], []
+        for bag, pieces in zip(bags, per_bag):
+            before, after = split_tail(pieces, share)
+            if share and not before:
+                raise LagrangeError(f"{bag}: arm '{arm}': --holdout {share:g} leaves nothing to fit")
+            if share and not after:
+                raise LagrangeError(f"{bag}: arm '{arm}': the held-out tail (--holdout {share:g}) keeps no samples "
+                                    "after its guard of one cut-off period: a longer recording, or a larger --holdout")
+            training[arm] += before
+            held_out[arm] += after
+        for pieces in validation.get(arm, []):
+            held_out[arm] += pieces
+    return training, (held_out if any(held_out.values()) else {})
 
 
 def worse_than_input(nominal: np.ndarray, identified: np.ndarray, torque: np.ndarray, names: list[str]) -> str:
@@ -175,23 +215,35 @@ def _run(args) -> int:
     from lagrange_dynamics.dynamics.device import Device
     from lagrange_dynamics.identification.dynamic import fit_dynamics
     from lagrange_dynamics.model_export import write_device_yaml
+    holdout = args.holdout if args.holdout is not None else (0.0 if args.validate else DEFAULT_HOLDOUT)
+    if not 0 <= holdout < 1:
+        return fail(f"--holdout must be in [0, 1), got {holdout:g}")
+    if args.max_gap is not None and not args.max_gap > 0:
+        return fail(f"--max-gap must be > 0, got {args.max_gap:g}")
     try:
         from lagrange_dynamics.codecs.bag import BagSource
         from lagrange_dynamics.replay.model_choice import choose_model
         with BagSource(args.bags[0]) as first:
-            choice = choose_model(first, args.model)
+            choice = choose_model(first, args.model, None, *chain_arguments(args))
         spec = choice.device.spec
         device = Device(spec)
         print(f"model: {device!r} from {choice.source}")
         effort_joints = [name.strip() for name in args.effort_joints.split(",")] if args.effort_joints else None
-        sources = (args.topic, device, args.cutoff, args.trim, args.effort_topic, effort_joints)
-        training = _load(args.bags, *sources)
-        held_out = _load(args.validate, *sources) if args.validate else {}
+        sources = (args.topic, device, args.cutoff, args.trim, args.effort_topic, effort_joints, args.max_gap)
+        loaded = _load(args.bags, *sources)
+        validation = _load(args.validate, *sources) if args.validate else {}
+        training, held_out = _hold_out(loaded, validation, holdout, args.bags)
     except LagrangeError as exc:
         return fail(str(exc))
+    if not held_out:
+        print("note: nothing held out (--holdout 0 and no --validate): the figures and the gate are on the training "
+              "data, which the fit was made to match: they say little of what it predicts")
     report = {"model": choice.source, "training": [str(b) for b in args.bags], "torques": args.effort_topic or
               f"{args.topic} effort",
-              "validation": [str(b) for b in args.validate], "cutoff_hz": args.cutoff, "trim_s": args.trim, "arms": {}}
+              "validation": [str(b) for b in args.validate], "holdout_share": holdout,
+              "held_out": ("the last {:g} of each training bag's span".format(holdout) if holdout else "") +
+                          (" and " if holdout and args.validate else "") + ("the --validate bags" if args.validate else ""),
+              "cutoff_hz": args.cutoff, "trim_s": args.trim, "max_gap_s": args.max_gap, "arms": {}}
     fitted_arms, plots = [], {}
     for arm_spec in spec.arms:
         chain = device.arms[arm_spec.name]
@@ -205,11 +257,13 @@ def _run(args) -> int:
         entry = {"samples": int(q.shape[0]), "base_parameters": [
             {"name": name, "value": float(v), "standard_error": float(e), "prior": float(p)}
             for name, v, e, p in zip(fit.base.names, fit.beta, fit.standard_error, fit.beta_prior)],
-            "condition_number": fit.condition, "consistency": fit.consistency, "notes": fit.notes,
+            "condition_number": fit.condition, "consistency": fit.consistency, "converged": fit.converged,
+            "notes": fit.notes,
             "sigma": fit.sigma.tolist(), "units": ["N m" if r else "N" for r in chain.params.revolute > 0],
             "training_rms": {"nominal": fit.rms_before.tolist(), "identified": fit.rms_after.tolist()}}
         if held_out:
             vq, vqd, vqdd, vtau = _stack(held_out[arm_spec.name])
+            entry["held_out_samples"] = int(vq.shape[0])
             entry["validation_rms"] = {"nominal": _rms(chain.inverse_dynamics(vq, vqd, vqdd) - vtau),
                                        "identified": _rms(identified.inverse_dynamics(vq, vqd, vqdd) - vtau),
                                        "torque": _rms(vtau)}

@@ -86,6 +86,8 @@ class DynamicFit:
         sigma: (n,) each joint's residual standard deviation [N m | N] (the weights' inverse).
         rms_before, rms_after: (n,) RMS torque error of the prior and identified model on the data.
         consistency: ``"plain"`` (the least-squares solution is physical) or ``"constrained"``.
+        converged: False where the constrained solve stopped without converging (its budget of
+            MAX_EVALUATIONS ran out, or the solver failed): a note says so.
     """
 
     spec: ArmSpec
@@ -102,6 +104,7 @@ class DynamicFit:
     beta_ls: np.ndarray = None
     samples: int = 0
     notes: list[str] = field(default_factory=list)
+    converged: bool = True
 
 
 def _with_parameters(spec: ArmSpec, pi: np.ndarray) -> ArmSpec:
@@ -157,7 +160,7 @@ def fit_dynamics(spec: ArmSpec, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, 
     a[:, base.dependent] = base.combination
     beta_ls = beta.copy()
     pi = _lift(a, beta, pi0)
-    consistency = "plain"
+    consistency, converged = "plain", True
     bad = physically_consistent(pi, n)
     notes = []
     if bad or np.any(pi[10 * n:] < 0):
@@ -165,13 +168,18 @@ def fit_dynamics(spec: ArmSpec, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, 
         notes.append("the least-squares solution is not a rigid body for links "
                      f"{[spec.links[i].joint for i in bad]}" + (" or has negative friction" if np.any(pi[10 * n:] < 0) else "")
                      + ": solved again over physically consistent parameters (log-Cholesky)")
-        pi = _constrained(spec, base, weighted, beta, pi0, prior_weight)
+        pi, result = _constrained(spec, base, weighted, beta, pi0, prior_weight)
         beta = base.of(pi)
+        if result.status <= 0:  # 0: the evaluation budget ran out; < 0: the solver failed
+            converged = False
+            notes.append(f"the physically consistent fit did not converge ({result.message.rstrip('.')}; "
+                         f"{result.nfev} evaluations of at most {MAX_EVALUATIONS}): its parameters are the best "
+                         "found, judge them by the held-out error")
     identified = _with_parameters(spec, pi)
     rms_before = np.sqrt(squared_residuals(beta0) / samples)
     rms_after = np.sqrt(squared_residuals(beta) / samples)
     return DynamicFit(identified, base, beta, beta0, standard_error, pi, condition, sigma, rms_before, rms_after,
-                      consistency, beta_ls, samples, notes)
+                      consistency, beta_ls, samples, notes, converged)
 
 
 def _joint_factors(spec: ArmSpec, base: BaseParameters, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
@@ -232,7 +240,8 @@ def _constrained(spec: ArmSpec, base: BaseParameters, weighted: np.ndarray, beta
     def jacobian(x: np.ndarray) -> np.ndarray:
         return np.vstack([fitted @ (d := _unpack_jacobian(x, n)), prior_weight * d / scale[:, None]])
 
-    return unpack(least_squares(residuals, x0, jac=jacobian, method="trf", max_nfev=MAX_EVALUATIONS).x)
+    result = least_squares(residuals, x0, jac=jacobian, method="trf", max_nfev=MAX_EVALUATIONS)
+    return unpack(result.x), result
 
 
 def _unpack(x: np.ndarray, n: int) -> np.ndarray:

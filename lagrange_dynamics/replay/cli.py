@@ -35,7 +35,8 @@ from lagrange_dynamics.replay.model_choice import choose_model
 from lagrange_dynamics.replay.plot import TorquePlot
 from lagrange_dynamics.replay.report import TorqueStatistics
 from lagrange_dynamics.stopping import stop_on_signals_once
-from lagrange_dynamics.urdf import locked_joints_line, parse_locked_joints
+from lagrange_dynamics.cli.chain_arguments import add_chain_arguments, chain_arguments
+from lagrange_dynamics.urdf import locked_joints_line
 
 __all__ = ["main"]
 
@@ -68,11 +69,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("bag", help="rosbag2 directory, .mcap or .db3 file")
     p.add_argument("--model", help="device model, YAML or URDF (default: the one the recording carries: the node's "
                                    "~/model, else the URDF on /robot_description; required for a bag without one)")
-    p.add_argument("--arm", action="append", default=[], metavar="NAME:BASE:TIP",
-                   help="with a URDF model: one arm from link BASE to link TIP (repeat per arm; default: its single chain)")
-    p.add_argument("--lock", action="append", default=[], metavar="JOINT:POSITION",
-                   help="with a URDF model: lock this movable joint off the chains at POSITION [rad | m] (repeat; "
-                        "the others are locked at 0)")
+    add_chain_arguments(p)
     p.add_argument("--gravity", type=float, nargs=3, metavar=("GX", "GY", "GZ"),
                    help="gravity [m/s²] in the model's root frame, instead of the model's")
     p.add_argument("--state-source", choices=STATE_SOURCES, default="setpoint", help="as the node's parameter")
@@ -166,13 +163,6 @@ class _Outputs:
                 raise ReplayError(str(exc)) from None
 
 
-def _arm(text: str) -> tuple[str, str, str]:
-    parts = text.split(":")
-    if len(parts) != 3 or not all(parts):
-        raise ReplayError(f"--arm {text!r}: expected NAME:BASE_LINK:TIP_LINK")
-    return parts[0], parts[1], parts[2]
-
-
 def _stamp_check(args, source: BagSource) -> bool:
     if args.stamp_check != "auto":
         return args.stamp_check == "on"
@@ -216,9 +206,9 @@ def _main(argv: list[str] | None, stopped: Callable[[], int | None]) -> int:
         print("lagrange-replay: --chunk must be ≥ 1", file=sys.stderr)
         return 2
     try:
-        arms = [_arm(text) for text in args.arm]
+        arms, locked = chain_arguments(args)
         source = BagSource(args.bag)
-        choice = choose_model(source, args.model, args.gravity, arms, parse_locked_joints(args.lock, "--lock"),
+        choice = choose_model(source, args.model, args.gravity, arms, locked,
                               node_name=args.trajectory_topic.rsplit("/", 1)[0] or "/")
     except LagrangeError as exc:
         print(f"lagrange-replay: {exc}", file=sys.stderr)

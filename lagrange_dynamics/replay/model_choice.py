@@ -9,7 +9,6 @@ is refused, naming both. The choice is said in words, for the report's first lin
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Sequence
 
 from lagrange_dynamics.dynamics.device import Device
@@ -90,11 +89,7 @@ def choose_model(source: BagSource, model: str | None, gravity: Sequence[float] 
         if gravity is not None:  # checked before any model is read: the same rule as a model file's
             gravity = check_gravity(gravity, "--gravity")
         if model is not None:
-            if (arms or locked) and str(model).lower().endswith(".urdf"):
-                from lagrange_dynamics.urdf import device_from_urdf
-                spec = device_from_urdf(Path(model), list(arms) or None, locked_joints=locked)
-            else:
-                spec = read_device_file(model)
+            spec = read_device_file(model, list(arms), locked)
             where = str(model)
             recorded = _recorded_for_check(source, node_name)
             if recorded is not None and _joints(recorded[0]) != _joints(spec):

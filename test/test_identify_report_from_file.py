@@ -1,0 +1,120 @@
+"""What lagrange-identify writes reproduces what it reports (issue 29 points 1 and 5).
+
+The plant: the master device's model with masses +10 %, a 50 g payload and friction on every
+joint (viscous and Coulomb), driven along Fourier-series motions and recorded as JointState at
+250 Hz (effort = the plant's torque). The model file written (YAML from a YAML model, URDF from a
+URDF arm) is read back, its torques recomputed on the same estimated motion (filtered and split
+as the report says), and the report's RMS figures, training and held out, must come back to 1e-9.
+By default the tail of each bag is held out and the gate judges it.
+"""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from recorded_motion import record
+
+from lagrange_dynamics import default_model_path
+from lagrange_dynamics.cli.identify import main as identify_main
+from lagrange_dynamics.codecs.bag import BagSource
+from lagrange_dynamics.demo.plant import perturbed_spec
+from lagrange_dynamics.dynamics.chain import Chain
+from lagrange_dynamics.dynamics.device import Device
+from lagrange_dynamics.identification.joint_samples import arm_samples, read_joint_states
+from lagrange_dynamics.identification.motion import estimate_motions, split_tail
+from lagrange_dynamics.model_files import read_device_file
+from lagrange_dynamics.urdf import spec_to_urdf
+
+SPEC = read_device_file(default_model_path())
+
+
+def with_friction(spec, viscous=0.05, coulomb=0.08):
+    return replace(spec, arms=tuple(replace(arm, links=tuple(
+        replace(link, viscous_friction=viscous * (1 + 0.1 * k), coulomb_friction=coulomb * (1 + 0.05 * k))
+        for k, link in enumerate(arm.links))) for arm in spec.arms))
+
+
+def pieces_of(bag, chain_joints, cutoff, trim):
+    with BagSource(bag) as source:
+        decoded = read_joint_states(source, "/joint_states")
+    samples = arm_samples(decoded, chain_joints)
+    return estimate_motions(samples.t, samples.q, samples.qd, samples.effort, cutoff, trim).pieces
+
+
+def rms_of(chain: Chain, pieces) -> np.ndarray:
+    q, qd, qdd, tau = (np.concatenate([getattr(p, k) for p in pieces]) for k in ("q", "qd", "qdd", "tau"))
+    return np.sqrt(((chain.inverse_dynamics(q, qd, qdd) - tau) ** 2).mean(axis=0))
+
+
+@pytest.mark.parametrize("form", ["yaml", "urdf"])
+def test_the_written_model_reproduces_the_reports_figures(tmp_path, capsys, form):
+    if form == "yaml":
+        model, plant_spec = str(default_model_path()), with_friction(perturbed_spec(SPEC, 0.1, 0.05, (0.0, 0.0, 0.03)))
+        out = tmp_path / "identified.yaml"
+    else:  # a URDF arm: the left arm as a URDF (its frames have no YAML form), friction in <dynamics>
+        left = replace(SPEC, arms=SPEC.arms[:1])
+        (tmp_path / "arm.urdf").write_text(spec_to_urdf(with_friction(left, 0.01, 0.01)))
+        model, plant_spec = str(tmp_path / "arm.urdf"), with_friction(perturbed_spec(left, 0.1, 0.05, (0.0, 0.0, 0.03)))
+        out = tmp_path / "identified.urdf"
+    plant = Device(plant_spec)
+    bags = [record(tmp_path / "a.mcap", plant, 0), record(tmp_path / "b.mcap", plant, 1)]
+    assert identify_main([*map(str, bags), "--model", model, "--out", str(out), "--cutoff", "5"]) == 0
+    printed = capsys.readouterr().out
+    assert "RMS torque error (held out)" in printed
+    report = json.loads(out.with_name(out.stem + "_report.json").read_text())
+    assert report["holdout_share"] == 0.2 and "last 0.2" in report["held_out"]
+    written = Device(read_device_file(out))
+    for link_written, link_plant in zip(written.spec.arms[0].links, plant_spec.arms[0].links):
+        # kept in every form (how close each is to the plant's depends on how the motion excites it:
+        # what the test asks of the file is that it predicts, below)
+        assert link_written.viscous_friction > 0 and link_written.coulomb_friction > 0
+    for arm, entry in report["arms"].items():
+        chain = written.arms[arm]
+        training, held = [], []
+        for bag in bags:
+            before, after = split_tail(pieces_of(bag, chain.joint_names, report["cutoff_hz"], report["trim_s"]),
+                                       report["holdout_share"])
+            training += before
+            held += after
+        assert entry["samples"] == sum(p.t.size for p in training)
+        assert entry["held_out_samples"] == sum(p.t.size for p in held)
+        np.testing.assert_allclose(rms_of(chain, training), entry["training_rms"]["identified"], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(rms_of(chain, held), entry["validation_rms"]["identified"], rtol=1e-9, atol=1e-12)
+        # held out, the identified model is far better than the nominal one (which lacks the friction
+        # and the weight); what is left is mostly the filter's rounding of the Coulomb steps of τ
+        identified, nominal = (np.asarray(entry["validation_rms"][k]) for k in ("identified", "nominal"))
+        print(form, arm, "held-out RMS identified", identified.round(4), "nominal", nominal.round(4))
+        assert (identified <= 0.3 * nominal).all(), (identified, nominal)
+
+
+def test_the_gate_judges_held_out_data_and_says_when_there_is_none(tmp_path, capsys):
+    """A recording whose tail the model cannot explain from its head: the tail's torques are the
+    nominal model's, its head the plant's. Fitted on the head, the identified model predicts the
+    held-out tail worse than the nominal model: refused, nothing written. With --holdout 0 the gate
+    can only judge the training data, and the tool says the figures are not held out."""
+    plant = Device(perturbed_spec(SPEC, 0.1, 0.05, (0.0, 0.0, 0.03)))
+    nominal = Device(SPEC)
+
+    def torques(t, q, qd, qdd):
+        tau = plant.inverse_dynamics(q, qd, qdd)
+        tail = t >= 16.0
+        tau[tail] = nominal.inverse_dynamics(q[tail], qd[tail], qdd[tail])
+        return tau
+
+    bag = record(tmp_path / "a.mcap", plant, 0, torques=torques)
+    out = tmp_path / "x.yaml"
+    args = [str(bag), "--model", str(default_model_path()), "--cutoff", "5"]
+    assert identify_main([*args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "predicts the held out torques worse than the input model" in err and not out.exists()
+    # --holdout 0: the figures and the gate are the training data's, and the tool says so (here the
+    # compromise fit still loses on the wrist's tiny torque, and the refusal names the training data)
+    assert identify_main([*args, "--out", str(out), "--holdout", "0"]) == 2
+    captured = capsys.readouterr()
+    assert "nothing held out (--holdout 0 and no --validate)" in captured.out
+    assert "RMS torque error (training)" in captured.out and "predicts the training torques worse" in captured.err
+    for bad in ("1", "-0.1", "nan"):
+        assert identify_main([*args, "--out", str(tmp_path / "y.yaml"), "--holdout", bad]) == 2
+        assert "--holdout must be in [0, 1)" in capsys.readouterr().err
