@@ -426,17 +426,20 @@ def test_the_report_names_every_note_and_degrades_runs_that_cannot_be_compared()
     """Issue 18 point 6: a factor from runs with very different sample counts is not given, the
     degraded header names no cause of its own (each reason does), and no counted note goes unshown."""
     from lagrange_dynamics.demo.run import DemoOptions, _summary, report
+    from lagrange_dynamics.demo.setpoints import SumOfSines
     device = load_device(default_model_path())
-    results = {name: {"error": np.full((count, 12), 0.01), "t": np.arange(count) * 0.004,
+    motion = SumOfSines(device, np.zeros(12))
+    results = {name: {"error": np.full((count, 12), 0.01), "t": np.arange(count) * 0.004, "start_ns": 10**9,
                       "health": ([], [f"{name}: note {k}" for k in range(5)])}
                for name, count in (("feedforward", 1907), ("pd_only", 4571))}
-    summary = _summary(DemoOptions("m", Path("out")), device, results)
+    summary = _summary(DemoOptions("m", Path("out")), device, results, motion)
+    assert summary["runs"]["pd_only"]["motion_start_ns"] == 10**9 and summary["motion"]["ramp_s"] == motion.ramp
     assert any("not comparable" in reason and "1907" in reason for reason in summary["degraded"])
     text = report(summary)
     assert "notes (10):" in text and "… and 5 more: every note is in summary.json" in text
     assert "DEGRADED RUN" in text and "did not keep up" not in text
     results["pd_only"]["t"] = np.arange(2100) * 0.004  # within 60 %: comparable
-    assert _summary(DemoOptions("m", Path("out")), device, results)["degraded"] == []
+    assert _summary(DemoOptions("m", Path("out")), device, results, motion)["degraded"] == []
 
 
 @pytest.mark.slow
