@@ -473,5 +473,5 @@ def device_from_dict(data: Any, source: str = "<dict>") -> DeviceSpec:
     return DeviceSpec(name=name, arms=arms, gravity=gravity, source=source)  # type: ignore[arg-type]
 
 
-_URDF_DEVICE_KEYS = {"name", "gravity", "urdf", "arms", "locked_joints"}
+_URDF_DEVICE_KEYS = {"name", "gravity", "urdf", "arms", "locked_joints", "overrides"}
 _URDF_ARM_KEYS = {"name", "base_link", "tip_link"}

@@ -4,7 +4,9 @@
 every field that schema has: exact rotation matrices (from a URDF) are written as roll-pitch-yaw
 (R = Rz(yaw)·Ry(pitch)·Rx(roll), to rounding), inertias as URDF's six numbers. What the YAML
 schema cannot say is refused, not dropped: frame names and a base frame other than R_0 (a URDF's
-fixed joints), locked joints.
+fixed joints), locked joints. A model whose chains come from a URDF file is written as a YAML that
+names that file and overrides its fitted parameters per joint (:func:`write_urdf_overrides_yaml`,
+:mod:`lagrange_dynamics.model_overrides`): the URDF stays the user's.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import yaml
 from lagrange_dynamics.errors import ModelError
 from lagrange_dynamics.model import ArmSpec, DeviceSpec, LinkSpec, matrix_to_rpy
 
-__all__ = ["device_to_dict", "write_device_yaml"]
+__all__ = ["device_to_dict", "write_device_yaml", "write_urdf_overrides_yaml"]
 
 
 def _floats(values) -> list[float]:
@@ -75,4 +77,24 @@ def write_device_yaml(spec: DeviceSpec, path: str | Path, comment: str = "") -> 
     header = "".join(f"# {line}\n" for line in comment.splitlines())
     path.write_text(header + yaml.safe_dump(device_to_dict(spec), sort_keys=False, default_flow_style=None),
                     encoding="utf-8")
+    return path
+
+
+def write_urdf_overrides_yaml(spec: DeviceSpec, urdf_path: str | Path, path: str | Path, comment: str = "") -> Path:
+    """Write ``spec`` (chains of the URDF file ``urdf_path``, with parameters of its own: an identified
+    model) as a YAML that names the URDF (relative to the YAML's folder), its arms, locked joints and
+    gravity, and every joint's mass, COM, inertia and friction as ``overrides``; returns the path.
+    Read back by :func:`~lagrange_dynamics.model_files.read_device_file`, it is ``spec``."""
+    import os
+
+    from lagrange_dynamics.model_overrides import overrides_of
+    path = Path(path)
+    data = {"name": spec.name, "gravity": _floats(spec.gravity),
+            "urdf": os.path.relpath(Path(urdf_path).resolve(), path.resolve().parent),
+            "arms": [{"name": arm.name, "base_link": arm.base_frame_name, "tip_link": arm.tool_frame_name}
+                     for arm in spec.arms],
+            "locked_joints": {name: float(value) for arm in spec.arms for name, value in arm.locked_joints},
+            "overrides": overrides_of(spec)}
+    header = "".join(f"# {line}\n" for line in comment.splitlines())
+    path.write_text(header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None), encoding="utf-8")
     return path

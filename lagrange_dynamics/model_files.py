@@ -15,10 +15,11 @@ import yaml
 from lagrange_dynamics.errors import ModelError
 from lagrange_dynamics.model import DeviceSpec, _URDF_ARM_KEYS, _URDF_DEVICE_KEYS, _Where, _check_keys, _number, \
     check_gravity, device_from_dict
+from lagrange_dynamics.model_overrides import apply_overrides, check_overrides
 from lagrange_dynamics.model_text import read_text_file
 from lagrange_dynamics.urdf import device_from_urdf
 
-__all__ = ["read_device_file", "urdf_yaml_arguments"]
+__all__ = ["read_device_file", "urdf_file_of", "urdf_yaml_arguments"]
 
 
 def read_device_file(path: str | Path, arms: list[tuple[str, str, str]] | None = None,
@@ -54,13 +55,30 @@ def read_device_file(path: str | Path, arms: list[tuple[str, str, str]] | None =
 
 
 def _device_from_urdf_yaml(data: Mapping[str, Any], path: Path) -> DeviceSpec:
-    urdf_path, arms, gravity, name, locked = urdf_yaml_arguments(data, path)
-    return device_from_urdf(urdf_path, arms, gravity, name=name, locked_joints=locked)
+    urdf_path, arms, gravity, name, locked, overrides = urdf_yaml_arguments(data, path)
+    return apply_overrides(device_from_urdf(urdf_path, arms, gravity, name=name, locked_joints=locked), overrides,
+                           str(path))
 
 
-def urdf_yaml_arguments(data: Mapping[str, Any], path: Path) -> tuple[Path, list | None, tuple, str | None, dict]:
+def urdf_file_of(path: str | Path) -> Path | None:
+    """The URDF file a model file takes its chains from (a ``.urdf`` itself, or a YAML's ``urdf:``), or None."""
+    path = Path(path)
+    if path.suffix.lower() == ".urdf":
+        return path.resolve()
+    try:
+        data = yaml.safe_load(read_text_file(path, "model file"))
+    except (ModelError, yaml.YAMLError):
+        return None
+    if isinstance(data, Mapping) and "urdf" in data:
+        return urdf_yaml_arguments(data, path)[0]
+    return None
+
+
+def urdf_yaml_arguments(data: Mapping[str, Any], path: Path) -> tuple[Path, list | None, tuple, str | None, dict, dict]:
     """A YAML model that names a URDF (``urdf:``), checked: (the URDF's path, its arms or None, gravity,
-    name, locked joints), as :func:`~lagrange_dynamics.urdf.device_from_urdf` takes them."""
+    name, locked joints), as :func:`~lagrange_dynamics.urdf.device_from_urdf` takes them, and its
+    ``overrides`` as written (checked by :func:`~lagrange_dynamics.model_overrides.check_overrides`;
+    :func:`~lagrange_dynamics.model_overrides.apply_overrides` applies them)."""
     where = _Where(str(path))
     _check_keys(data, _URDF_DEVICE_KEYS, where, "device")
     urdf = data["urdf"]
@@ -81,4 +99,10 @@ def urdf_yaml_arguments(data: Mapping[str, Any], path: Path) -> tuple[Path, list
         raise where.error("locked_joints", f"expected a mapping joint: position, got {locked!r}")
     locked = {str(k): _number(v, where.at(link=str(k)), "locked_joints") for k, v in locked.items()}
     return ((path.parent / urdf).resolve(), arms or None, gravity,
-            data.get("name") if isinstance(data.get("name"), str) else None, locked)
+            data.get("name") if isinstance(data.get("name"), str) else None, locked,
+            _checked_overrides(data.get("overrides"), where))
+
+
+def _checked_overrides(raw: Any, where: _Where) -> dict:
+    check_overrides(raw, where)  # every field named now, before any URDF is read
+    return dict(raw or {})

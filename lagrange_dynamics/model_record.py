@@ -45,11 +45,13 @@ def yaml_record(text: str) -> str:
 
 
 def urdf_record(urdf: str, arms: Sequence[tuple[str, str, str]] | None, gravity: Sequence[float],
-                locked_joints: Mapping[str, float] | None = None, name: str | None = None) -> str:
-    """The record of chains of a URDF (``device_from_urdf``'s arguments, the URDF as text)."""
+                locked_joints: Mapping[str, float] | None = None, name: str | None = None,
+                overrides: Mapping[str, Mapping] | None = None) -> str:
+    """The record of chains of a URDF (``device_from_urdf``'s arguments, the URDF as text) and the
+    overrides of a YAML beside it (:mod:`lagrange_dynamics.model_overrides`, as the YAML has them)."""
     return json.dumps({"form": "urdf", "urdf": urdf, "arms": [list(a) for a in arms] if arms else None,
                        "gravity": [float(g) for g in gravity], "locked_joints": dict(locked_joints or {}),
-                       "name": name})
+                       "name": name, "overrides": dict(overrides or {})})
 
 
 def record_of_file(path: str | Path) -> str:
@@ -66,8 +68,8 @@ def record_of_file(path: str | Path) -> str:
     except yaml.YAMLError as exc:
         raise ModelError(f"{path}: not valid YAML: {exc}") from None
     if isinstance(data, Mapping) and "urdf" in data:
-        urdf_path, arms, gravity, name, locked = urdf_yaml_arguments(data, path)
-        return urdf_record(read_text_file(urdf_path, "URDF file"), arms, gravity, locked, name)
+        urdf_path, arms, gravity, name, locked, overrides = urdf_yaml_arguments(data, path)
+        return urdf_record(read_text_file(urdf_path, "URDF file"), arms, gravity, locked, name, overrides)
     return yaml_record(text)
 
 
@@ -100,8 +102,10 @@ def device_from_record(record: str, where: str) -> DeviceSpec:
             raise ModelError(f"{where}: field 'locked_joints': expected a mapping joint: finite position, got {locked!r}")
         name = data.get("name") if isinstance(data.get("name"), str) else None
         try:
-            return device_from_urdf(urdf_text(data["urdf"], where), [tuple(a) for a in arms] if arms else None,
+            spec = device_from_urdf(urdf_text(data["urdf"], where), [tuple(a) for a in arms] if arms else None,
                                     data.get("gravity", (0.0, 0.0, -9.81)), name=name, locked_joints=locked)
         except ModelError as exc:
             raise ModelError(f"{where}: its URDF: {exc}") from None
+        from lagrange_dynamics.model_overrides import apply_overrides
+        return apply_overrides(spec, data.get("overrides"), where)
     raise ModelError(f"{where}: not a model record (form {form!r}; expected 'yaml' or 'urdf')")

@@ -187,18 +187,28 @@ def test_an_effort_topic_that_cannot_serve_is_named(tmp_path, capsys):
     assert not (tmp_path / "x.yaml").exists()
 
 
-def test_a_model_from_a_urdf_is_written_as_urdf_and_reads_back(tmp_path, capsys):
-    """A URDF's frames have no YAML form: --out NAME.urdf writes the identified model as URDF."""
+def test_a_model_from_a_urdf_is_written_beside_it_or_as_urdf_and_reads_back(tmp_path, capsys):
+    """Issue 29 point 2: from a URDF file, --out NAME.yaml writes a YAML that names the user's URDF
+    and overrides the fitted parameters per joint (the URDF untouched); --out NAME.urdf writes the
+    model as URDF. Both read back as the same model. A URDF taken from a bag's /robot_description
+    has no file to name: its YAML form is refused, naming the ways out."""
     from dataclasses import replace
 
+    import yaml
+
     from lagrange_dynamics.urdf import spec_to_urdf
-    model = tmp_path / "arm.urdf"
+    (tmp_path / "robot").mkdir()
+    model = tmp_path / "robot" / "arm.urdf"
     model.write_text(spec_to_urdf(replace(SPEC, arms=SPEC.arms[:1])))  # the left arm, as a URDF
+    before = model.read_bytes()
     train = record(tmp_path / "excite.mcap", 0)
     args = [str(train), "--model", str(model), "--cutoff", "5"]
-    assert identify_main([*args, "--out", str(tmp_path / "x.yaml")]) == 2
-    err = capsys.readouterr().err
-    assert "the YAML schema cannot describe its frame names" in err and "--out NAME.urdf writes the model as URDF" in err
+    beside = tmp_path / "x.yaml"
+    assert identify_main([*args, "--out", str(beside)]) == 0
+    written = yaml.safe_load(beside.read_text())
+    assert written["urdf"] == "robot/arm.urdf" and set(written["overrides"]) == set(PLANT.joint_names[:6])
+    assert set(written["overrides"]["left_joint_1"]) == {"mass", "com", "inertia", "friction"}
+    assert model.read_bytes() == before  # the user's file is theirs
     out = tmp_path / "identified.urdf"
     assert identify_main([*args, "--out", str(out)]) == 0
     capsys.readouterr()
@@ -210,6 +220,24 @@ def test_a_model_from_a_urdf_is_written_as_urdf_and_reads_back(tmp_path, capsys)
     truth = PLANT.inverse_dynamics(*(np.concatenate([x, np.zeros((50, 6))], axis=1) for x in (q, qd, qdd)))[:, :6]
     error = np.sqrt(((identified.inverse_dynamics(q, qd, qdd) - truth) ** 2).mean(axis=0))
     assert (error <= 0.01 * np.sqrt((truth ** 2).mean(axis=0))).all(), error
+    np.testing.assert_allclose(Device(read_device_file(beside)).inverse_dynamics(q, qd, qdd),
+                               identified.inverse_dynamics(q, qd, qdd), rtol=1e-9, atol=1e-9)
+    # a bag whose model is its /robot_description: no URDF file to name
+    from lagrange_dynamics.recording.mcap_file import Ros2McapFile
+    from std_msgs.msg import String
+    bag = tmp_path / "with_description.mcap"
+    with Ros2McapFile(bag) as out_bag:
+        out_bag.add_topic("/robot_description", "std_msgs/msg/String")
+        out_bag.write("/robot_description", serialize_message(String(data=model.read_text())), 1, 1)
+        out_bag.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        from mcap.reader import make_reader
+        with open(train, "rb") as stream:
+            for _, channel, message in make_reader(stream).iter_messages():
+                out_bag.write("/joint_states", message.data, message.log_time, message.publish_time)
+    assert identify_main([str(bag), "--cutoff", "5", "--out", str(tmp_path / "y.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "the YAML schema cannot describe its frame names" in err and "--out NAME.urdf writes the model as URDF" in err
+    assert "with --model naming a URDF file" in err and not (tmp_path / "y.yaml").exists()
 
 
 def test_a_urdf_with_several_tips_takes_its_arms_from_the_command_line(tmp_path, capsys):

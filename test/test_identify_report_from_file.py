@@ -2,8 +2,8 @@
 
 The plant: the master device's model with masses +10 %, a 50 g payload and friction on every
 joint (viscous and Coulomb), driven along Fourier-series motions and recorded as JointState at
-250 Hz (effort = the plant's torque). The model file written (YAML from a YAML model, URDF from a
-URDF arm) is read back, its torques recomputed on the same estimated motion (filtered and split
+250 Hz (effort = the plant's torque). The model file written (YAML from a YAML model; URDF, or a
+YAML naming the URDF with the fitted parameters as overrides, from a URDF arm) is read back, its torques recomputed on the same estimated motion (filtered and split
 as the report says), and the report's RMS figures, training and held out, must come back to 1e-9.
 By default the tail of each bag is held out and the gate judges it.
 """
@@ -48,7 +48,7 @@ def rms_of(chain: Chain, pieces) -> np.ndarray:
     return np.sqrt(((chain.inverse_dynamics(q, qd, qdd) - tau) ** 2).mean(axis=0))
 
 
-@pytest.mark.parametrize("form", ["yaml", "urdf"])
+@pytest.mark.parametrize("form", ["yaml", "urdf", "yaml beside the urdf"])
 def test_the_written_model_reproduces_the_reports_figures(tmp_path, capsys, form):
     if form == "yaml":
         model, plant_spec = str(default_model_path()), with_friction(perturbed_spec(SPEC, 0.1, 0.05, (0.0, 0.0, 0.03)))
@@ -57,7 +57,7 @@ def test_the_written_model_reproduces_the_reports_figures(tmp_path, capsys, form
         left = replace(SPEC, arms=SPEC.arms[:1])
         (tmp_path / "arm.urdf").write_text(spec_to_urdf(with_friction(left, 0.01, 0.01)))
         model, plant_spec = str(tmp_path / "arm.urdf"), with_friction(perturbed_spec(left, 0.1, 0.05, (0.0, 0.0, 0.03)))
-        out = tmp_path / "identified.urdf"
+        out = tmp_path / ("identified.urdf" if form == "urdf" else "identified.yaml")
     plant = Device(plant_spec)
     bags = [record(tmp_path / "a.mcap", plant, 0), record(tmp_path / "b.mcap", plant, 1)]
     assert identify_main([*map(str, bags), "--model", model, "--out", str(out), "--cutoff", "5"]) == 0

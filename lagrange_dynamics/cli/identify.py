@@ -21,7 +21,9 @@ piece on its own; :mod:`lagrange_dynamics.identification.motion`: zero-phase But
 ``--cutoff``, q̈ by central differences, ``--trim`` s dropped at each end of a piece), the samples
 are stacked and the base parameters fitted (:mod:`lagrange_dynamics.identification.dynamic`:
 weighted least squares, standard errors, a physically consistent model). Writes the model as
-YAML, or URDF where ``--out`` ends in ``.urdf`` (a URDF's frames have no YAML form; never over a file), a report (JSON: the base parameters by name with their standard errors,
+YAML (for a model from a URDF file: a YAML that names that URDF and overrides the fitted parameters
+per joint, :mod:`lagrange_dynamics.model_overrides`), or URDF where ``--out`` ends in ``.urdf``
+(never over a file), a report (JSON: the base parameters by name with their standard errors,
 the condition number, RMS per joint on the training bags and on ``--validate`` bags, nominal
 against identified) and a plot of measured against predicted torque. Exit 0 written; 2 for
 anything that stops it, named.
@@ -214,7 +216,8 @@ def _run(args) -> int:
     from lagrange_dynamics.dynamics.chain import Chain
     from lagrange_dynamics.dynamics.device import Device
     from lagrange_dynamics.identification.dynamic import fit_dynamics
-    from lagrange_dynamics.model_export import write_device_yaml
+    from lagrange_dynamics.model_export import write_device_yaml, write_urdf_overrides_yaml
+    from lagrange_dynamics.model_files import urdf_file_of
     holdout = args.holdout if args.holdout is not None else (0.0 if args.validate else DEFAULT_HOLDOUT)
     if not 0 <= holdout < 1:
         return fail(f"--holdout must be in [0, 1), got {holdout:g}")
@@ -303,15 +306,19 @@ def _run(args) -> int:
             identified_spec = replace(spec, arms=tuple(fitted_arms))
             comment = (f"{spec.name}: every dynamic parameter fitted by lagrange-identify to "
                        f"{', '.join(str(b) for b in args.bags)}")
+            urdf_file = urdf_file_of(args.model) if args.model else None
             if args.out.suffix.lower() == ".urdf":
                 from lagrange_dynamics.urdf import spec_to_urdf
                 text = spec_to_urdf(identified_spec)
                 args.out.write_text(text.replace("?>", f"?>\n<!-- {comment} -->", 1), encoding="utf-8")
                 path = args.out
+            elif urdf_file is not None:  # the user's URDF stays theirs: the fitted numbers beside it
+                path = write_urdf_overrides_yaml(identified_spec, urdf_file, args.out, comment=comment)
             else:
                 path = write_device_yaml(identified_spec, args.out, comment=comment)
         except LagrangeError as exc:
-            return fail(f"--out {args.out}: {exc}; --out NAME.urdf writes the model as URDF")
+            return fail(f"--out {args.out}: {exc}; --out NAME.urdf writes the model as URDF, and with --model "
+                        "naming a URDF file --out NAME.yaml writes the URDF's name and the fitted parameters")
         except OSError as exc:
             return fail(f"--out {args.out}: {exc}")
         report_path.write_text(json.dumps(report, indent=2))
