@@ -106,7 +106,7 @@ def test_the_shared_iiwa_bags_cannot_identify_and_nothing_is_written(tmp_path, c
     said = capsys.readouterr()
     assert "torques from /effort_controller/commands (810 messages)" in said.out
     assert "note: condition number" in said.out
-    assert "the identified model predicts the held out torques worse than the input model (RMS on joint_a1" in said.err
+    assert "the identified model predicts the held out torques worse than the input model (RMS on joint_a" in said.err
     assert "nothing written" in said.err
     assert not out.exists() and not (tmp_path / "iiwa_report.json").exists()
 

@@ -4,7 +4,8 @@ The plant: the master device's model with masses +10 %, a 50 g payload and frict
 joint (viscous and Coulomb), driven along Fourier-series motions and recorded as JointState at
 250 Hz (effort = the plant's torque). The model file written (YAML from a YAML model; URDF, or a
 YAML naming the URDF with the fitted parameters as overrides, from a URDF arm) is read back, its torques recomputed on the same estimated motion (filtered and split
-as the report says), and the report's RMS figures, training and held out, must come back to 1e-9.
+as the report says), and the report's RMS figures, training and held out, must come back to 1e-9
+(with the torque offsets the report gives: a calibration of the measurements, not in the model).
 By default the tail of each bag is held out and the gate judges it.
 """
 
@@ -43,9 +44,10 @@ def pieces_of(bag, chain_joints, cutoff, trim):
     return estimate_motions(samples.t, samples.q, samples.qd, samples.effort, cutoff, trim).pieces
 
 
-def rms_of(chain: Chain, pieces) -> np.ndarray:
+def rms_of(chain: Chain, pieces, offsets) -> np.ndarray:
+    """RMS of (model + the report's torque offsets, a calibration of the measurements) − measured."""
     q, qd, qdd, tau = (np.concatenate([getattr(p, k) for p in pieces]) for k in ("q", "qd", "qdd", "tau"))
-    return np.sqrt(((chain.inverse_dynamics(q, qd, qdd) - tau) ** 2).mean(axis=0))
+    return np.sqrt(((chain.inverse_dynamics(q, qd, qdd) + offsets - tau) ** 2).mean(axis=0))
 
 
 @pytest.mark.parametrize("form", ["yaml", "urdf", "yaml beside the urdf"])
@@ -80,8 +82,12 @@ def test_the_written_model_reproduces_the_reports_figures(tmp_path, capsys, form
             held += after
         assert entry["samples"] == sum(p.t.size for p in training)
         assert entry["held_out_samples"] == sum(p.t.size for p in held)
-        np.testing.assert_allclose(rms_of(chain, training), entry["training_rms"]["identified"], rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(rms_of(chain, held), entry["validation_rms"]["identified"], rtol=1e-9, atol=1e-12)
+        offsets = np.array([o["value"] for o in entry["torque_offsets"]])
+        assert [o["joint"] for o in entry["torque_offsets"]] == list(chain.joint_names)
+        np.testing.assert_allclose(rms_of(chain, training, offsets), entry["training_rms"]["identified"], rtol=1e-9,
+                                   atol=1e-12)
+        np.testing.assert_allclose(rms_of(chain, held, offsets), entry["validation_rms"]["identified"], rtol=1e-9,
+                                   atol=1e-12)
         # held out, the identified model is far better than the nominal one (which lacks the friction
         # and the weight); what is left is mostly the filter's rounding of the Coulomb steps of τ
         identified, nominal = (np.asarray(entry["validation_rms"][k]) for k in ("identified", "nominal"))

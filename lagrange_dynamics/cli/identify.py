@@ -20,7 +20,11 @@ bag is filtered and differentiated on its own, split at gaps longer than ``--max
 piece on its own; :mod:`lagrange_dynamics.identification.motion`: zero-phase Butterworth at
 ``--cutoff``, q̈ by central differences, ``--trim`` s dropped at each end of a piece), the samples
 are stacked and the base parameters fitted (:mod:`lagrange_dynamics.identification.dynamic`:
-weighted least squares, standard errors, a physically consistent model). Writes the model as
+weighted least squares, standard errors, a physically consistent model), with a constant torque
+offset per joint unless ``--no-offsets``: a calibration of the measured torques (a torque sensor's
+or a current estimate's zero), reported with its standard error; the identified model predicts
+the measured torque less it, and the report's figures compare model + offset with the
+measurements; the offsets are never written into the model, and never fed forward. Writes the model as
 YAML (for a model from a URDF file: a YAML that names that URDF and overrides the fitted parameters
 per joint, :mod:`lagrange_dynamics.model_overrides`), or URDF where ``--out`` ends in ``.urdf``
 (never over a file), a report (JSON: the base parameters by name with their standard errors,
@@ -64,6 +68,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--validate", nargs="*", type=Path, default=[], help="held-out recordings to predict")
     parser.add_argument("--holdout", type=float, help="the share of each training bag's span, its tail, held out "
                         "of the fit and predicted (default 0.2 without --validate, 0 with it)")
+    parser.add_argument("--offsets", action=argparse.BooleanOptionalAction, default=True,
+                        help="fit a constant torque offset per joint (a calibration of the measured torques, reported, "
+                             "never part of the model or the feedforward; default on)")
     parser.add_argument("--max-gap", type=float, help="split a bag where samples are further apart than this [s] "
                         "(default: the longer of 3 sample periods and a tenth of the cut-off's period)")
     parser.add_argument("--topic", default="/joint_states", help="the JointState topic (default %(default)s)")
@@ -255,7 +262,9 @@ def _run(args) -> int:
               f"{training[arm_spec.name][0].rate_hz:.0f} Hz, fitting ...", flush=True)
         from tqdm import tqdm
         with tqdm(total=q.shape[0], unit="sample", desc=f"fit {arm_spec.name}", disable=not sys.stderr.isatty()) as bar:
-            fit = fit_dynamics(arm_spec, q, qd, qdd, tau, progress=lambda k: bar.update(k - bar.n))
+            rate = training[arm_spec.name][0].rate_hz
+            fit = fit_dynamics(arm_spec, q, qd, qdd, tau, progress=lambda k: bar.update(k - bar.n), offsets=args.offsets,
+                               correlated_samples=rate / (2.0 * args.cutoff))  # low-passed: fewer independent samples
         identified = Chain(fit.spec)
         entry = {"samples": int(q.shape[0]), "base_parameters": [
             {"name": name, "value": float(v), "standard_error": float(e), "prior": float(p)}
@@ -263,17 +272,19 @@ def _run(args) -> int:
             "condition_number": fit.condition, "consistency": fit.consistency, "converged": fit.converged,
             "notes": fit.notes,
             "sigma": fit.sigma.tolist(), "units": ["N m" if r else "N" for r in chain.params.revolute > 0],
-            "training_rms": {"nominal": fit.rms_before.tolist(), "identified": fit.rms_after.tolist()}}
+            "training_rms": {"nominal": fit.rms_before.tolist(), "identified": fit.rms_after.tolist()},
+            "torque_offsets": [{"joint": name, "value": float(v), "standard_error": float(e)}
+                               for name, v, e in zip(chain.joint_names, fit.offsets, fit.offset_standard_error)]}
         if held_out:
             vq, vqd, vqdd, vtau = _stack(held_out[arm_spec.name])
             entry["held_out_samples"] = int(vq.shape[0])
             entry["validation_rms"] = {"nominal": _rms(chain.inverse_dynamics(vq, vqd, vqdd) - vtau),
-                                       "identified": _rms(identified.inverse_dynamics(vq, vqd, vqdd) - vtau),
+                                       "identified": _rms(identified.inverse_dynamics(vq, vqd, vqdd) + fit.offsets - vtau),
                                        "torque": _rms(vtau)}
         report["arms"][arm_spec.name] = entry
         first = training[arm_spec.name][0]
         plots[arm_spec.name] = (first.t - first.t[0], first.tau, chain.inverse_dynamics(first.q, first.qd, first.qdd),
-                                identified.inverse_dynamics(first.q, first.qd, first.qdd), list(chain.joint_names),
+                                identified.inverse_dynamics(first.q, first.qd, first.qdd) + fit.offsets, list(chain.joint_names),
                                 entry["units"])
         said = entry.get("validation_rms", entry["training_rms"])
         where = "held out" if held_out else "training"
@@ -281,6 +292,10 @@ def _run(args) -> int:
               f"data's weighted base regressor), {fit.consistency}; "
               f"RMS torque error ({where}) nominal {np.array2string(np.asarray(said['nominal']), precision=4)} → "
               f"identified {np.array2string(np.asarray(said['identified']), precision=4)} [N m | N]")
+        if args.offsets:
+            print(f"  torque offsets {np.array2string(fit.offsets, precision=4)} ± "
+                  f"{np.array2string(fit.offset_standard_error, precision=4)} [N m | N]: a calibration of the measured "
+                  "torques (the figures compare model + offset with them), not in the model, never fed forward")
         for note in fit.notes:
             print(f"  note: {note}")
         if fit.condition > CONDITION_WARNING:

@@ -4,7 +4,10 @@ P = Y(q, q̇, q̈) π (:mod:`lagrange_dynamics.dynamics.regressor`), so over N s
 system W β = τ in the base parameters β (:mod:`.base_parameters`) is solved by weighted least
 squares, as Gautier and Khalil do: an ordinary solution first, then each joint's rows weighted by
 1/σ_j, σ_j its residual's standard deviation, and solved again. The standard error of each β is
-σ̂ √((WᵀW)⁻¹)_kk of the weighted system; its condition number is reported. The stacked regressor
+σ̂ √((WᵀW)⁻¹)_kk of the weighted system, times √c where the samples are not independent: data
+low-passed at f_c and sampled at f_s (c = f_s / (2 f_c), the samples per independent one, as
+Gautier's decimation after filtering keeps), else the errors would be √c too small; its
+condition number is reported. The stacked regressor
 is never held whole (an hour at 1 kHz of a 6-joint arm would be 12 GB): it is built
 ``CHUNK`` samples at a time and folded, per joint, into the triangular factor R_j of the QR of
 [W_j | τ_j] (Householder, numpy ``qr``): every residual and Gram matrix the fit needs is a
@@ -21,6 +24,12 @@ positive (exponential) diagonal (the log-Cholesky parametrisation, Rucker and We
 minimising the same weighted residual plus a small pull towards the prior, from the prior, with
 scipy.optimize.least_squares: the nearest consistent solution in that sense (``consistency``
 says which way was taken). numpy and scipy only.
+
+Torque offsets (``offsets=True``): a constant o_j per joint, as torque sensors and current-based
+estimates have, fitted with the rest — n more columns, 1 on joint j's rows — so that the measured
+τ = Y π + o. They are a calibration of the measurement, not a term of the model: the feedforward
+never adds them (the motor must produce Y π), the identified model predicts τ − o, and the
+figures of the fit (``rms_after``) are those of Y π + o against the measured τ.
 """
 
 from __future__ import annotations
@@ -88,6 +97,8 @@ class DynamicFit:
         consistency: ``"plain"`` (the least-squares solution is physical) or ``"constrained"``.
         converged: False where the constrained solve stopped without converging (its budget of
             MAX_EVALUATIONS ran out, or the solver failed): a note says so.
+        offsets, offset_standard_error: (n,) the fitted torque offsets and their standard errors
+            [N m | N] (zeros without ``offsets``; module docstring).
     """
 
     spec: ArmSpec
@@ -105,6 +116,8 @@ class DynamicFit:
     samples: int = 0
     notes: list[str] = field(default_factory=list)
     converged: bool = True
+    offsets: np.ndarray = None
+    offset_standard_error: np.ndarray = None
 
 
 def _with_parameters(spec: ArmSpec, pi: np.ndarray) -> ArmSpec:
@@ -117,21 +130,26 @@ def _with_parameters(spec: ArmSpec, pi: np.ndarray) -> ArmSpec:
 
 def fit_dynamics(spec: ArmSpec, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, tau: np.ndarray,
                  base: BaseParameters | None = None, prior_weight: float = 1e-8,
-                 progress: Callable[[int], None] | None = None) -> DynamicFit:
+                 progress: Callable[[int], None] | None = None, offsets: bool = False,
+                 correlated_samples: float = 1.0) -> DynamicFit:
     """Identify ``spec``'s parameters from N samples: q, q̇, q̈, τ (N, n) [rad, rad/s, rad/s², N m | m …, N].
 
     Args:
         base: the arm's base parameters (default :func:`~.base_parameters.base_parameters` of ``spec``).
         prior_weight: the pull towards the prior in the constrained fit, relative (module docstring).
         progress: called with the number of samples folded in so far, after each block (a bar), or None.
+        offsets: fit a constant torque offset per joint too (module docstring).
+        correlated_samples: consecutive samples that count as one independent one, c ≥ 1 (the
+            standard errors; module docstring): f_s / (2 f_c) for data low-passed at f_c.
     """
     n = len(spec.links)
     base = base or base_parameters(spec)
     tau = np.asarray(tau, float)
-    samples, r = tau.shape[0], base.count
-    factors = _joint_factors(spec, base, q, qd, qdd, tau, progress)  # (n, ≤ r + 1, r + 1)
+    samples, r_model = tau.shape[0], base.count
+    r = r_model + (n if offsets else 0)  # the unknowns: base parameters, then the offsets
+    factors = _joint_factors(spec, base, q, qd, qdd, tau, progress, offsets)  # (n, ≤ r + 1, r + 1)
     pi0 = parameters(spec)
-    beta0 = base.of(pi0)
+    beta0 = np.concatenate([base.of(pi0), np.zeros(r - r_model)])
 
     def squared_residuals(beta: np.ndarray) -> np.ndarray:  # (n,): Σ_k (τ_kj − W_kj β)²
         return ((factors @ np.append(beta, -1.0)) ** 2).sum(axis=1)
@@ -141,17 +159,17 @@ def fit_dynamics(spec: ArmSpec, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, 
         return np.linalg.lstsq(stacked[:, :r], stacked[:, r], rcond=None)[0]
 
     beta_ols = solve(factors)
-    dof = max(samples - base.count / n, 1.0)
+    dof = max(samples - r / n, 1.0)
     sigma = np.maximum(np.sqrt(squared_residuals(beta_ols) / dof), 1e-12 * max(1.0, np.abs(tau).max()))
     weighted_blocks = factors / sigma[:, None, None]  # joint j's rows weighted by 1/σ_j
     weighted_aug = weighted_blocks.reshape(-1, r + 1)
     weighted = weighted_aug[:, :r]  # the same Gram matrix as the whole weighted regressor
     beta = solve(weighted_blocks)
     fitted = weighted_aug @ np.append(beta, -1.0)
-    scale = float(np.sqrt((fitted ** 2).sum() / max(samples * n - base.count, 1)))
+    scale = float(np.sqrt((fitted ** 2).sum() / max(samples * n - r, 1)))
     singular = np.linalg.svd(weighted, compute_uv=False)
     condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
-    covariance = np.linalg.pinv(weighted.T @ weighted) * scale ** 2
+    covariance = np.linalg.pinv(weighted.T @ weighted) * scale ** 2 * max(float(correlated_samples), 1.0)
     standard_error = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
     # back to the full parameters, closest to the prior
     p = pi0.size
@@ -159,7 +177,7 @@ def fit_dynamics(spec: ArmSpec, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, 
     a[np.arange(base.count), base.independent] = 1.0
     a[:, base.dependent] = base.combination
     beta_ls = beta.copy()
-    pi = _lift(a, beta, pi0)
+    pi = _lift(a, beta[:r_model], pi0)
     consistency, converged = "plain", True
     bad = physically_consistent(pi, n)
     notes = []
@@ -168,8 +186,8 @@ def fit_dynamics(spec: ArmSpec, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, 
         notes.append("the least-squares solution is not a rigid body for links "
                      f"{[spec.links[i].joint for i in bad]}" + (" or has negative friction" if np.any(pi[10 * n:] < 0) else "")
                      + ": solved again over physically consistent parameters (log-Cholesky)")
-        pi, result = _constrained(spec, base, weighted, beta, pi0, prior_weight)
-        beta = base.of(pi)
+        pi, offset_values, result = _constrained(spec, base, weighted, beta, pi0, prior_weight)
+        beta = np.concatenate([base.of(pi), offset_values])
         if result.status <= 0:  # 0: the evaluation budget ran out; < 0: the solver failed
             converged = False
             notes.append(f"the physically consistent fit did not converge ({result.message.rstrip('.')}; "
@@ -178,19 +196,24 @@ def fit_dynamics(spec: ArmSpec, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, 
     identified = _with_parameters(spec, pi)
     rms_before = np.sqrt(squared_residuals(beta0) / samples)
     rms_after = np.sqrt(squared_residuals(beta) / samples)
-    return DynamicFit(identified, base, beta, beta0, standard_error, pi, condition, sigma, rms_before, rms_after,
-                      consistency, beta_ls, samples, notes, converged)
+    return DynamicFit(identified, base, beta[:r_model], beta0[:r_model], standard_error[:r_model], pi, condition, sigma,
+                      rms_before, rms_after, consistency, beta_ls[:r_model], samples, notes, converged,
+                      beta[r_model:] if offsets else np.zeros(n), standard_error[r_model:] if offsets else np.zeros(n))
 
 
 def _joint_factors(spec: ArmSpec, base: BaseParameters, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
-                   tau: np.ndarray, progress: Callable[[int], None] | None) -> np.ndarray:
+                   tau: np.ndarray, progress: Callable[[int], None] | None, offsets: bool = False) -> np.ndarray:
     """Per joint j, R_j of the QR of [W_j | τ_j] over every sample (module docstring): (n, m, r + 1),
-    m = min(N, r + 1), built ``CHUNK`` samples at a time."""
-    n, r = len(spec.links), base.count
+    m = min(N, r + 1), built ``CHUNK`` samples at a time; with ``offsets``, W_j has n more columns
+    (the offsets': 1 in column j)."""
+    n = len(spec.links)
+    r = base.count + (n if offsets else 0)
     factors = np.zeros((n, 0, r + 1))
     for start in range(0, tau.shape[0], CHUNK):
         part = slice(start, start + CHUNK)
         y = base.regressor(regressor(spec, q[part], qd[part], qdd[part]))  # (C, n, r)
+        if offsets:
+            y = np.concatenate([y, np.broadcast_to(np.eye(n), (y.shape[0], n, n))], axis=2)
         block = np.concatenate([y, tau[part, :, None]], axis=2).transpose(1, 0, 2)  # (n, C, r + 1)
         factors = np.linalg.qr(np.concatenate([factors, block], axis=1), mode="r")
         if progress is not None:
@@ -213,6 +236,7 @@ def _constrained(spec: ArmSpec, base: BaseParameters, weighted: np.ndarray, beta
     prior (its semi-definite pseudo-inertias nudged to definite). Per link U upper triangular with
     a log diagonal, J = U Uᵀ; friction ≥ 0 as a square."""
     n = len(spec.links)
+    extra = beta.size - base.count  # the offsets (free, after π), or none
     rows = np.triu_indices(4)
     start = []
     for i in range(n):
@@ -221,27 +245,33 @@ def _constrained(spec: ArmSpec, base: BaseParameters, weighted: np.ndarray, beta
         u = np.linalg.cholesky(j[::-1, ::-1])[::-1, ::-1]  # upper triangular, j = u uᵀ
         u[np.diag_indices(4)] = np.log(np.diag(u))
         start.append(u[rows])
-    x0 = np.concatenate(start + [np.sqrt(np.clip(pi0[10 * n:], 0.0, None))])
-    a = np.zeros((base.count, pi0.size))
+    x0 = np.concatenate(start + [np.sqrt(np.clip(pi0[10 * n:], 0.0, None)), beta[base.count:]])
+    a = np.zeros((base.count + extra, pi0.size + extra))
     a[np.arange(base.count), base.independent] = 1.0
-    a[:, base.dependent] = base.combination
+    a[:base.count, base.dependent] = base.combination
+    a[base.count:, pi0.size:] = np.eye(extra)
     r = np.linalg.qr(weighted, mode="r")
     scale = np.maximum(np.abs(pi0), 1e-3 * max(np.abs(pi0).max(), 1e-300))
+    size = pi0.size
 
-    def unpack(x: np.ndarray) -> np.ndarray:
-        return _unpack(x, n)
+    def unpack(x: np.ndarray) -> np.ndarray:  # [π; offsets]
+        return np.concatenate([_unpack(x[:size], n), x[size:]])
 
     def residuals(x: np.ndarray) -> np.ndarray:
-        pi = unpack(x)
-        return np.concatenate([r @ (a @ pi - beta), prior_weight * (pi - pi0) / scale])
+        full = unpack(x)
+        return np.concatenate([r @ (a @ full - beta), prior_weight * (full[:size] - pi0) / scale])
 
     fitted = r @ a
 
     def jacobian(x: np.ndarray) -> np.ndarray:
-        return np.vstack([fitted @ (d := _unpack_jacobian(x, n)), prior_weight * d / scale[:, None]])
+        d = np.zeros((size + extra, x.size))
+        d[:size, :size] = _unpack_jacobian(x[:size], n)
+        d[size:, size:] = np.eye(extra)
+        return np.vstack([fitted @ d, prior_weight * d[:size] / scale[:, None]])
 
     result = least_squares(residuals, x0, jac=jacobian, method="trf", max_nfev=MAX_EVALUATIONS)
-    return unpack(result.x), result
+    full = unpack(result.x)
+    return full[:size], full[size:], result
 
 
 def _unpack(x: np.ndarray, n: int) -> np.ndarray:
