@@ -7,12 +7,14 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-# The signal tests send SIGINT to the tools and to this process and expect Python's own handler. A
-# suite started in the background of a non-interactive shell (`cmd &`, nohup) inherits SIGINT
-# ignored, and every process it starts would inherit that across exec (and rightly honour it, as
-# lagrange-demo does): the tests would measure their launcher. Give SIGINT back its default.
+# The signal tests send SIGINT and SIGHUP to the tools and to this process and expect the default
+# handlers. A suite started in the background of a non-interactive shell (`cmd &`) inherits SIGINT
+# ignored, one under nohup SIGHUP, and every process it starts would inherit that across exec (and
+# rightly honour it, as lagrange-demo does): the tests would measure their launcher. Give both back.
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+if signal.getsignal(signal.SIGHUP) is signal.SIG_IGN:
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
 
 # The public rosbag2 recordings of a simulated iiwa14 (design brief): CI has them beside the clone,
 # a newcomer's clone does not. Tests that read them ask for this and skip, saying why, without them.

@@ -84,18 +84,25 @@ def test_gravity_only_feedforward_holds_the_simulated_device_still():
     sim = subprocess.Popen([str(BIN / "lagrange_device_sim"), "--ros-args", "-p", "mass_error:=0.0", "-p", "payload_kg:=0.0",
                             "-p", "bandwidth_hz:=0.0", "-p", "wait_for_command:=true", "-p", "command_timeout:=3600.0",
                             "-p", "rate_hz:=500.0",  # 1 kHz is more than this 2-core machine holds beside the suite
+                            "-p", "thread_priority:=30",  # as the demo runs it: a busy loop per core starved it
                             "-r", "effort_commands:=/feedforward/effort_commands"], env=env, stderr=subprocess.PIPE)
     # state_timeout 1 s: a stall of the 1 kHz simulator on a loaded machine must not bring the
     # watchdog's zero (the arms would drop for a moment), which is not what this test measures.
-    node = subprocess.Popen([str(BIN / "lagrange_feedforward_node"), "--ros-args", "-p", "state_timeout:=1.0"],
-                            env=env, stderr=subprocess.PIPE)
+    node = subprocess.Popen([str(BIN / "lagrange_feedforward_node"), "--ros-args", "-p", "state_timeout:=1.0",
+                             "-p", "thread_priority:=50"], env=env, stderr=subprocess.PIPE)
     context = Context()
     rclpy.init(context=context)
     peer = Peer(context)
     states: list[np.ndarray] = []
+    stamps: list[float] = []
     from sensor_msgs.msg import JointState
     from ros_harness import RELIABLE
-    peer.node.create_subscription(JointState, "/joint_states", lambda m: states.append(np.asarray(m.position)), RELIABLE)
+
+    def take(m) -> None:
+        states.append(np.asarray(m.position))
+        stamps.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
+
+    peer.node.create_subscription(JointState, "/joint_states", take, RELIABLE)
     try:
         assert peer.spin_until(lambda: len(peer.commands) > 10 and len(states) > 10, timeout=30), \
             "no feedforward reached the device, or its states did not reach the test"
@@ -110,7 +117,11 @@ def test_gravity_only_feedforward_holds_the_simulated_device_still():
         peer.destroy()
         rclpy.try_shutdown(context=context)
     print(f"largest drift from the start pose in 2 s under gravity compensation: {moved:.2e} rad|m")
-    assert len(states) - start > 500
+    # the device ran through the window: its own stamps say so (this process, at normal priority
+    # beside a busy loop per core, may take fewer of its states than it sent: not the node's doing)
+    span = stamps[-1] - stamps[start]
+    print(f"{len(states) - start} states taken over {span:.2f} s of the device's stamps")
+    assert span > 1.5 and len(states) - start > 100
     assert moved < 1e-3
     gravity = load_device(default_model_path()).gravity_forces(q0)
     assert np.abs(gravity).max() > 5.0  # holding the pose takes real torque (9.6 N m on joint 1)…
@@ -575,10 +586,14 @@ def test_a_signal_to_the_demo_alone_stops_every_process_it_started(tmp_path, sig
         assert demo.poll() is None and expected <= {program(pid) for pid in started}
         demo.send_signal(signum)
         code = demo.wait(timeout=60)
-        deadline = time.monotonic() + 15  # the node finishes its recording first
+        # the node finishes its recording first; after a SIGKILL each process notices its parent
+        # gone (it polls) and stops: on a loaded machine (a busy loop per core) that took over 15 s
+        signalled = time.monotonic()
+        deadline = signalled + 40
         while any(running(pid) for pid in started) and time.monotonic() < deadline:
             time.sleep(0.1)
-        left = [pid for pid in started if running(pid)]
+        left = [f"{pid} ({program(pid)})" for pid in started if running(pid)]
+        print(f"every process gone {time.monotonic() - signalled:.1f} s after {signal.Signals(signum).name}")
     finally:
         if demo.poll() is None:
             demo.kill()
