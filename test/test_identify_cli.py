@@ -278,3 +278,12 @@ def test_a_urdf_with_several_tips_takes_its_arms_from_the_command_line(tmp_path,
     assert "name the arms" in capsys.readouterr().err
     calibrate_main([str(train), "--model", str(model), *arms, "--out", str(tmp_path / "c.yaml")])
     assert "name the arms" not in capsys.readouterr().err  # the chains were taken (what follows is the holds')
+
+
+def test_a_fit_whose_figures_are_not_finite_is_never_taken_for_better():
+    """NaN compares false with everything: a diverged fit must not pass the gate by that."""
+    from lagrange_dynamics.cli.identify import worse_than_input
+    nan = float("nan")
+    said = worse_than_input(np.array([1.0, 1.0]), np.array([0.1, nan]), np.array([2.0, 2.0]), ["a", "b"])
+    assert said == "its RMS is not finite on b"
+    assert worse_than_input(np.array([1.0, 1.0]), np.array([0.1, 0.1]), np.array([2.0, 2.0]), ["a", "b"]) == ""

@@ -185,6 +185,8 @@ def worse_than_input(nominal: np.ndarray, identified: np.ndarray, torque: np.nda
 
     Args: nominal, identified, torque: (n,) RMS torque errors of each model and the RMS torque [N m | N].
     """
+    if not np.isfinite(identified).all():
+        return "its RMS is not finite on " + ", ".join(n for n, v in zip(names, identified) if not np.isfinite(v))
     if identified.sum() > nominal.sum():
         return f"RMS {identified.sum():.4g} against {nominal.sum():.4g} N m | N summed over the joints"
     joints = [f"{name} {after:.4g} against {before:.4g}" for name, before, after, scale in
@@ -263,8 +265,12 @@ def _run(args) -> int:
         from tqdm import tqdm
         with tqdm(total=q.shape[0], unit="sample", desc=f"fit {arm_spec.name}", disable=not sys.stderr.isatty()) as bar:
             rate = training[arm_spec.name][0].rate_hz
-            fit = fit_dynamics(arm_spec, q, qd, qdd, tau, progress=lambda k: bar.update(k - bar.n), offsets=args.offsets,
-                               correlated_samples=rate / (2.0 * args.cutoff))  # low-passed: fewer independent samples
+            try:
+                fit = fit_dynamics(arm_spec, q, qd, qdd, tau, progress=lambda k: bar.update(k - bar.n),
+                                   offsets=args.offsets,
+                                   correlated_samples=rate / (2.0 * args.cutoff))  # low-passed: fewer independent samples
+            except LagrangeError as exc:
+                return fail(f"arm {arm_spec.name}: {exc}")
         identified = Chain(fit.spec)
         entry = {"samples": int(q.shape[0]), "base_parameters": [
             {"name": name, "value": float(v), "standard_error": float(e), "prior": float(p)}

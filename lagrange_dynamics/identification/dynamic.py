@@ -41,6 +41,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from lagrange_dynamics.dynamics.regressor import parameters, regressor, with_inertial_parameters
+from lagrange_dynamics.errors import LagrangeError
 from lagrange_dynamics.identification.base_parameters import BaseParameters, base_parameters
 from lagrange_dynamics.model import ArmSpec
 
@@ -187,6 +188,9 @@ def fit_dynamics(spec: ArmSpec, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, 
                      f"{[spec.links[i].joint for i in bad]}" + (" or has negative friction" if np.any(pi[10 * n:] < 0) else "")
                      + ": solved again over physically consistent parameters (log-Cholesky)")
         pi, offset_values, result = _constrained(spec, base, weighted, beta, pi0, prior_weight)
+        if not (np.isfinite(pi).all() and np.isfinite(offset_values).all()):
+            raise LagrangeError("the physically consistent fit diverged (non-finite parameters): the data do not "
+                                "determine a rigid-body model (see the condition number); nothing to write")
         beta = np.concatenate([base.of(pi), offset_values])
         if result.status <= 0:  # 0: the evaluation budget ran out; < 0: the solver failed
             converged = False
