@@ -316,7 +316,10 @@ def check_body(mass: float, inertia: Any, where: str, mass_field: str = "mass",
 def _number(value: Any, where: _Where, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise where.error(name, f"expected a number, got {value!r}")
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # an integer too large for a float
+        raise where.error(name, f"expected a finite number, got an integer of {len(str(value))} digits") from None
     if not math.isfinite(number):
         raise where.error(name, f"expected a finite number, got {value!r}")
     return number

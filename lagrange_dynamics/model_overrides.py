@@ -39,7 +39,7 @@ OVERRIDE_KEYS = {"mass", "com", "inertia", "friction"}
 
 def check_overrides(data: Any, where: _Where) -> dict[str, dict]:
     """The ``overrides`` mapping checked field by field: ``{joint: {mass: float, com: (3,),
-    inertia: (3, 3) array, friction: (viscous, coulomb)}}`` with only the keys given (the body
+    inertia: (3, 3) array, viscous: float, coulomb: float}}`` with only the keys given (the body
     rule is checked when they are applied, on the whole body)."""
     if data is None:
         return {}
@@ -58,11 +58,12 @@ def check_overrides(data: Any, where: _Where) -> dict[str, dict]:
             checked["inertia"] = _inertia_tensor(entry["inertia"], at)
         if "friction" in entry:
             friction = _check_keys(entry["friction"], _FRICTION_KEYS, at, "friction")
-            viscous = _number(friction.get("viscous", 0.0), at, "friction.viscous")
-            coulomb = _number(friction.get("coulomb", 0.0), at, "friction.coulomb")
-            if viscous < 0.0 or coulomb < 0.0:
-                raise at.error("friction", "viscous and coulomb coefficients must be ≥ 0")
-            checked["friction"] = (viscous, coulomb)
+            for key in ("viscous", "coulomb"):  # each given one replaces that coefficient only
+                if key in friction:
+                    value = _number(friction[key], at, f"friction.{key}")
+                    if value < 0.0:
+                        raise at.error(f"friction.{key}", f"must be ≥ 0, got {value!r}")
+                    checked[key] = value
         out[str(joint)] = checked
     return out
 
@@ -76,8 +77,10 @@ def _override_link(link: LinkSpec, entry: Mapping[str, Any], where: str) -> Link
         com = np.asarray(entry["com"], float)
         joint_to_joint = np.asarray(link.r_e, float) - np.asarray(link.r_a, float)  # the geometry stays
         out = replace(out, r_a=tuple((-com).tolist()), r_e=tuple((joint_to_joint - com).tolist()))
-    if "friction" in entry:
-        out = replace(out, viscous_friction=entry["friction"][0], coulomb_friction=entry["friction"][1])
+    if "viscous" in entry:
+        out = replace(out, viscous_friction=entry["viscous"])
+    if "coulomb" in entry:
+        out = replace(out, coulomb_friction=entry["coulomb"])
     return out
 
 

@@ -287,3 +287,18 @@ def test_a_fit_whose_figures_are_not_finite_is_never_taken_for_better():
     said = worse_than_input(np.array([1.0, 1.0]), np.array([0.1, nan]), np.array([2.0, 2.0]), ["a", "b"])
     assert said == "its RMS is not finite on b"
     assert worse_than_input(np.array([1.0, 1.0]), np.array([0.1, 0.1]), np.array([2.0, 2.0]), ["a", "b"]) == ""
+
+
+def test_a_held_out_bag_that_is_a_training_bag_is_refused(tmp_path, capsys):
+    train = record(tmp_path / "a.mcap", 0, seconds=5.0)
+    args = ["--model", str(default_model_path()), "--out", str(tmp_path / "x.yaml")]
+    assert identify_main([str(train), "--validate", str(tmp_path / "." / "a.mcap"), *args]) == 2
+    assert "given twice" in capsys.readouterr().err and not (tmp_path / "x.yaml").exists()
+    assert identify_main([str(train), str(train), *args]) == 2
+
+
+def test_a_report_that_cannot_be_written_is_named_not_a_traceback(tmp_path, capsys):
+    train = record(tmp_path / "a.mcap", 0)
+    assert identify_main([str(train), "--model", str(default_model_path()), "--out", str(tmp_path / "x.yaml"),
+                          "--cutoff", "5", "--report", str(tmp_path / "missing" / "r.json")]) == 2
+    assert "the report and plot are not" in capsys.readouterr().err

@@ -124,3 +124,31 @@ def test_the_gate_judges_held_out_data_and_says_when_there_is_none(tmp_path, cap
     for bad in ("1", "-0.1", "nan"):
         assert identify_main([*args, "--out", str(tmp_path / "y.yaml"), "--holdout", bad]) == 2
         assert "--holdout must be in [0, 1)" in capsys.readouterr().err
+
+
+def test_with_offsets_the_input_model_gets_its_own_and_an_exact_model_is_not_beaten(tmp_path, capsys):
+    """Review of issue 29: the gate scored the input model without offsets and the identified one
+    with them, so a sensor's zero alone made a fit "better" than an exact model. The plant here is
+    the input model itself plus an offset per joint and noise: with --offsets the input model gets
+    its own offsets for the comparison, and the fit (which can only match it) must not pass as better."""
+    nominal = Device(SPEC)
+    offsets = np.array([0.3, -0.2, 0.5, 0.1, -0.05, 0.02] * 2)
+    rng = np.random.default_rng(5)
+
+    def torques(t, q, qd, qdd):
+        return nominal.inverse_dynamics(q, qd, qdd) + offsets + rng.normal(size=q.shape) * 0.05
+
+    bag = record(tmp_path / "a.mcap", nominal, 0, torques=torques)
+    out = tmp_path / "x.yaml"
+    code = identify_main([str(bag), "--model", str(default_model_path()), "--out", str(out), "--cutoff", "5",
+                          "--offsets"])
+    captured = capsys.readouterr()
+    assert "torque offsets" in captured.out
+    if code == 0:  # written: then only because it is as good, never by an offset the input model lacked
+        report = json.loads((tmp_path / "x_report.json").read_text())
+        for entry in report["arms"].values():
+            nominal_rms, identified_rms = (np.asarray(entry["validation_rms"][k]) for k in ("nominal", "identified"))
+            assert (nominal_rms < 0.1).all()  # the input model with its own offsets: noise-level residuals
+            assert identified_rms.sum() <= nominal_rms.sum()
+    else:
+        assert "worse than the input model" in captured.err and not out.exists()

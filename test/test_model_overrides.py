@@ -90,3 +90,42 @@ def test_the_record_carries_the_overrides_and_lagrange_urdf_writes_them(tmp_path
     with redirect_stdout(text):
         assert urdf_main([path]) == 0
     assert '<mass value="9.0"/>' in text.getvalue() and 'damping="0.3"' in text.getvalue()
+
+
+def test_one_friction_coefficient_overridden_keeps_the_other_and_huge_integers_are_named(tmp_path):
+    from dataclasses import replace
+    left = replace(SPEC, arms=(replace(SPEC.arms[0], links=tuple(
+        replace(link, viscous_friction=0.5, coulomb_friction=0.7) for link in SPEC.arms[0].links)),))
+    (tmp_path / "device.urdf").write_text(spec_to_urdf(left))
+    path = tmp_path / "model.yaml"
+    arms = [{"name": "left", "base_link": "left_base", "tip_link": "left_tool"}]
+    path.write_text(yaml.safe_dump({"urdf": "device.urdf", "arms": arms,
+                                    "overrides": {"left_joint_1": {"friction": {"viscous": 0.4}}}}))
+    link = read_device_file(path).arms[0].links[0]
+    assert (link.viscous_friction, link.coulomb_friction) == (0.4, 0.7)
+    path.write_text(f"urdf: device.urdf\narms: [{{name: left, base_link: left_base, tip_link: left_tool}}]\n"
+                    f"overrides: {{left_joint_1: {{mass: 1{'0' * 400}}}}}\n")
+    with pytest.raises(ModelError, match="field 'mass': expected a finite number, got an integer of 401 digits"):
+        read_device_file(path)
+
+
+def test_arms_named_for_a_recording_that_carries_its_model_are_refused(tmp_path, urdf):
+    """--arm/--lock choose chains of a URDF; a recording's ~/model names its own: taking it silently
+    would compute with other chains than the user asked for."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from lagrange_dynamics.codecs.bag import BagSource
+    from lagrange_dynamics.errors import ReplayError
+    from lagrange_dynamics.model_record import urdf_record
+    from lagrange_dynamics.recording.mcap_file import Ros2McapFile
+    from lagrange_dynamics.replay.model_choice import choose_model
+    bag = tmp_path / "with_model.mcap"
+    with Ros2McapFile(bag) as out:
+        out.add_topic("/feedforward/model", "std_msgs/msg/String")
+        record = urdf_record(urdf.read_text(), [("left", "left_base", "left_tool")], (0.0, 0.0, -9.81))
+        out.write("/feedforward/model", serialize_message(String(data=record)), 1, 1)
+    with BagSource(bag) as source:
+        assert choose_model(source, None).device.joint_names[0] == "left_joint_1"
+        with pytest.raises(ReplayError, match="--arm/--lock name chains of a URDF, but the recording carries"):
+            choose_model(source, None, None, [("right", "right_base", "right_tool")], {})

@@ -9,7 +9,8 @@ stretches where it stood still (:mod:`lagrange_dynamics.identification.holds`), 
 position and the mean of the messages' ``effort`` field there (what the drives report: the
 torque that held the arm), fits each link's mass and COM
 (:mod:`lagrange_dynamics.identification.gravity`) and writes the model with them as YAML, for
-the node's ``model_file``. Times are the header stamps (the receive times where those are zero).
+the node's ``model_file`` (for a model from a URDF file: a YAML naming that URDF with the fitted
+masses and COMs as overrides, :mod:`lagrange_dynamics.model_overrides`). Times are the header stamps (the receive times where those are zero).
 Exit 0 written; 2 for anything that stops it (named: no such topic, an arm's joints never in a
 message, no efforts, too few holds, a fit that makes a mass non-positive).
 """
@@ -69,7 +70,8 @@ def _run(args) -> int:
             return fail(f"{flag} must be > 0, got {value}")
     if args.settle < 0:
         return fail(f"--settle must be ≥ 0, got {args.settle}")
-    from lagrange_dynamics.model_export import write_device_yaml
+    from lagrange_dynamics.model_export import write_device_yaml, write_urdf_overrides_yaml
+    from lagrange_dynamics.model_files import urdf_file_of
     from lagrange_dynamics.codecs.bag import BagSource
     from lagrange_dynamics.identification.joint_samples import arm_samples, read_joint_states
     from lagrange_dynamics.replay.model_choice import choose_model
@@ -113,9 +115,13 @@ def _run(args) -> int:
     with stop_on_signals_once(raise_stopped=False) as late:  # from here the files are written whole
         from dataclasses import replace
         spec = replace(device.spec, arms=tuple(fitted_arms))
+        comment = f"{device.spec.name}: gravity fitted by lagrange-calibrate to the holds in {args.bag}"
         try:
-            path = write_device_yaml(spec, args.out, comment=f"{device.spec.name}: gravity fitted by lagrange-calibrate "
-                                                              f"to the holds in {args.bag}")
+            urdf_file = urdf_file_of(args.model) if args.model else None
+            if urdf_file is not None:  # the user's URDF stays theirs: the fitted masses and COMs beside it
+                path = write_urdf_overrides_yaml(spec, urdf_file, args.out, comment=comment)
+            else:
+                path = write_device_yaml(spec, args.out, comment=comment)
         except (LagrangeError, OSError) as exc:
             return fail(f"--out {args.out}: {exc}")
         print(f"written: {path}")

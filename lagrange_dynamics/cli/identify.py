@@ -68,9 +68,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--validate", nargs="*", type=Path, default=[], help="held-out recordings to predict")
     parser.add_argument("--holdout", type=float, help="the share of each training bag's span, its tail, held out "
                         "of the fit and predicted (default 0.2 without --validate, 0 with it)")
-    parser.add_argument("--offsets", action=argparse.BooleanOptionalAction, default=True,
-                        help="fit a constant torque offset per joint (a calibration of the measured torques, reported, "
-                             "never part of the model or the feedforward; default on)")
+    parser.add_argument("--offsets", action=argparse.BooleanOptionalAction, default=False,
+                        help="also fit a constant torque offset per joint (a calibration of the measured torques, "
+                             "reported, never part of the model or the feedforward; the input model gets its own "
+                             "offsets for the comparison; default off)")
     parser.add_argument("--max-gap", type=float, help="split a bag where samples are further apart than this [s] "
                         "(default: the longer of 3 sample periods and a tenth of the cut-off's period)")
     parser.add_argument("--topic", default="/joint_states", help="the JointState topic (default %(default)s)")
@@ -197,6 +198,13 @@ def worse_than_input(nominal: np.ndarray, identified: np.ndarray, torque: np.nda
     return ""
 
 
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and a.samefile(b))
+    except OSError:
+        return False
+
+
 def _stack(motions) -> tuple[np.ndarray, ...]:
     return tuple(np.concatenate([getattr(m, name) for m in motions]) for name in ("q", "qd", "qdd", "tau"))
 
@@ -232,6 +240,13 @@ def _run(args) -> int:
         return fail(f"--holdout must be in [0, 1), got {holdout:g}")
     if args.max_gap is not None and not args.max_gap > 0:
         return fail(f"--max-gap must be > 0, got {args.max_gap:g}")
+    seen: list[Path] = []
+    for bag in [*args.bags, *args.validate]:  # a bag both fitted and "held out" would judge the fit on itself
+        twin = next((other for other in seen if _same_file(bag, other)), None)
+        if twin is not None:
+            return fail(f"{bag}: given twice (as {twin} too): a held-out bag must not be a training bag, nor a bag "
+                        "fitted twice")
+        seen.append(bag)
     try:
         from lagrange_dynamics.codecs.bag import BagSource
         from lagrange_dynamics.replay.model_choice import choose_model
@@ -272,19 +287,23 @@ def _run(args) -> int:
             except LagrangeError as exc:
                 return fail(f"arm {arm_spec.name}: {exc}")
         identified = Chain(fit.spec)
+        # with offsets fitted, the input model gets its own (least squares on the training data: the
+        # mean residual per joint), so that a sensor's zero counts against neither model
+        nominal_offsets = (tau - chain.inverse_dynamics(q, qd, qdd)).mean(axis=0) if args.offsets else np.zeros(chain.n)
         entry = {"samples": int(q.shape[0]), "base_parameters": [
             {"name": name, "value": float(v), "standard_error": float(e), "prior": float(p)}
             for name, v, e, p in zip(fit.base.names, fit.beta, fit.standard_error, fit.beta_prior)],
             "condition_number": fit.condition, "consistency": fit.consistency, "converged": fit.converged,
             "notes": fit.notes,
             "sigma": fit.sigma.tolist(), "units": ["N m" if r else "N" for r in chain.params.revolute > 0],
-            "training_rms": {"nominal": fit.rms_before.tolist(), "identified": fit.rms_after.tolist()},
+            "training_rms": {"nominal": (_rms(chain.inverse_dynamics(q, qd, qdd) + nominal_offsets - tau) if args.offsets
+                                         else fit.rms_before.tolist()), "identified": fit.rms_after.tolist()},
             "torque_offsets": [{"joint": name, "value": float(v), "standard_error": float(e)}
                                for name, v, e in zip(chain.joint_names, fit.offsets, fit.offset_standard_error)]}
         if held_out:
             vq, vqd, vqdd, vtau = _stack(held_out[arm_spec.name])
             entry["held_out_samples"] = int(vq.shape[0])
-            entry["validation_rms"] = {"nominal": _rms(chain.inverse_dynamics(vq, vqd, vqdd) - vtau),
+            entry["validation_rms"] = {"nominal": _rms(chain.inverse_dynamics(vq, vqd, vqdd) + nominal_offsets - vtau),
                                        "identified": _rms(identified.inverse_dynamics(vq, vqd, vqdd) + fit.offsets - vtau),
                                        "torque": _rms(vtau)}
         report["arms"][arm_spec.name] = entry
@@ -298,6 +317,14 @@ def _run(args) -> int:
               f"data's weighted base regressor), {fit.consistency}; "
               f"RMS torque error ({where}) nominal {np.array2string(np.asarray(said['nominal']), precision=4)} → "
               f"identified {np.array2string(np.asarray(said['identified']), precision=4)} [N m | N]")
+        undetermined = [name for name, v, e in zip(chain.joint_names, fit.offsets, fit.offset_standard_error)
+                        if args.offsets and abs(v) < 2.0 * e]
+        if undetermined:
+            note = (f"the torque offsets of {', '.join(undetermined)} are not determined by the data (smaller than twice "
+                    "their standard error): the motion hardly varies those joints' gravity torques, so offset and "
+                    "model trade against each other; record a motion that does, or fit without --offsets")
+            entry["notes"] = [*entry["notes"], note]
+            fit.notes.append(note)
         if args.offsets:
             print(f"  torque offsets {np.array2string(fit.offsets, precision=4)} ± "
                   f"{np.array2string(fit.offset_standard_error, precision=4)} [N m | N]: a calibration of the measured "
@@ -342,8 +369,11 @@ def _run(args) -> int:
                         "naming a URDF file --out NAME.yaml writes the URDF's name and the fitted parameters")
         except OSError as exc:
             return fail(f"--out {args.out}: {exc}")
-        report_path.write_text(json.dumps(report, indent=2))
-        _plot(plot_path, plots)
+        try:
+            report_path.write_text(json.dumps(report, indent=2))
+            _plot(plot_path, plots)
+        except OSError as exc:
+            return fail(f"{exc} (the model {path} is written; the report and plot are not)")
         print(f"written: {path}, {report_path}, {plot_path}")
         return 128 + late() if late() is not None else 0
 

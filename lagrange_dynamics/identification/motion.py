@@ -149,7 +149,11 @@ def estimate_motions(t: np.ndarray, q: np.ndarray, qd: np.ndarray | None, effort
         if b - a < 30 or t[b - 1] - t[a] <= 2 * trim_s + 10.0 / rate:
             dropped.append((float(t[a] - t[0]), float(t[b - 1] - t[a])))
             continue
-        pieces.append(estimate_motion(t[a:b], q[a:b], None if qd is None else qd[a:b], effort[a:b], cutoff_hz, trim_s))
+        try:
+            pieces.append(estimate_motion(t[a:b], q[a:b], None if qd is None else qd[a:b], effort[a:b], cutoff_hz,
+                                          trim_s))
+        except LagrangeError:  # too short after its trims at its own rate, or a cut-off it cannot carry
+            dropped.append((float(t[a] - t[0]), float(t[b - 1] - t[a])))
     if not pieces:
         raise LagrangeError(f"{t[-1] - t[0]:.2f} s of samples in {len(bounds)} piece(s) between gaps longer than "
                             f"{limit:.3f} s: none is long enough to keep after trimming {trim_s:g} s at each end")

@@ -105,6 +105,10 @@ def choose_model(source: BagSource, model: str | None, gravity: Sequence[float] 
                 where = f"the URDF on {ROBOT_DESCRIPTION_TOPIC} in the bag (--model to use another)"
             else:
                 from_bag = True
+                if (arms or locked) and topic is not None:
+                    raise ReplayError(f"{source.path}: --arm/--lock name chains of a URDF, but the recording carries "
+                                      f"the model its node ran ({topic}), chains and all: give --model with the URDF "
+                                      "to choose other chains")
                 recorded = recorded_model(source, node_name)
                 if recorded is None:
                     raise ReplayError(f"{source.path}: the recording carries no model (no <node>{MODEL_TOPIC_SUFFIX}, "
