@@ -16,7 +16,7 @@ import math
 import numbers
 from typing import NamedTuple
 
-__all__ = ["EDGE_REL_TOL", "SETTING_RANGES", "SettingRange", "check_number", "check_setting"]
+__all__ = ["EDGE_REL_TOL", "SETTING_RANGES", "SettingRange", "check_number", "check_setting", "check_settings_given"]
 
 
 def check_number(name: str, value: object, low: float, high: float, *, low_open: bool = False,
@@ -75,3 +75,11 @@ def check_setting(name: str, value: object) -> float:
             math.isclose(value, low, rel_tol=EDGE_REL_TOL) or math.isclose(value, high, rel_tol=EDGE_REL_TOL)):
         return float(value)
     return check_number(name, value, low, high, unit=unit)
+
+
+def check_settings_given(**values: object) -> None:
+    """:func:`check_setting` of each named value that is not None (None: not being changed); raises
+    ValueError naming the first invalid one, in the order given."""
+    for name, value in values.items():
+        if value is not None:
+            check_setting(name, value)

@@ -45,7 +45,7 @@ from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward.compensation import CompensationGains, DerivativeEstimator, compensation_torque, \
     derivative_estimator, force_feedback, wrench_is_fresh
-from lagrange_dynamics.feedforward.checks import check_setting
+from lagrange_dynamics.feedforward.checks import check_setting, check_settings_given
 from lagrange_dynamics.feedforward.policy import STATE_SOURCES, CyclePolicy, model_inputs, placeholder_position
 from lagrange_dynamics.feedforward.setpoints import ActiveTrajectory, SetpointStore
 
@@ -211,14 +211,8 @@ class FeedforwardController:
     def check_force_feedback(*, wrench_timeout: float | None = None, force_feedback_scale: float | None = None,
                              max_wrench_force: float | None = None, max_wrench_torque: float | None = None) -> None:
         """Raise ValueError naming the first invalid force feedback setting (None: not being changed)."""
-        if wrench_timeout is not None:
-            check_setting("wrench_timeout", wrench_timeout)
-        if force_feedback_scale is not None:
-            check_setting("force_feedback_scale", force_feedback_scale)
-        if max_wrench_force is not None:
-            check_setting("max_wrench_force", max_wrench_force)
-        if max_wrench_torque is not None:
-            check_setting("max_wrench_torque", max_wrench_torque)
+        check_settings_given(wrench_timeout=wrench_timeout, force_feedback_scale=force_feedback_scale,
+                             max_wrench_force=max_wrench_force, max_wrench_torque=max_wrench_torque)
 
     def set_parameters(self, changes: Mapping[str, Any]) -> None:
         """Apply a set of run-time parameter changes (RUNTIME_PARAMETERS names → values) all or none:

@@ -34,7 +34,7 @@ import numpy as np
 
 from lagrange_dynamics.dynamics.device import Device
 from lagrange_dynamics.errors import ModelError, SetpointLimitError, StateError
-from lagrange_dynamics.feedforward.checks import check_setting
+from lagrange_dynamics.feedforward.checks import check_settings_given
 from lagrange_dynamics.feedforward.segment_extrema import HULL_ORDERS, bernstein, extrema as segment_extrema, hull_of
 
 __all__ = ["CommandResult", "CyclePolicy", "SAMPLE_TOLERANCE", "STATE_SOURCES", "check_device_limits", "model_inputs",
@@ -136,12 +136,7 @@ class CyclePolicy:
     def check_settings(*, torque_scale: float | None = None, limit_margin: float | None = None,
                        state_timeout: float | None = None) -> None:
         """Raise ValueError naming the first invalid setting (None = not being changed)."""
-        if torque_scale is not None:
-            check_setting("torque_scale", torque_scale)
-        if limit_margin is not None:
-            check_setting("limit_margin", limit_margin)
-        if state_timeout is not None:
-            check_setting("state_timeout", state_timeout)
+        check_settings_given(torque_scale=torque_scale, limit_margin=limit_margin, state_timeout=state_timeout)
 
     def configure(self, *, torque_scale: float | None = None, limit_margin: float | None = None,
                   state_timeout: float | None = None) -> None:
