@@ -271,7 +271,7 @@ def test_nothing_is_lost_at_start_up(tmp_path, peer):
     # The node at thread_priority 50, as a node beside a busy machine should run (issue 28 point 9: at
     # normal priority a busy loop per core preempted it for longer than its queue, 20 ms, and state 84
     # was lost: the test measured the machine, not the start-up).
-    process = start(tmp_path, f"record_path: {record}\nstate_timeout: 1.0\nthread_priority: 50")
+    process = start(tmp_path, f"record_path: {record}\nstate_timeout: 1.0")
     count, period = 600, 0.002
     startup_states = 100
     try:
