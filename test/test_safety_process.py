@@ -270,8 +270,10 @@ def test_nothing_is_lost_at_start_up(tmp_path, peer):
     record = tmp_path / "start.mcap"
     # The node at thread_priority 50, as a node beside a busy machine should run (issue 28 point 9: at
     # normal priority a busy loop per core preempted it for longer than its queue, 20 ms, and state 84
-    # was lost: the test measured the machine, not the start-up).
-    process = start(tmp_path, f"record_path: {record}\nstate_timeout: 1.0")
+    # was lost: the test measured the machine, not the start-up). Once, so run, states 38-99 were lost
+    # on an idle machine: the node started its wrench child (a fork and exec, at normal policy for
+    # it) after subscribing to the states; every child now starts before that subscription.
+    process = start(tmp_path, f"record_path: {record}\nstate_timeout: 1.0\nthread_priority: 50")
     count, period = 600, 0.002
     startup_states = 100
     try:
@@ -293,7 +295,7 @@ def test_nothing_is_lost_at_start_up(tmp_path, peer):
         elapsed = time.monotonic() - (due - count * period)
         peer.spin_for(0.5)
     finally:
-        stop(process)
+        err = stop(process)
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
     with AnyReader([record], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
@@ -313,7 +315,9 @@ def test_nothing_is_lost_at_start_up(tmp_path, peer):
     # losses once put on the node (states 11-27 in a bare-clone run; 5-17 states in each of 12 runs
     # here, none in 5 runs without the pauses).
     early = set(range(startup_states))
-    assert early <= answered and early <= recorded, f"start-up states not answered: {sorted(early - answered)}"
+    assert early <= answered and early <= recorded, \
+        f"start-up states not answered: {sorted(early - answered)}; not recorded: {sorted(early - recorded)}; " \
+        f"the node said: {err[-3000:]}"
     assert len(answered) >= 0.95 * count and recorded >= answered
 
 

@@ -308,6 +308,23 @@ def test_losses_are_counted_from_the_stamps_of_a_periodic_stream_only():
     assert irregular["lost"] == 0 and not irregular["regular"]
 
 
+def test_a_publisher_pausing_is_a_pause_not_losses():
+    """Seen in a start-up test: a 500 Hz stream with one 3 s pause was "1495 joint_states lost before
+    the node" and "cycle rate 471 Hz below 90 % of the input rate 1966 Hz". A gap longer than the
+    pause threshold (the node's state_timeout) is a pause; shorter gaps still count as losses."""
+    rate = InputRate()
+    stamps = [T0 + k * 2 * MS for k in range(500) if k != 100]  # one state lost
+    stamps = stamps[:250] + [s + 3 * 10 ** 9 for s in stamps[250:]]  # and a 3 s pause
+    for s in stamps:
+        rate.add(s)
+    summary = rate.summary(pause_ns=50 * MS)
+    assert (summary["lost"], summary["pauses"], rate.pauses_total) == (1, 1, 1)
+    old = InputRate()  # without a threshold every gap is losses (the old reading)
+    for s in stamps:
+        old.add(s)
+    assert old.summary()["lost"] == 1 + 1500 and old.pauses_total == 0
+
+
 def test_rate_rules_warn_on_slow_cycles_long_compute_and_losses():
     healthy = {"count": 1000, "lost": 0, "interval_s": 1e-3, "regular": True}
     assert rate_problems(trigger="joint_states", period_s=1.0, cycles=1000, compute_p99_us=80.0,

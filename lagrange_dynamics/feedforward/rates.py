@@ -3,7 +3,9 @@
 Losses are counted from the inputs' stamps, where the stream is periodic (nine in ten intervals
 within 25 % of the median, as a driver's state broadcaster is): a gap of k median intervals
 between two stamps then means k − 1 states never reached the node (lost in DDS or dropped from a
-full subscription queue). An irregular stream (a simulator catching up, several publishers) says
+full subscription queue). A gap longer than the pause threshold (the node passes its
+``state_timeout``) is the publisher pausing, not losses: a driver stopped for 3 s at 500 Hz is not
+1500 states lost (the watchdog says it stopped); it is counted as a pause. An irregular stream (a simulator catching up, several publishers) says
 nothing about losses, and none are counted. Zero stamps are not counted. Where the DDS message info
 is available (the node's ``--executor single``), the publisher's sequence numbers count losses
 instead, exactly, as long as they come from one publisher (they only grow). Times in ns.
@@ -27,6 +29,7 @@ class InputRate:
         self._last_sequence: int | None = None
         self._sequence_lost = 0  # this period's losses by sequence number
         self._sequences_usable = True  # false once they went back (a second publisher, a restart)
+        self.pauses_total = 0
 
     def add(self, stamp_ns: int, sequence: int | None = None) -> None:
         """Note one input (its header stamp, 0 = none; its DDS publication sequence number, if known)."""
@@ -43,8 +46,9 @@ class InputRate:
                 self._deltas.append(stamp_ns - self._last_stamp)
             self._last_stamp = max(stamp_ns, self._last_stamp)
 
-    def summary(self) -> dict[str, float]:
-        """count, median interval [s] (nan without stamps) and inputs lost in the period; starts a new one."""
+    def summary(self, pause_ns: int = 0) -> dict[str, float]:
+        """count, median interval [s] (nan without stamps), inputs lost and pauses in the period; starts
+        a new one. ``pause_ns``: a gap in the stamps longer than this is a pause (0: no gap is)."""
         count, deltas = self._count, np.asarray(self._deltas, dtype=float)
         self._count, self._deltas = 0, []
         known = self._last_sequence is not None and self._sequences_usable
@@ -52,16 +56,18 @@ class InputRate:
         if deltas.size < 3:
             lost = by_sequence or 0
             self.lost_total += lost
-            return {"count": count, "interval_s": float("nan"), "lost": lost, "regular": False}
+            return {"count": count, "interval_s": float("nan"), "lost": lost, "regular": False, "pauses": 0}
         median = float(np.median(deltas))
         regular = np.mean(np.abs(deltas - median) <= 0.25 * median) >= 0.9
-        long = deltas[deltas > 1.5 * median]
+        paused = deltas > pause_ns if pause_ns > 0 else np.zeros(deltas.size, dtype=bool)
+        long = deltas[(deltas > 1.5 * median) & ~paused]
         lost = int(np.round(long / median).sum() - long.size) if regular else 0
         if by_sequence is not None:
             lost = by_sequence
         self.lost_total += lost
+        self.pauses_total += int(paused.sum())
         return {"count": count, "interval_s": median * 1e-9 if regular else float("nan"), "lost": lost,
-                "regular": bool(regular)}
+                "regular": bool(regular), "pauses": int(paused.sum())}
 
 
 def rate_problems(*, trigger: str, period_s: float, cycles: int, compute_p99_us: float, inputs: dict,

@@ -124,7 +124,7 @@ class HandControllerIO:
         self.subscriptions: dict[str, _WrenchTopic] = {}  # arm → its topic (as the recorder names it)
 
     def start(self) -> None:
-        """Start the wrench intake child and the pose timer (the node's last start-up step)."""
+        """Start the wrench intake child and the pose timer (in the node's start-up, before the states are subscribed)."""
         node = self.node
         topics = {arm: node.resolve_topic_name(f"~/{arm}/wrench") for arm in node.device.arms}
         qos = {arm: qos_fields(overridden_qos(node, topic, WRENCH_QOS)) for arm, topic in topics.items()}

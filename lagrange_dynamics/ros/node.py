@@ -238,9 +238,11 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
                                             qos_fields(overridden_qos(self, topic, COMMAND_QOS)), on_trajectory,
                                             self.get_logger(), enclave_arguments(sys.argv))
         self._bound_intake()
+        # every child is started (a fork and exec, with this thread at normal policy for it) before the
+        # states are subscribed: once they are, nothing but the executor may hold this thread
+        self.hand.start()
         self.state_sub = self.create_subscription(JointState, "joint_states", on_state, STATE_QOS,
                                                   qos_overriding_options=overridable)
-        self.hand.start()
         self.get_logger().info(f"waiting for joint states on {self.state_sub.topic_name} (commands on "
                                f"{self.command_pub.topic_name}; nothing is sent before the first state)")
 

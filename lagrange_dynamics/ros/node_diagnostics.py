@@ -114,7 +114,7 @@ class NodeDiagnostics:
     def _rates(self, stats: dict) -> dict:
         """The period's input and cycle rates, and what is wrong with them (README "Safety behaviour")."""
         period = self.settings.diagnostics_period
-        inputs = self.state_rate.summary()
+        inputs = self.state_rate.summary(pause_ns=self.controller.policy.state_timeout_ns)
         ages = np.asarray(self._state_ages_ns, dtype=float) * 1e-9
         self._state_ages_ns = []
         expected, achieved, problems = rate_problems(
@@ -143,6 +143,7 @@ class NodeDiagnostics:
             "state_stamp_age_p50_s": f"{rates['age_p50']:.4f}", "state_stamp_age_max_s": f"{rates['age_max']:.4f}",
             "input_rate_hz": f"{rates['expected_hz']:.1f}", "cycle_rate_hz": f"{rates['achieved_hz']:.1f}",
             "inputs_in_period": rates["inputs"]["count"], "inputs_lost": self.state_rate.lost_total,
+            "input_pauses": self.state_rate.pauses_total,
             "stale_states": c.stale_states,
             "setpoint_age_s": "never" if setpoint_age is None else f"{setpoint_age:.4f}",
             "saturations": c.saturations, "gravity_only_arm_cycles": c.gravity_only, "zero_commands": c.zero_commands,
