@@ -15,8 +15,10 @@ every watchdog send on ``~/watchdog_sends``) into a real MCAP file with the pack
 
 Invariants: every command finite and within the effort limits; after the watchdog ran, an arm
 whose state is older than ``state_timeout`` has a zero command; a refused parameter set changed
-nothing; and at the end, replay (``replay/engine.py``) of the recording gives every output the
-controller sent, watchdog rows included, stamp for stamp, to 1e-9. The sampled setpoints within the
+nothing; and at the end, replay of the recording gives every output the controller sent, watchdog
+rows included, stamp for stamp, to 1e-9: the batch engine (``replay/engine.py``) and the stepped
+one (``replay/stepped.py``, the node's controller one input at a time). A third of the runs use
+``trigger: timer`` (cycles at ticks, recorded on ``~/cycle_ticks``; only the stepped engine). The sampled setpoints within the
 limits (every segment checked at take, issue 27 item 2): :class:`TestSampledSetpoints`.
 
 Budget: profile ``ci`` (the default: a few seconds) or ``HYPOTHESIS_PROFILE=long`` (the long run,
@@ -33,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, Phase, settings, strategies as st
-from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
+from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
 
 from geometry_msgs.msg import WrenchStamped
 from rclpy.parameter import Parameter
@@ -49,10 +51,11 @@ from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward import FeedforwardController
 from lagrange_dynamics.feedforward.controller import GAIN_PARAMETERS, RUNTIME_PARAMETERS
 from lagrange_dynamics.feedforward.messages import JointIndex, joint_state_to_lists, take_trajectory
-from lagrange_dynamics.recording.names import WATCHDOG_SENDS, WATCHDOG_SENDS_TYPE
+from lagrange_dynamics.recording.names import CYCLE_TICKS, CYCLE_TICKS_TYPE, WATCHDOG_SENDS, WATCHDOG_SENDS_TYPE
 from lagrange_dynamics.recording.recorder import TorqueRecorder
 from lagrange_dynamics.replay.engine import ReplaySettings, replay_chunks
-from lagrange_dynamics.ros.node_recording import PARAMETER_EVENTS_TOPIC, parameter_event_bytes, watchdog_send_bytes
+from lagrange_dynamics.ros.node_recording import PARAMETER_EVENTS_TOPIC, cycle_tick_bytes, parameter_event_bytes, \
+    watchdog_send_bytes
 
 PROFILES = {  # ci: no shrinking (each example writes and replays a recording: shrinking took minutes)
     "ci": settings(max_examples=8, stateful_step_count=25, deadline=None, derandomize=True,
@@ -72,6 +75,7 @@ NODE = "/feedforward"
 STATES, TRAJECTORIES = "/joint_states", f"{NODE}/joint_trajectory"
 WRENCH_TOPICS = {arm: f"{NODE}/{arm}/wrench" for arm in ARMS}
 SENDS = f"{NODE}/{WATCHDOG_SENDS}"
+TICKS = f"{NODE}/{CYCLE_TICKS}"
 T0 = 1_700_000_000 * 1_000_000_000
 MAX_POINTS = 5000
 MS = 1_000_000
@@ -165,7 +169,7 @@ class CycleMachine(RuleBasedStateMachine):
         for topic, type_name in ((STATES, "sensor_msgs/msg/JointState"),
                                  (TRAJECTORIES, "trajectory_msgs/msg/JointTrajectory"),
                                  (PARAMETER_EVENTS_TOPIC, "rcl_interfaces/msg/ParameterEvent"),
-                                 (SENDS, WATCHDOG_SENDS_TYPE),
+                                 (SENDS, WATCHDOG_SENDS_TYPE), (TICKS, CYCLE_TICKS_TYPE),
                                  *((topic, "geometry_msgs/msg/WrenchStamped") for topic in WRENCH_TOPICS.values())):
             self.recorder.add_topic(topic, type_name, "")
         self.index = JointIndex.of_device(DEVICE)
@@ -173,6 +177,7 @@ class CycleMachine(RuleBasedStateMachine):
         self.sent: list = []  # every output, in the order the node would publish them
         self.wrenches: dict[str, WrenchStamped] = {}  # waiting for the next cycle (the newest per arm)
         self.controller: FeedforwardController | None = None
+        self.trigger = "joint_states"
 
     # --- the node's steps ------------------------------------------------------------------------------
     def record(self, topic: str, data: bytes) -> None:
@@ -208,12 +213,14 @@ class CycleMachine(RuleBasedStateMachine):
 
     # --- rules -------------------------------------------------------------------------------------------
     @initialize(mode=VALID["mode"], source=VALID["state_source"], state_timeout=VALID["state_timeout"],
-                setpoint_timeout=VALID["setpoint_timeout"], scale=VALID["torque_scale"])
-    def start(self, mode, source, state_timeout, setpoint_timeout, scale) -> None:
+                setpoint_timeout=VALID["setpoint_timeout"], scale=VALID["torque_scale"],
+                trigger=st.sampled_from(["joint_states", "joint_states", "timer"]))
+    def start(self, mode, source, state_timeout, setpoint_timeout, scale, trigger) -> None:
         self.controller = FeedforwardController(DEVICE, state_source=source, setpoint_timeout=setpoint_timeout,
                                                 state_timeout=state_timeout, torque_scale=scale, mode=mode)
+        self.trigger = trigger
         params = [Parameter(name, value=value) for name, value in start_parameters(self.controller).items()]
-        params += [Parameter("trigger", value="joint_states"), Parameter("rate_hz", value=1000.0)]
+        params += [Parameter("trigger", value=trigger), Parameter("rate_hz", value=1000.0)]
         self.record(PARAMETER_EVENTS_TOPIC, parameter_event_bytes(NODE, params, self.now))
 
     @rule(gap_ms=st.sampled_from([0.0, 0.5, 1.0, 1.0, 4.0, 30.0, 60.0, 300.0]),
@@ -255,12 +262,27 @@ class CycleMachine(RuleBasedStateMachine):
             except StateError:
                 pass
             else:
-                self.take_wrenches()
-                out = self.controller.cycle(self.now)
-                if out is not None:
-                    self.sent.append(out)
-                    self.check_command(out.command)
+                if self.trigger == "joint_states":
+                    self.cycle()
         self.record(STATES, serialized(msg, "sensor_msgs/msg/JointState"))
+
+    def cycle(self) -> None:
+        """``FeedforwardNode._cycle_locked``: the waiting wrenches taken, the cycle, its output published."""
+        self.take_wrenches()
+        out = self.controller.cycle(self.now)
+        if out is not None:
+            self.sent.append(out)
+            self.check_command(out.command)
+
+    @precondition(lambda self: self.trigger == "timer")
+    @rule(gap_ms=st.sampled_from([0.5, 1.0, 1.0, 1.0, 3.0, 30.0, 100.0]), watchdog_on_time=st.booleans())
+    def timer_cycle(self, gap_ms, watchdog_on_time) -> None:
+        """``FeedforwardNode._on_timer``: a cycle at the tick's time, the tick recorded after it."""
+        self.tick(int(gap_ms * MS))
+        if watchdog_on_time:
+            self.watchdog_thread()
+        self.cycle()
+        self.record(TICKS, cycle_tick_bytes(self.now))
 
     def take_wrenches(self) -> None:
         """``HandControllerIO.take_wrenches``: the newest wrench per arm, at the cycle's time, recorded."""
@@ -383,19 +405,22 @@ class CycleMachine(RuleBasedStateMachine):
             self.recorder.close()
             if self.controller is None:
                 return
-            with BagSource(self.path) as source:
-                try:
-                    chunks = list(replay_chunks(source, DEVICE, ReplaySettings(chunk=7)))
-                except Exception as exc:  # noqa: BLE001 - no state accepted: nothing sent either
-                    assert not self.sent, exc
-                    return
-            stamps = np.concatenate([c.stamp_ns for c in chunks])
-            rows = {name: np.concatenate([getattr(c, name) for c in chunks]) for name in ("q", "qd", "effort", "command")}
-            live_stamps = np.asarray([o.stamp_ns for o in self.sent], dtype=np.int64)
-            assert stamps.tolist() == live_stamps.tolist(), (stamps - T0, live_stamps - T0)
-            for name in ("q", "qd", "effort", "command"):
-                live = np.asarray([getattr(o, name) for o in self.sent], float).reshape(-1, DEVICE.n)
-                np.testing.assert_allclose(rows[name], live, rtol=0, atol=1e-9, err_msg=name)
+            # the batch engine (a timer run goes to the stepped one) and the stepped one (the node's controller)
+            for stepped in (False, True):
+                with BagSource(self.path) as source:
+                    try:
+                        chunks = list(replay_chunks(source, DEVICE, ReplaySettings(chunk=7, stepped=stepped)))
+                    except Exception as exc:  # noqa: BLE001 - no state accepted: nothing sent either
+                        assert not self.sent, exc
+                        continue
+                stamps = np.concatenate([c.stamp_ns for c in chunks]) if chunks else np.zeros(0, np.int64)
+                rows = {name: (np.concatenate([getattr(c, name) for c in chunks]) if chunks else np.zeros((0, DEVICE.n)))
+                        for name in ("q", "qd", "effort", "command")}
+                live_stamps = np.asarray([o.stamp_ns for o in self.sent], dtype=np.int64)
+                assert stamps.tolist() == live_stamps.tolist(), (stepped, stamps - T0, live_stamps - T0)
+                for name in ("q", "qd", "effort", "command"):
+                    live = np.asarray([getattr(o, name) for o in self.sent], float).reshape(-1, DEVICE.n)
+                    np.testing.assert_allclose(rows[name], live, rtol=0, atol=1e-9, err_msg=f"{name} (stepped {stepped})")
         finally:
             self.folder.cleanup()
 
@@ -416,7 +441,7 @@ def test_a_wrench_dropped_as_stale_stays_dropped_when_wrench_timeout_grows():
     """Found by the long run (divergence of 0.24 N m): a wrench a cycle found stale is dropped by the
     node; a later, longer wrench_timeout must not revive it in replay either."""
     state = CycleMachine()
-    state.start(mode="feedforward", source="setpoint", state_timeout=0.005, setpoint_timeout=0.02, scale=0.0)
+    state.start(mode="feedforward", source="setpoint", state_timeout=0.005, setpoint_timeout=0.02, scale=0.0, trigger="joint_states")
     state.wrench(arm="left", kind="fresh", tool=False, force=[0.25, 0.0, 0.0, 0.0, 0.0, 0.0])
     rest = dict(arms=("left", "right"), fractions=[0.0] * 12, jump="none", stamp_kind="zero", velocity=False,
                 watchdog_on_time=False)
@@ -439,7 +464,7 @@ def test_a_failed_cycle_drops_its_own_row_only_when_states_share_its_time():
     from lagrange_dynamics.recording.names import FAILED_CYCLE
 
     state = CycleMachine()
-    state.start(mode="feedforward", source="measured", state_timeout=0.2, setpoint_timeout=0.5, scale=1.0)
+    state.start(mode="feedforward", source="measured", state_timeout=0.2, setpoint_timeout=0.5, scale=1.0, trigger="joint_states")
     stop_topic = f"{NODE}/stop_events"
     state.recorder.add_topic(stop_topic, "std_msgs/msg/String", "")
     c = state.controller

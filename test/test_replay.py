@@ -637,21 +637,69 @@ def test_a_stopped_replay_ends_after_a_whole_chunk_and_every_output_holds_the_sa
     assert not [pid for pid in children if running(pid)]
 
 
-def test_a_timer_triggered_recording_is_refused_by_name(tmp_path, capsys):
-    """Issue 27 item 8: the node records its trigger and rate with the parameters it starts with;
-    a recording of ``trigger: timer`` (a cycle per tick, not per state) is refused, naming the
-    trigger, instead of replayed as if each state had started a cycle."""
+def test_a_timer_triggered_recording_replays_to_every_output_the_node_sent(tmp_path, capsys):
+    """Issue 27 item 8: a ``trigger: timer`` node (a cycle per tick, each taking the newest state)
+    records each cycle's time (``~/cycle_ticks``) and replay runs its cycles there through the
+    node's own controller (replay/stepped.py): every ~/torques and ~/effort_commands message of
+    the node, watchdog zeros and the zero of the way out included, stamp for stamp, to 1e-9.
+    (It was refused by name before; the same recording without its ticks still is.)"""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer as McapWriter
     recording = tmp_path / "timer.mcap"
-    ros = InProcess(record_path=str(recording), trigger="timer", rate_hz=200.0)
-    for _ in range(5):
-        ros.peer.state_pub.publish(joint_state(ros.names, [0.0] * 12))
-        ros.peer.spin_for(0.01)
+    ros = InProcess(record_path=str(recording), trigger="timer", rate_hz=200.0, state_timeout=0.05,
+                    setpoint_timeout=30.0)
+    peer = ros.peer
+    rng = np.random.default_rng(11)
+    q, qd, qdd = rng.uniform(-0.4, 0.4, (3, 12))
+    for k in range(60):
+        if k == 20:  # a setpoint: the cycles between states sample it at their own times
+            peer.trajectory_pub.publish(make_trajectory(NAMES, [0.0, 0.4], [q, q * 0.5], [qd, qd * 0.5]))
+        if k == 40:
+            peer.spin_for(0.2)  # longer than state_timeout: the watchdog's zero, then skipped cycles
+        peer.state_pub.publish(joint_state(NAMES, q + rng.uniform(-0.01, 0.01, 12),
+                                           rng.uniform(-0.1, 0.1, 12) if k % 3 else None))
+        peer.spin_for(0.012)
     ros.close()
     start = next(m for _, m in read(recording, "/parameter_events"))
     recorded = {p.name: p.value for p in start.changed_parameters}
     assert recorded["trigger"].string_value == "timer" and recorded["rate_hz"].double_value == 200.0
-    assert replay_main([str(recording), "--mcap", str(tmp_path / "out.mcap"), "--no-progress"]) != 0
-    assert "trigger 'timer'" in capsys.readouterr().err
+    ticks = read(recording, "/feedforward/cycle_ticks")
+    node_torques = read(recording, "/feedforward/torques")
+    node_commands = read(recording, "/feedforward/effort_commands")
+    states = read(recording, "/joint_states")
+    assert len(ticks) > len(states) >= 60 and len(node_torques) >= 60
+    assert not {t for t, _ in node_torques} <= {t for t, _ in states}  # cycles between states: not one per state
+    out = tmp_path / "replayed.mcap"
+    assert replay_main([str(recording), "--mcap", str(out), "--no-progress",
+                        "--state-timeout", "0.05", "--setpoint-timeout", "30"]) == 0
+    for topic, node_rows in (("/feedforward/torques", node_torques), ("/feedforward/effort_commands", node_commands)):
+        replayed = read(out, topic)
+        assert [t for t, _ in replayed] == [t for t, _ in node_rows], topic
+        for (_, a), (_, b) in zip(replayed, node_rows):
+            for field in (("effort", "position", "velocity") if topic.endswith("torques") else ("data",)):
+                np.testing.assert_allclose(getattr(a, field), getattr(b, field), rtol=0, atol=1e-9, err_msg=topic)
+    zeros = [m for _, m in node_commands if not any(m.data)]
+    assert len(zeros) >= 2  # the watchdog's in the pause, and the way out's
+    # without its ticks (a recording made before they were): refused by name, not replayed wrong
+    stripped = tmp_path / "no_ticks.mcap"
+    with recording.open("rb") as source, stripped.open("wb") as sink:
+        reader, writer = make_reader(source), McapWriter(sink)
+        writer.start(profile="ros2", library="test")
+        schemas, channels = {}, {}
+        for schema, channel, message in reader.iter_messages():
+            if channel.topic.endswith("/cycle_ticks"):
+                continue
+            if schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
+                                                               schemas[schema.id], channel.metadata)
+            writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time)
+        writer.finish()
+    capsys.readouterr()
+    assert replay_main([str(stripped), "--mcap", str(tmp_path / "out2.mcap"), "--no-progress"]) != 0
+    err = capsys.readouterr().err
+    assert "trigger 'timer'" in err and "cycle_ticks" in err, err
 
 
 def test_a_bag_without_a_model_is_refused_naming_what_is_missing(tmp_path, capsys):

@@ -98,6 +98,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--csv", type=Path, help="write time, torques, positions and velocities per joint")
     p.add_argument("--plot", type=Path, help="write a PNG of torque over time per joint, extremes marked")
     p.add_argument("--chunk", type=int, default=50_000, help="joint states per batch (memory bound)")
+    p.add_argument("--stepped", action="store_true",
+                   help="one recorded input at a time through the node's own controller (slower; what a "
+                        "trigger: timer recording always uses)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
     p.add_argument("--recover", type=Path, metavar="OUT", help="copy the readable part of a cut-short MCAP to OUT")
     add_force_argument(p)
@@ -230,7 +233,7 @@ def _main(argv: list[str] | None, stopped: Callable[[], int | None]) -> int:
                               check_state_stamps=_stamp_check(args, source), mode=args.mode, gains=gains,
                               wrench_topic_prefix=args.trajectory_topic.rsplit("/", 1)[0] or "/",
                               wrench_timeout=args.wrench_timeout, force_feedback_scale=args.force_feedback_scale,
-                              node_name=args.trajectory_topic.rsplit("/", 1)[0] or "/")
+                              node_name=args.trajectory_topic.rsplit("/", 1)[0] or "/", stepped=args.stepped)
     try:
         FeedforwardController.check_settings(setpoint_timeout=args.setpoint_timeout, state_timeout=args.state_timeout,
                                              torque_scale=args.torque_scale, limit_margin=args.limit_margin)

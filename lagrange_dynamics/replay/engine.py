@@ -13,6 +13,8 @@ its newest accepted state, and an arm whose newest state is older than ``state_t
 sample gets zero torque there. In ``mode: compensation`` (a hand controller's recording) every arm's
 torque is the node's compensation from its measured state alone, through the same causal filters,
 and the recorded wrenches add their force feedback as in the node. Memory holds one chunk.
+A ``trigger: timer`` recording (and any with ``ReplaySettings.stepped``) is replayed by
+:mod:`.stepped` instead: the node's controller, one recorded input at a time.
 """
 
 from __future__ import annotations
@@ -79,6 +81,7 @@ class ReplaySettings:
     max_wrench_torque: float = 5.0
     node_name: str = "/feedforward"  # whose /parameter_events are the cycle's (the node's full name)
     apply_parameter_changes: bool = True  # the recorded run-time parameter changes, at their log time
+    stepped: bool = False  # one input at a time through the node's controller (replay/stepped.py); timer runs always
 
 
 @dataclass
@@ -261,6 +264,13 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
                                        force_feedback_scale=settings.force_feedback_scale,
                                        max_wrench_force=settings.max_wrench_force,
                                        max_wrench_torque=settings.max_wrench_torque)
+    trigger = recorded_trigger(source, settings.node_name) if settings.apply_parameter_changes else "joint_states"
+    if settings.stepped or trigger == "timer":  # the node's controller, one recorded input at a time
+        from lagrange_dynamics.replay.stepped import replay_stepped, stepped_topics
+        yield from replay_stepped(source, device, settings, counts, stepped_topics(source, device, settings),
+                                  controller, trigger)
+        _require_states(source, device, counts)
+        return
     events: list[tuple[str, int, bytes]] = []
     pending_states = 0
     arm_count = len(device.arms)
@@ -290,12 +300,8 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
             continue
         if event[0] == PARAMETER_EVENTS_TOPIC:  # the node changed its cycle here: so does replay
             changes = _parameter_changes(event[2], settings.node_name)
-            trigger = changes.pop("trigger", "joint_states")
+            changes.pop("trigger", None)  # timer recordings went to replay_stepped above
             changes.pop("rate_hz", None)
-            if trigger != "joint_states":
-                raise ReplayError(f"{source.path}: recorded with trigger {trigger!r} (cycles on a timer, not one per "
-                                  "joint state): replay computes the node's cycle per joint state, and would not "
-                                  "give what this node sent")
             if changes:
                 if events:
                     yield from _compute(events, device, controller, settings, counts, carry)
@@ -357,6 +363,11 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
     last = _watchdog_zero(device, controller, carry, source.end_ns, counts, sent_only=sends_topic in source.topics)
     if last is not None:
         yield last
+    _require_states(source, device, counts)
+
+
+def _require_states(source: BagSource, device: Device, counts: ReplayCounts) -> None:
+    """Raise ReplayError, naming why, when no joint state of the recording could be used."""
     if counts.states == 0:
         why = "; ".join(counts.reasons) or "the topic has no messages"
         hint = ""
@@ -364,6 +375,18 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
             hint = (f" — the model {device.name!r} has joints {list(device.joint_names)}: give the bag's own "
                     "model with --model (YAML or URDF)")
         raise ReplayError(f"{source.path}: none of the joint states could be used: {why}{hint}")
+
+
+def recorded_trigger(source: BagSource, node_name: str) -> str:
+    """The ``trigger`` the node ran with, from the start parameters it recorded on /parameter_events
+    (``joint_states`` for a recording without them: the inputs of another recorder)."""
+    if PARAMETER_EVENTS_TOPIC not in source.topics:
+        return "joint_states"
+    for _, _, raw in source.messages([PARAMETER_EVENTS_TOPIC], prefetch=False):
+        trigger = _parameter_changes(raw, node_name).get("trigger")
+        if trigger is not None:
+            return trigger
+    return "joint_states"
 
 
 def _compute(events, device: Device, controller: FeedforwardController, settings: ReplaySettings,

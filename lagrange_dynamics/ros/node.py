@@ -369,7 +369,10 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         started, cpu_started = time.perf_counter_ns(), time.thread_time_ns()
         self.times.tick(time.monotonic_ns())
         with self.lock:
-            out = self._cycle_locked(self._now_ns())
+            now = self._now_ns()
+            out = self._cycle_locked(now)
+            if self.recorder is not None:  # after the wrenches it took, failed or not: replay's cycle time
+                self._record_cycle_tick(now)
         self._after_cycle(out, started, cpu_started)
 
     def _watchdog_loop(self) -> None:

@@ -21,13 +21,14 @@ from std_msgs.msg import Header, String
 
 from lagrange_dynamics.errors import RecordingError
 from lagrange_dynamics.model_record import MODEL_TOPIC_SUFFIX, MODEL_TYPE, ROBOT_DESCRIPTION_TOPIC
-from lagrange_dynamics.recording.names import START_PARAMETERS, WATCHDOG_SENDS, WATCHDOG_SENDS_TYPE
+from lagrange_dynamics.recording.names import CYCLE_TICKS, CYCLE_TICKS_TYPE, START_PARAMETERS, WATCHDOG_SENDS, \
+    WATCHDOG_SENDS_TYPE
 from lagrange_dynamics.ros.model_source import ROBOT_DESCRIPTION_QOS
 from lagrange_dynamics.ros.ros_io import ns_to_time, qos_profiles_yaml
 from lagrange_dynamics.ros.node_parameters import ConfigurationError
 
 __all__ = ["DROPPED_SUFFIX", "NodeRecording", "PARAMETER_EVENTS_TOPIC", "START_PARAMETERS", "WATCHDOG_SENDS",
-           "WATCHDOG_SENDS_TYPE", "parameter_event_bytes", "ring_bytes_for", "watchdog_send_bytes"]
+           "WATCHDOG_SENDS_TYPE", "cycle_tick_bytes", "parameter_event_bytes", "ring_bytes_for", "watchdog_send_bytes"]
 
 DROPPED_SUFFIX = "/dropped"  # ~/joint_trajectory/dropped: trajectories dropped unread (queue full), recorded
 PARAMETER_EVENTS_TOPIC = "/parameter_events"  # accepted parameter sets are recorded here (replay applies them)
@@ -54,6 +55,11 @@ def parameter_event_bytes(node_name: str, params: list[Parameter], now_ns: int) 
     event = ParameterEvent(node=node_name, changed_parameters=[p.to_parameter_msg() for p in params])
     event.stamp = ns_to_time(now_ns)
     return canonical_cdr.canonical_cdr(event, "rcl_interfaces/msg/ParameterEvent")
+
+
+def cycle_tick_bytes(now_ns: int) -> bytes:
+    """One ``~/cycle_ticks`` record: a Header stamped ``now_ns``, the time of a timer cycle."""
+    return serialize_message(Header(stamp=ns_to_time(now_ns), frame_id="cycle"))
 
 
 def watchdog_send_bytes(now_ns: int) -> bytes:
@@ -92,6 +98,9 @@ class NodeRecording:
                                qos_profiles_yaml([qos_profile_parameter_events]))  # rclpy's own publisher's
             recorder.add_topic(self._watchdog_sends_topic(), WATCHDOG_SENDS_TYPE,  # the outputs' QoS: it is one's time
                                qos_profiles_yaml([self.command_pub.qos_profile]))
+            if self.settings.trigger == "timer":
+                recorder.add_topic(f"{self.get_fully_qualified_name().rstrip('/')}/{CYCLE_TICKS}", CYCLE_TICKS_TYPE,
+                                   qos_profiles_yaml([self.command_pub.qos_profile]))
             self._record_model(recorder)
         except RecordingError as exc:
             raise ConfigurationError(f"record_path: {exc}") from None
@@ -142,6 +151,11 @@ class NodeRecording:
     def _record_watchdog_send(self, now: int) -> None:
         """Record that a watchdog output was sent at ``now`` (replay stamps its output so)."""
         self.recorder.write(self._watchdog_sends_topic(), watchdog_send_bytes(now), now, now)
+
+    def _record_cycle_tick(self, now: int) -> None:
+        """Record that a timer cycle ran at ``now`` (replay runs its cycle there: replay/stepped.py)."""
+        self.recorder.write(f"{self.get_fully_qualified_name().rstrip('/')}/{CYCLE_TICKS}", cycle_tick_bytes(now),
+                            now, now)
 
     def _record_parameter_set(self, params: list[Parameter], now: int) -> None:
         """Record an accepted parameter set as the ParameterEvent rclpy publishes for it, on
