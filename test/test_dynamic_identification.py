@@ -83,6 +83,10 @@ def test_an_inconsistent_least_squares_solution_is_replaced_by_a_consistent_one(
     assert physically_consistent(fit.pi, 6) == []
     Chain(fit.spec)  # a model the library computes with
     assert fit.consistency == "constrained" and "log-Cholesky" in fit.notes[0], fit.notes
+    # its budget ran out with the cost still creeping down (0.6 % over the last 60 evaluations; 3,000
+    # took it 5 % lower): not converged, and the note gives the figure (issue 29 review: the flag was
+    # false on every fit that used its budget, settled or not)
+    assert not fit.converged and "the cost still falling 0.61 % over the last fifth" in fit.notes[-1], fit.notes
 
 
 def test_motion_estimate_fills_lost_states_and_drops_repeated_ones():

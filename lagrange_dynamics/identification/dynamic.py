@@ -52,6 +52,10 @@ _UPPER = ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))
 #: with a finite-difference one, on the master arm with noisy data the cost was within 3 % of its
 #: value after 3,000, 5 s against 60 s)
 MAX_EVALUATIONS = 300
+#: a solve that used its whole budget counts as converged when its best cost fell by less than this
+#: share over the last fifth of its evaluations (scipy's own tolerances are rarely met along the
+#: badly scaled directions of a log-Cholesky fit; a few poor samples still creep 0.6 % there)
+SETTLED_FALL = 1e-3
 #: samples per regressor block folded into the per-joint QR factors (about 70 MB of regressor on a 6-joint arm)
 CHUNK = 20_000
 
@@ -96,8 +100,9 @@ class DynamicFit:
         sigma: (n,) each joint's residual standard deviation [N m | N] (the weights' inverse).
         rms_before, rms_after: (n,) RMS torque error of the prior and identified model on the data.
         consistency: ``"plain"`` (the least-squares solution is physical) or ``"constrained"``.
-        converged: False where the constrained solve stopped without converging (its budget of
-            MAX_EVALUATIONS ran out, or the solver failed): a note says so.
+        converged: False where the constrained solve stopped without converging: the solver failed,
+            or its budget of MAX_EVALUATIONS ran out with the cost still falling (more than
+            SETTLED_FALL over the last fifth of the evaluations); a note says which, with the figure.
         offsets, offset_standard_error: (n,) the fitted torque offsets and their standard errors
             [N m | N] (zeros without ``offsets``; module docstring).
     """
@@ -192,11 +197,17 @@ def fit_dynamics(spec: ArmSpec, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, 
             raise LagrangeError("the physically consistent fit diverged (non-finite parameters): the data do not "
                                 "determine a rigid-body model (see the condition number); nothing to write")
         beta = np.concatenate([base.of(pi), offset_values])
-        if result.status <= 0:  # 0: the evaluation budget ran out; < 0: the solver failed
-            converged = False
+        fall = result.recent_fall
+        if result.status < 0 or (result.status == 0 and not fall < SETTLED_FALL):
+            converged = False  # < 0: the solver failed; 0: the budget ran out while the cost still fell
             notes.append(f"the physically consistent fit did not converge ({result.message.rstrip('.')}; "
-                         f"{result.nfev} evaluations of at most {MAX_EVALUATIONS}): its parameters are the best "
-                         "found, judge them by the held-out error")
+                         f"{result.nfev} evaluations of at most {MAX_EVALUATIONS}, the cost still falling "
+                         f"{fall * 100:.2g} % over the last fifth of them): its parameters are the best found, "
+                         "judge them by the held-out error")
+        elif result.status == 0:
+            notes.append(f"the physically consistent fit used its {MAX_EVALUATIONS} evaluations with the cost "
+                         f"settled ({fall * 100:.2g} % fall over the last fifth of them, under "
+                         f"{SETTLED_FALL * 100:g} %): taken as converged")
     identified = _with_parameters(spec, pi)
     rms_before = np.sqrt(squared_residuals(beta0) / samples)
     rms_after = np.sqrt(squared_residuals(beta) / samples)
@@ -273,7 +284,17 @@ def _constrained(spec: ArmSpec, base: BaseParameters, weighted: np.ndarray, beta
         d[size:, size:] = np.eye(extra)
         return np.vstack([fitted @ d, prior_weight * d[:size] / scale[:, None]])
 
-    result = least_squares(residuals, x0, jac=jacobian, method="trf", max_nfev=MAX_EVALUATIONS)
+    costs: list[float] = []  # every evaluation's cost: how much the last ones still gained
+
+    def recorded(x: np.ndarray) -> np.ndarray:
+        out = residuals(x)
+        costs.append(0.5 * float(out @ out))
+        return out
+
+    result = least_squares(recorded, x0, jac=jacobian, method="trf", max_nfev=MAX_EVALUATIONS)
+    best = np.fmin.accumulate(np.asarray(costs, dtype=float))
+    before = best[max(int(0.8 * best.size) - 1, 0)]
+    result.recent_fall = float((before - best[-1]) / best[-1]) if best[-1] > 0 else 0.0
     full = unpack(result.x)
     return full[:size], full[size:], result
 
