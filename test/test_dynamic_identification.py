@@ -3,6 +3,7 @@ truth: the demo's plant (the model 10 % heavier, a 50 g payload) driven along a 
 its torques computed exactly; the model is identified from them and must recover the plant."""
 
 import numpy as np
+import pytest
 
 from lagrange_dynamics import default_model_path
 from lagrange_dynamics.demo.plant import perturbed_spec
@@ -175,6 +176,31 @@ def test_a_pause_is_split_not_bridged_and_short_gaps_are_bridged():
             .max(axis=0) > 0.05 * scale).any()
 
 
+def test_an_end_made_by_a_gap_loses_only_what_the_filter_needs_to_settle():
+    """Issue 29 review: with ``trim_s`` at both ends of every piece, a 1 kHz log with a 15 ms gap
+    every 2.5 s kept 20 % of its samples at 10 Hz. The recording's own ends keep ``trim_s`` (the
+    motion starts and stops there); an end made by a gap loses SETTLE_PERIODS cut-off periods, and
+    q̈ there is as good as inside (the truth known here)."""
+    from lagrange_dynamics.identification.motion import SETTLE_PERIODS, estimate_motions
+    rate, cutoff = 1000.0, 10.0
+    t = np.arange(0.0, 20.0, 1.0 / rate)
+    q, qd, qdd = fourier_motion(8, seconds=20.0, rate=rate)
+    tau = PLANT.inverse_dynamics(q, qd, qdd)
+    keep = np.ones(t.size, bool)
+    for k in range(1, 8):
+        keep[k * 2500:k * 2500 + 15] = False
+    split = estimate_motions(t[keep], q[keep], qd[keep], tau[keep], cutoff_hz=cutoff, trim_s=1.0)
+    kept = sum(piece.t.size for piece in split.pieces) / t.size
+    print(f"kept {kept * 100:.1f} % of the samples in {len(split.pieces)} pieces")
+    assert len(split.pieces) == 8 and split.dropped == [] and kept > 0.54  # (9 s of 20 trimmed; 16 s before)
+    assert split.pieces[0].t[0] >= 1.0 and split.pieces[-1].t[-1] <= t[-1] - 1.0  # the recording's ends: trim_s
+    assert split.pieces[1].t[0] - 2.515 == pytest.approx(SETTLE_PERIODS / cutoff, abs=2e-3)  # a gap's: settled
+    scale = np.abs(qdd).max(axis=0)
+    for piece in split.pieces:
+        truth = qdd[np.isin(np.round(t * rate), np.round(piece.t * rate))]
+        assert (np.abs(piece.qdd - truth).max(axis=0) < 0.005 * scale).all()
+
+
 def test_pieces_too_short_after_trimming_are_dropped_and_said_and_nothing_left_is_refused():
     import pytest
 
@@ -188,7 +214,7 @@ def test_pieces_too_short_after_trimming_are_dropped_and_said_and_nothing_left_i
     split = estimate_motions(t[keep], q[keep], qd[keep], tau[keep], cutoff_hz=5.0, trim_s=1.0)
     assert len(split.pieces) == 1 and split.dropped[0][0] == 0.0 and "1 too short" in split.describe()
     with pytest.raises(LagrangeError, match="none is long enough"):
-        estimate_motions(t[keep], q[keep], qd[keep], tau[keep], cutoff_hz=5.0, trim_s=5.0)
+        estimate_motions(t[keep], q[keep], qd[keep], tau[keep], cutoff_hz=5.0, trim_s=7.5)  # + 1 s at the gap
     with pytest.raises(LagrangeError, match="max gap"):
         estimate_motions(t, q, qd, tau, cutoff_hz=5.0, max_gap_s=float("nan"))
 

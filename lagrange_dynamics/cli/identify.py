@@ -18,7 +18,7 @@ of every training bag, which the fit never sees (``--holdout 0`` without ``--val
 gate judges the training data, which the fit was made to match, and says so). Per arm, every
 bag is filtered and differentiated on its own, split at gaps longer than ``--max-gap`` (each
 piece on its own; :mod:`lagrange_dynamics.identification.motion`: zero-phase Butterworth at
-``--cutoff``, q̈ by central differences, ``--trim`` s dropped at each end of a piece), the samples
+``--cutoff``, q̈ by central differences, ``--trim`` s dropped at each end of a bag, five cut-off periods at most at a gap), the samples
 are stacked and the base parameters fitted (:mod:`lagrange_dynamics.identification.dynamic`:
 weighted least squares, standard errors, a physically consistent model), with a constant torque
 offset per joint unless ``--no-offsets``: a calibration of the measured torques (a torque sensor's

@@ -11,8 +11,12 @@ interpolation is accurate to well under 1 % of what the filter passes. Each sign
 low-passed by a zero-phase Butterworth filter (order 4 forward and backward, scipy
 ``filtfilt``: no lag, so the estimate stays aligned with the torque, which gets the same filter so
 that both see the same band), then differentiated by central differences on the samples' times.
-The filter rings at the ends of a recording: ``trim_s`` seconds at each end of every piece are
-dropped (a piece shorter than that is dropped, and said). :func:`split_tail` keeps a recording's
+The filter rings at the ends of a piece: ``trim_s`` seconds are dropped at each end of the
+recording (where the motion itself starts and stops too), and at an end made by a gap only what
+the filter needs to settle, :data:`SETTLE_PERIODS` cut-off periods (at most ``trim_s``): measured
+on random smooth motions at 1 kHz and 10 Hz, q̈ is within 0.003 % of its range beyond 5 periods,
+0.3 % beyond 3 (a 1 s trim at each end of every piece kept 20 % of a 20 s log with a 15 ms gap
+every 2.5 s at 10 Hz; this keeps 54.5 %). A piece too short for its trims is dropped, and said. :func:`split_tail` keeps a recording's
 last share out of a fit (a held-out tail, with a guard of one cut-off period on each side of
 the split, so that the zero-phase filter carries nothing across it).
 numpy and scipy only.
@@ -30,6 +34,7 @@ from lagrange_dynamics.errors import LagrangeError
 __all__ = ["EstimatedMotion", "SplitMotion", "estimate_motion", "estimate_motions", "max_bridged_gap", "split_tail"]
 
 MAX_GAP_PERIODS = 3.0  # a gap of up to this many sample periods is bridged, whatever the cut-off
+SETTLE_PERIODS = 5.0  # cut-off periods trimmed at a piece's end made by a gap (module docstring)
 
 
 @dataclass
@@ -69,12 +74,13 @@ def _checked_samples(t, q, qd, effort, cutoff_hz: float) -> tuple:
 
 
 def estimate_motion(t: np.ndarray, q: np.ndarray, qd: np.ndarray | None, effort: np.ndarray, cutoff_hz: float,
-                    trim_s: float = 0.5) -> EstimatedMotion:
+                    trim_s: float = 0.5, trim_end_s: float | None = None) -> EstimatedMotion:
     """Filter and differentiate one recording's samples (module docstring).
 
     Args:
         t: (N,) [s], increasing. q, effort: (N, n). qd: (N, n) measured, or None (then from q).
         cutoff_hz: the filters' cut-off; below half the sample rate.
+        trim_s: dropped at the start [s], and at the end unless ``trim_end_s`` [s] is given.
 
     Raises:
         LagrangeError: too few samples, times not increasing, or the cut-off above the Nyquist rate.
@@ -98,9 +104,11 @@ def estimate_motion(t: np.ndarray, q: np.ndarray, qd: np.ndarray | None, effort:
     qd_f = smooth(np.asarray(qd, float)) if qd is not None else np.gradient(q_f, t, axis=0)
     qdd = np.gradient(qd_f, t, axis=0)
     tau = smooth(np.asarray(effort, float))
-    keep = (t >= t[0] + trim_s) & (t <= t[-1] - trim_s)
+    trim_end_s = trim_s if trim_end_s is None else trim_end_s
+    keep = (t >= t[0] + trim_s) & (t <= t[-1] - trim_end_s)
     if keep.sum() < 10:
-        raise LagrangeError(f"{t[-1] - t[0]:.2f} s of samples: nothing left after trimming {trim_s:g} s at each end")
+        raise LagrangeError(f"{t[-1] - t[0]:.2f} s of samples: nothing left after trimming {trim_s:g} s at the start "
+                            f"and {trim_end_s:g} s at the end")
     return EstimatedMotion(t[keep], q_f[keep], qd_f[keep], qdd[keep], tau[keep], rate, cutoff_hz)
 
 
@@ -145,18 +153,21 @@ def estimate_motions(t: np.ndarray, q: np.ndarray, qd: np.ndarray | None, effort
     cuts = np.flatnonzero(dt > limit) + 1
     bounds = list(zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [t.size]])))
     pieces, dropped = [], []
-    for a, b in bounds:
-        if b - a < 30 or t[b - 1] - t[a] <= 2 * trim_s + 10.0 / rate:
+    settle = min(trim_s, SETTLE_PERIODS / cutoff_hz)  # at an end made by a gap
+    for k, (a, b) in enumerate(bounds):
+        first, last = (trim_s if k == 0 else settle), (trim_s if k == len(bounds) - 1 else settle)
+        if b - a < 30 or t[b - 1] - t[a] <= first + last + 10.0 / rate:
             dropped.append((float(t[a] - t[0]), float(t[b - 1] - t[a])))
             continue
         try:
             pieces.append(estimate_motion(t[a:b], q[a:b], None if qd is None else qd[a:b], effort[a:b], cutoff_hz,
-                                          trim_s))
+                                          first, last))
         except LagrangeError:  # too short after its trims at its own rate, or a cut-off it cannot carry
             dropped.append((float(t[a] - t[0]), float(t[b - 1] - t[a])))
     if not pieces:
         raise LagrangeError(f"{t[-1] - t[0]:.2f} s of samples in {len(bounds)} piece(s) between gaps longer than "
-                            f"{limit:.3f} s: none is long enough to keep after trimming {trim_s:g} s at each end")
+                            f"{limit:.3f} s: none is long enough to keep after trimming {trim_s:g} s at each end of "
+                            f"the recording and {settle:g} s at each gap")
     return SplitMotion(pieces, [float(v) for v in dt[cuts - 1]], dropped)
 
 
