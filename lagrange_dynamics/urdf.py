@@ -511,16 +511,20 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
 
 
 def parse_locked_joints(entries: list[str], what: str = "locked_joints") -> dict[str, float]:
-    """``['joint:position', …]`` → ``{joint: position}``; raises ModelError naming a bad entry."""
+    """``['joint:position', …]`` → ``{joint: position}``; raises ModelError naming a bad entry (no
+    position, not a finite number) or a joint named twice (which one would win is not for a parser
+    to guess)."""
     locked: dict[str, float] = {}
     for entry in entries:
         name, _, value = entry.partition(":")
         try:
-            position = float(value) if value else 0.0
+            position = float(value)
         except ValueError:
             position = float("nan")
-        if not name or not math.isfinite(position):
+        if not name.strip() or not math.isfinite(position):
             raise ModelError(f"{what}: {entry!r} is not 'joint:position' (a finite number, rad | m)")
+        if name in locked:
+            raise ModelError(f"{what}: joint {name!r} named twice ({locked[name]:g} and {position:g})")
         locked[name] = position
     return locked
 

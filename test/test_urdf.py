@@ -476,3 +476,20 @@ def test_the_node_model_source_checks_gravity_and_gives_it_to_a_bare_urdf(capfd)
         assert any("parameter 'gravity' [0.0, 0.0, -1.0] is not used" in text for text in said), said
     finally:
         rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.parametrize("entries, message", [
+    (["finger_joint"], "is not 'joint:position'"),  # a position must be given (it silently meant 0)
+    (["finger_joint:"], "is not 'joint:position'"),
+    ([":0.1"], "is not 'joint:position'"),
+    (["finger_joint:0.01", "finger_joint:0.02"], "joint 'finger_joint' named twice (0.01 and 0.02)"),
+    (["finger_joint:inf"], "is not 'joint:position'"),
+])
+def test_locked_joint_entries_are_whole_and_named_once(entries, message):
+    """Issue 29 review: ``--lock J`` meant J at 0 and a repeated ``--lock`` took the last value, both
+    silently; each is refused, naming the entry (the node's locked_joints parameter too)."""
+    from lagrange_dynamics.urdf import parse_locked_joints
+    with pytest.raises(ModelError, match=re.escape(message)):
+        parse_locked_joints(entries, "--lock")
+    assert parse_locked_joints(["finger_joint:0.01", "camera_joint:-0.5"]) == {"finger_joint": 0.01, "camera_joint": -0.5}
+
