@@ -63,7 +63,7 @@ _LINK_KEYS = {"joint", "type", "axis", "mass", "inertia", "r_a", "r_e", "origin_
 _LINK_REQUIRED = ("joint", "type", "axis", "mass", "inertia")
 _ARM_KEYS = {"name", "base", "links", "tool"}
 _BASE_KEYS = {"xyz", "rpy"}
-_DEVICE_KEYS = {"name", "gravity", "arms"}
+_DEVICE_KEYS = {"name", "gravity", "arms", "calibration"}  # calibration: model_calibration.py
 _FRICTION_KEYS = {"viscous", "coulomb"}
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 MAX_GRAVITY = 100.0  # [m/s²] the largest |g| a model may have (about 10 g): beyond it, a unit or typing error
@@ -476,5 +476,5 @@ def device_from_dict(data: Any, source: str = "<dict>") -> DeviceSpec:
     return DeviceSpec(name=name, arms=arms, gravity=gravity, source=source)  # type: ignore[arg-type]
 
 
-_URDF_DEVICE_KEYS = {"name", "gravity", "urdf", "arms", "locked_joints", "overrides"}
+_URDF_DEVICE_KEYS = {"name", "gravity", "urdf", "arms", "locked_joints", "overrides", "calibration"}
 _URDF_ARM_KEYS = {"name", "base_link", "tip_link"}

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 import yaml
@@ -71,19 +71,30 @@ def device_to_dict(spec: DeviceSpec) -> dict:
     return {"name": spec.name, "gravity": _floats(spec.gravity), "arms": [_arm_to_dict(arm) for arm in spec.arms]}
 
 
-def write_device_yaml(spec: DeviceSpec, path: str | Path, comment: str = "") -> Path:
-    """Write :func:`device_to_dict` as YAML (``comment`` lines first, as ``#`` comments); returns the path."""
+def _with_calibration(data: dict, torque_offsets: Mapping[str, float] | None) -> dict:
+    """``data`` with a ``calibration`` entry for non-empty torque offsets (:mod:`~lagrange_dynamics.model_calibration`)."""
+    if torque_offsets:
+        data["calibration"] = {"torque_offsets": {joint: float(v) for joint, v in torque_offsets.items()}}
+    return data
+
+
+def write_device_yaml(spec: DeviceSpec, path: str | Path, comment: str = "",
+                      torque_offsets: Mapping[str, float] | None = None) -> Path:
+    """Write :func:`device_to_dict` as YAML (``comment`` lines first, as ``#`` comments), with the
+    measurements' ``torque_offsets`` {joint: [N m | N]} as its calibration if given; returns the path."""
     path = Path(path)
     header = "".join(f"# {line}\n" for line in comment.splitlines())
-    path.write_text(header + yaml.safe_dump(device_to_dict(spec), sort_keys=False, default_flow_style=None),
-                    encoding="utf-8")
+    data = _with_calibration(device_to_dict(spec), torque_offsets)
+    path.write_text(header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None), encoding="utf-8")
     return path
 
 
-def write_urdf_overrides_yaml(spec: DeviceSpec, urdf_path: str | Path, path: str | Path, comment: str = "") -> Path:
+def write_urdf_overrides_yaml(spec: DeviceSpec, urdf_path: str | Path, path: str | Path, comment: str = "",
+                              torque_offsets: Mapping[str, float] | None = None) -> Path:
     """Write ``spec`` (chains of the URDF file ``urdf_path``, with parameters of its own: an identified
     model) as a YAML that names the URDF (relative to the YAML's folder), its arms, locked joints and
-    gravity, and every joint's mass, COM, inertia and friction as ``overrides``; returns the path.
+    gravity, and every joint's mass, COM, inertia and friction as ``overrides`` (and
+    ``torque_offsets`` as its calibration, as :func:`write_device_yaml`); returns the path.
     Read back by :func:`~lagrange_dynamics.model_files.read_device_file`, it is ``spec``."""
     import os
 
@@ -95,6 +106,7 @@ def write_urdf_overrides_yaml(spec: DeviceSpec, urdf_path: str | Path, path: str
                      for arm in spec.arms],
             "locked_joints": {name: float(value) for arm in spec.arms for name, value in arm.locked_joints},
             "overrides": overrides_of(spec)}
+    data = _with_calibration(data, torque_offsets)
     header = "".join(f"# {line}\n" for line in comment.splitlines())
     path.write_text(header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None), encoding="utf-8")
     return path

@@ -13,6 +13,7 @@ from typing import Any, Mapping
 import yaml
 
 from lagrange_dynamics.errors import ModelError
+from lagrange_dynamics.model_calibration import CALIBRATION_KEY, check_calibration
 from lagrange_dynamics.model import DeviceSpec, _URDF_ARM_KEYS, _URDF_DEVICE_KEYS, _Where, _check_keys, _number, \
     check_gravity, device_from_dict
 from lagrange_dynamics.model_overrides import apply_overrides, check_overrides
@@ -50,8 +51,12 @@ def read_device_file(path: str | Path, arms: list[tuple[str, str, str]] | None =
     except yaml.YAMLError as exc:
         raise ModelError(f"{path}: not valid YAML: {exc}") from None
     if isinstance(data, Mapping) and "urdf" in data:
-        return _device_from_urdf_yaml(data, path)
-    return device_from_dict(data, source=str(path))
+        spec = _device_from_urdf_yaml(data, path)
+    else:
+        spec = device_from_dict(data, source=str(path))
+    # torque offsets of the measurements (identification's): checked here, never part of the model
+    check_calibration(data.get(CALIBRATION_KEY), [j for arm in spec.arms for j in arm.joint_names], str(path))
+    return spec
 
 
 def _device_from_urdf_yaml(data: Mapping[str, Any], path: Path) -> DeviceSpec:

@@ -10,6 +10,7 @@ By default the tail of each bag is held out and the gate judges it.
 """
 
 import json
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -152,3 +153,60 @@ def test_with_offsets_the_input_model_gets_its_own_and_an_exact_model_is_not_bea
             assert identified_rms.sum() <= nominal_rms.sum()
     else:
         assert "worse than the input model" in captured.err and not out.exists()
+
+
+@pytest.mark.parametrize("form", ["yaml", "yaml beside the urdf", "urdf"])
+def test_the_torque_offsets_are_the_written_files_calibration(tmp_path, capsys, form):
+    """Issue 29 points 2 and 3: the torque offsets fitted with --offsets are written into a YAML model
+    file as its calibration (not the model: read_device_file's model does not see them), so that
+    the file alone reproduces the report: RMS of (model + the file's offsets) − measured to 1e-9.
+    A URDF has no place for them: the tool says they are in the report only."""
+    from lagrange_dynamics.model_calibration import read_calibration
+    if form == "yaml":
+        model, plant_spec = str(default_model_path()), perturbed_spec(SPEC, 0.1, 0.05, (0.0, 0.0, 0.03))
+    else:
+        left = replace(SPEC, arms=SPEC.arms[:1])
+        (tmp_path / "arm.urdf").write_text(spec_to_urdf(left))
+        model, plant_spec = str(tmp_path / "arm.urdf"), perturbed_spec(left, 0.1, 0.05, (0.0, 0.0, 0.03))
+    plant = Device(plant_spec)
+    bias = np.array([0.3, -0.2, 0.5, 0.1, -0.05, 0.02] * len(plant_spec.arms))
+    bag = record(tmp_path / "a.mcap", plant, 0, torques=lambda t, q, qd, qdd: plant.inverse_dynamics(q, qd, qdd) + bias)
+    out = tmp_path / ("identified.urdf" if form == "urdf" else "identified.yaml")
+    assert identify_main([str(bag), "--model", model, "--out", str(out), "--cutoff", "5", "--offsets"]) == 0
+    printed = capsys.readouterr().out
+    report = json.loads(out.with_name(out.stem + "_report.json").read_text())
+    reported = {o["joint"]: o["value"] for entry in report["arms"].values() for o in entry["torque_offsets"]}
+    calibration = read_calibration(out)
+    if form == "urdf":
+        assert calibration == {} and "a URDF has no place for the torque offsets" in printed
+        return
+    assert calibration == pytest.approx(reported, rel=0, abs=1e-12) and len(calibration) == 6 * len(plant_spec.arms)
+    np.testing.assert_allclose([calibration[j] for j in plant.joint_names], bias, atol=0.05)  # near the truth
+    written = Device(read_device_file(out))
+    for arm, entry in report["arms"].items():
+        chain = written.arms[arm]
+        offsets = np.array([calibration[j] for j in chain.joint_names])
+        held = []
+        for piece in pieces_of(bag, chain.joint_names, report["cutoff_hz"], report["trim_s"]):
+            held += split_tail([piece], report["holdout_share"])[1]
+        np.testing.assert_allclose(rms_of(chain, held, offsets), entry["validation_rms"]["identified"], rtol=1e-9,
+                                   atol=1e-12)
+
+
+@pytest.mark.parametrize("calibration, message", [
+    ({"torque_offsets": {"left_joint_1": float("nan")}}, "calibration.torque_offsets.left_joint_1': expected a finite"),
+    ({"torque_offsets": {"no_such_joint": 0.1}}, "calibration.torque_offsets.no_such_joint': not a joint"),
+    ({"torque_offsets": {"left_joint_1": "0.1"}}, "expected a number"),
+    ({"offsets": {}}, "unknown key(s) ['offsets']"),
+    ([0.1], "expected a mapping"),
+])
+def test_a_bad_calibration_is_refused_naming_the_field(tmp_path, calibration, message):
+    import yaml
+
+    from lagrange_dynamics.errors import ModelError
+    data = yaml.safe_load(default_model_path().read_text())
+    data["calibration"] = calibration
+    path = tmp_path / "m.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ModelError, match=re.escape(message)):
+        read_device_file(path)

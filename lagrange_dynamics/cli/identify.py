@@ -21,10 +21,11 @@ piece on its own; :mod:`lagrange_dynamics.identification.motion`: zero-phase But
 ``--cutoff``, q̈ by central differences, ``--trim`` s dropped at each end of a bag, five cut-off periods at most at a gap), the samples
 are stacked and the base parameters fitted (:mod:`lagrange_dynamics.identification.dynamic`:
 weighted least squares, standard errors, a physically consistent model), with a constant torque
-offset per joint unless ``--no-offsets``: a calibration of the measured torques (a torque sensor's
+offset per joint with ``--offsets`` (off by default): a calibration of the measured torques (a torque sensor's
 or a current estimate's zero), reported with its standard error; the identified model predicts
 the measured torque less it, and the report's figures compare model + offset with the
-measurements; the offsets are never written into the model, and never fed forward. Writes the model as
+measurements; the offsets are never part of the model and never fed forward: a YAML ``--out``
+carries them as its ``calibration`` (:mod:`lagrange_dynamics.model_calibration`), a URDF cannot. Writes the model as
 YAML (for a model from a URDF file: a YAML that names that URDF and overrides the fitted parameters
 per joint, :mod:`lagrange_dynamics.model_overrides`), or URDF where ``--out`` ends in ``.urdf``
 (never over a file), a report (JSON: the base parameters by name with their standard errors,
@@ -272,6 +273,7 @@ def _run(args) -> int:
                           (" and " if holdout and args.validate else "") + ("the --validate bags" if args.validate else ""),
               "cutoff_hz": args.cutoff, "trim_s": args.trim, "max_gap_s": args.max_gap, "arms": {}}
     fitted_arms, plots = [], {}
+    torque_offsets: dict[str, float] = {}  # --offsets: written as the model file's calibration (YAML)
     for arm_spec in spec.arms:
         chain = device.arms[arm_spec.name]
         q, qd, qdd, tau = _stack(training[arm_spec.name])
@@ -349,6 +351,8 @@ def _run(args) -> int:
             return fail(f"arm {arm_spec.name}: the identified model predicts the {where} torques worse than the input "
                         f"model ({worse}): nothing written")
         fitted_arms.append(fit.spec)
+        if args.offsets:
+            torque_offsets.update(zip(chain.joint_names, map(float, fit.offsets)))
     with stop_on_signals_once(raise_stopped=False) as late:  # from here the files are written whole
         try:
             identified_spec = replace(spec, arms=tuple(fitted_arms))
@@ -360,10 +364,14 @@ def _run(args) -> int:
                 text = spec_to_urdf(identified_spec)
                 args.out.write_text(text.replace("?>", f"?>\n<!-- {comment} -->", 1), encoding="utf-8")
                 path = args.out
+                if torque_offsets:
+                    print("  note: a URDF has no place for the torque offsets: they are in the report only "
+                          "(a YAML --out carries them as its calibration)")
             elif urdf_file is not None:  # the user's URDF stays theirs: the fitted numbers beside it
-                path = write_urdf_overrides_yaml(identified_spec, urdf_file, args.out, comment=comment)
+                path = write_urdf_overrides_yaml(identified_spec, urdf_file, args.out, comment=comment,
+                                                 torque_offsets=torque_offsets)
             else:
-                path = write_device_yaml(identified_spec, args.out, comment=comment)
+                path = write_device_yaml(identified_spec, args.out, comment=comment, torque_offsets=torque_offsets)
         except LagrangeError as exc:
             return fail(f"--out {args.out}: {exc}; --out NAME.urdf writes the model as URDF, and with --model "
                         "naming a URDF file --out NAME.yaml writes the URDF's name and the fitted parameters")

@@ -28,6 +28,7 @@ from lagrange_dynamics.model import check_gravity
 from lagrange_dynamics.model_record import record_of_file, urdf_record
 from lagrange_dynamics.model_text import read_text_file
 from lagrange_dynamics.resources import default_model_path
+from lagrange_dynamics.model_calibration import read_calibration
 from lagrange_dynamics.urdf import locked_joints_line, parse_locked_joints
 
 __all__ = ["LoadedModel", "ModelSourceError", "ROBOT_DESCRIPTION_QOS", "array_parameter", "declare_model_parameters", "load_model"]
@@ -152,6 +153,10 @@ def load_model(node: Node) -> LoadedModel:
         recorded = json.loads(loaded.record)
         if recorded["form"] == "urdf":  # a YAML naming a URDF
             loaded = replace(loaded, urdf=recorded["urdf"])
+        offsets = read_calibration(path)
+        if offsets:
+            node.get_logger().info(f"the model file {path} carries torque offsets for {sorted(offsets)} (a calibration "
+                                   "of measured torques, identification's): not part of the model, never fed forward")
         if tuple(gravity) != DEFAULT_GRAVITY and tuple(gravity) != tuple(loaded.device.spec.gravity):
             node.get_logger().warning(f"parameter 'gravity' {list(gravity)} is not used: the model file {path} "
                                       f"gives its own, {list(loaded.device.spec.gravity)} m/s² (the parameter is "
