@@ -273,3 +273,58 @@ def test_a_real_looking_recording_identifies_offsets_and_predicts_another_motion
     without = fit_dynamics(MODEL.spec, motion.q, motion.qd, motion.qdd, motion.tau)  # offsets taken as model
     worse = np.sqrt(((Chain(without.spec).inverse_dynamics(q2, qd2, qdd2) - truth) ** 2).mean(axis=0))
     assert worse.sum() > 2 * error.sum(), (worse, error)
+
+
+def test_a_urdf_arm_with_a_hand_identifies_offsets_and_predicts_another_motion_within_two_percent():
+    """Issue 29 point 7 on a URDF arm: the UR5e with a two-finger gripper (its fingers and a camera
+    locked off the chain and merged into the bodies they hang from, as a real arm's URDF has them),
+    its masses 10 % off, 0.3 kg more in the hand, viscous friction, a torque offset per joint, noisy
+    torques (0.5 % of each joint's RMS) at 1 kHz with 2 % of the samples dropped and bursts of
+    6 ms lost. Fitted with offsets through the tool's motion estimate, the model predicts a
+    different motion within 2 % on every joint and the offsets come back within 3 standard errors."""
+    from dataclasses import replace
+
+    import test_urdf
+    from lagrange_dynamics.identification.motion import estimate_motions
+    from lagrange_dynamics.urdf import device_from_urdf
+    locked = {"right_finger_joint": 0.015, "left_finger_joint": 0.02, "camera_joint": 0.7}
+    model_spec = device_from_urdf(test_urdf.gripper_ur5e(), [("arm", "base_link", "tool0")], locked_joints=locked)
+    assert {name for name, _ in model_spec.arms[0].locked_joints} >= set(locked)  # the hand is on the model
+    arm = perturbed_spec(model_spec, 0.1, 0.3, (0.0, 0.0, 0.04)).arms[0]
+    arm = replace(arm, links=tuple(replace(link, viscous_friction=0.2 + 0.1 * k) for k, link in enumerate(arm.links)))
+    plant, model = Chain(arm), Chain(model_spec.arms[0])
+    rate = 1000.0
+
+    def motion(seed: int, seconds: float):
+        rng = np.random.default_rng(seed)
+        t = np.arange(0.0, seconds, 1.0 / rate)
+        w = 2 * np.pi * 0.1 * np.arange(1, 6)
+        a, b = rng.uniform(-0.3, 0.3, (2, 5, 6))
+        s, c = np.sin(np.outer(t, w)), np.cos(np.outer(t, w))
+        return t, s @ (a / w[:, None]) - c @ (b / w[:, None]), c @ a + s @ b, -s @ (a * w[:, None]) + c @ (b * w[:, None])
+
+    t, q, qd, qdd = motion(21, 20.0)
+    exact = plant.inverse_dynamics(q, qd, qdd)
+    offsets = np.array([0.8, -0.6, 0.4, 0.1, -0.05, 0.03])
+    rng = np.random.default_rng(22)
+    noise = 0.005 * np.sqrt((exact ** 2).mean(axis=0))
+    measured = exact + offsets + rng.normal(size=q.shape) * noise
+    keep = rng.random(t.size) > 0.02
+    for start in (3000, 9000, 15000):
+        keep[start:start + 6] = False
+    split = estimate_motions(t[keep], q[keep], qd[keep], measured[keep], cutoff_hz=10.0, trim_s=0.5)
+    estimate = split.pieces[0]
+    assert len(split.pieces) == 1
+    fit = fit_dynamics(model.spec, estimate.q, estimate.qd, estimate.qdd, estimate.tau, offsets=True,
+                       correlated_samples=rate / (2 * 10.0))
+    z = (fit.offsets - offsets) / fit.offset_standard_error
+    print("offsets", fit.offsets.round(4), "±", fit.offset_standard_error.round(4), "z", z.round(2))
+    assert (np.abs(z) < 3).all(), z
+    _, q2, qd2, qdd2 = motion(23, 10.0)
+    truth = plant.inverse_dynamics(q2, qd2, qdd2)
+    relative = (np.sqrt(((Chain(fit.spec).inverse_dynamics(q2, qd2, qdd2) - truth) ** 2).mean(axis=0))
+                / np.sqrt((truth ** 2).mean(axis=0)))
+    nominal = (np.sqrt(((model.inverse_dynamics(q2, qd2, qdd2) - truth) ** 2).mean(axis=0))
+               / np.sqrt((truth ** 2).mean(axis=0)))
+    print("another motion, relative RMS per joint: identified", relative.round(4), "nominal", nominal.round(4))
+    assert (relative < 0.02).all(), relative
