@@ -12,7 +12,9 @@ Conventions (design.md §1). A chain of n rigid links; link i is moved by joint 
 * ``origin_rpy`` [rad] (optional, default 0): a fixed rotation of joint i's frame relative to link
   i−1, applied before the joint motion (URDF ``<origin rpy>``); zero gives the seed's model.
 * ``effort_limit`` [N m | N] (optional, default unlimited; > 0: :func:`check_limit`); ``friction`` (optional):
-  ``{viscous: [N m s/rad], coulomb: [N m]}``, part of the non-drive forces Y.
+  ``{viscous: [N m s/rad], coulomb: [N m], coulomb_velocity: [rad/s]}``, part of the non-drive
+  forces Y: viscous q̇ + coulomb · s(q̇), with s = sign, or, for ``coulomb_velocity`` v > 0, the
+  smooth tanh(q̇ / v) real drives show (identification chooses v by held-out error).
 * plausibility limits (optional, default none): ``position_limits: [lower, upper]`` [rad | m],
   ``velocity_limit`` [rad/s | m/s], ``acceleration_limit`` [rad/s² | m/s²]. The node and replay
   reject measured states and setpoints outside them (widened by a margin) as bad input.
@@ -64,7 +66,7 @@ _LINK_REQUIRED = ("joint", "type", "axis", "mass", "inertia")
 _ARM_KEYS = {"name", "base", "links", "tool"}
 _BASE_KEYS = {"xyz", "rpy"}
 _DEVICE_KEYS = {"name", "gravity", "arms", "calibration"}  # calibration: model_calibration.py
-_FRICTION_KEYS = {"viscous", "coulomb"}
+_FRICTION_KEYS = {"viscous", "coulomb", "coulomb_velocity"}
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 MAX_GRAVITY = 100.0  # [m/s²] the largest |g| a model may have (about 10 g): beyond it, a unit or typing error
 
@@ -106,6 +108,7 @@ class LinkSpec:
     effort_limit: float = math.inf
     viscous_friction: float = 0.0
     coulomb_friction: float = 0.0
+    coulomb_velocity: float = 0.0  # [rad/s | m/s] the Coulomb term's tanh width; 0: sign (module docstring)
     origin_rotation: Mat3 | None = None  # exact matrix (from URDF), used instead of origin_rpy when set
     position_limits: tuple[float, float] = (-math.inf, math.inf)  # [rad | m], lower < upper
     velocity_limit: float = math.inf  # [rad/s | m/s], |q̇| bound
@@ -387,13 +390,14 @@ def _link(data: Any, where: _Where, index: int) -> LinkSpec:
         if not lower < upper:
             raise where.error("position_limits", f"expected [lower, upper] with lower < upper, got {[lower, upper]}")
         position_limits = (lower, upper)
-    viscous = coulomb = 0.0
+    viscous = coulomb = coulomb_velocity = 0.0
     if data.get("friction") is not None:
         friction = _check_keys(data["friction"], _FRICTION_KEYS, where, "friction")
         viscous = _number(friction.get("viscous", 0.0), where, "friction.viscous")
         coulomb = _number(friction.get("coulomb", 0.0), where, "friction.coulomb")
-        if viscous < 0.0 or coulomb < 0.0:
-            raise where.error("friction", "viscous and coulomb coefficients must be ≥ 0")
+        coulomb_velocity = _number(friction.get("coulomb_velocity", 0.0), where, "friction.coulomb_velocity")
+        if viscous < 0.0 or coulomb < 0.0 or coulomb_velocity < 0.0:
+            raise where.error("friction", "viscous, coulomb and coulomb_velocity must be ≥ 0")
     return LinkSpec(
         joint=joint,
         type=jtype,
@@ -406,6 +410,7 @@ def _link(data: Any, where: _Where, index: int) -> LinkSpec:
         effort_limit=limit,
         viscous_friction=viscous,
         coulomb_friction=coulomb,
+        coulomb_velocity=coulomb_velocity,
         position_limits=position_limits,
         velocity_limit=velocity_limit,
         acceleration_limit=acceleration_limit,

@@ -40,6 +40,8 @@ def _link_to_dict(link: LinkSpec) -> dict:
         out["effort_limit"] = float(link.effort_limit)
     if link.viscous_friction or link.coulomb_friction:
         out["friction"] = {"viscous": float(link.viscous_friction), "coulomb": float(link.coulomb_friction)}
+        if link.coulomb_velocity:
+            out["friction"]["coulomb_velocity"] = float(link.coulomb_velocity)
     if link.position_limits != (-math.inf, math.inf):
         out["position_limits"] = _floats(link.position_limits)
     for key in ("velocity_limit", "acceleration_limit"):

@@ -10,7 +10,7 @@ numbers identification fits sit beside it, per joint, readable and diffable::
         mass: 3.95                      # [kg] the body the joint moves
         com: [0.0, -0.03, 0.12]         # [m] its centre of mass, in the joint's child link frame
         inertia: [0.1, 0.09, 0.02, 0.0, 0.0, 0.001]   # [kg m²] about the COM, that frame: ixx iyy izz ixy ixz iyz
-        friction: {viscous: 0.2, coulomb: 0.4}        # [N m s/rad, N m | N s/m, N]
+        friction: {viscous: 0.2, coulomb: 0.4}        # [N m s/rad, N m | N s/m, N]; coulomb_velocity [rad/s | m/s]
 
 "The body the joint moves" is what the URDF mapping builds (:mod:`lagrange_dynamics.urdf`): the
 child link with every link rigidly attached to it and every locked subtree hanging from it. Each
@@ -58,7 +58,7 @@ def check_overrides(data: Any, where: _Where) -> dict[str, dict]:
             checked["inertia"] = _inertia_tensor(entry["inertia"], at)
         if "friction" in entry:
             friction = _check_keys(entry["friction"], _FRICTION_KEYS, at, "friction")
-            for key in ("viscous", "coulomb"):  # each given one replaces that coefficient only
+            for key in ("viscous", "coulomb", "coulomb_velocity"):  # each given one replaces that one only
                 if key in friction:
                     value = _number(friction[key], at, f"friction.{key}")
                     if value < 0.0:
@@ -81,6 +81,8 @@ def _override_link(link: LinkSpec, entry: Mapping[str, Any], where: str) -> Link
         out = replace(out, viscous_friction=entry["viscous"])
     if "coulomb" in entry:
         out = replace(out, coulomb_friction=entry["coulomb"])
+    if "coulomb_velocity" in entry:
+        out = replace(out, coulomb_velocity=entry["coulomb_velocity"])
     return out
 
 
@@ -112,4 +114,6 @@ def overrides_of(spec: DeviceSpec) -> dict[str, dict]:
                 "mass": float(link.mass), "com": [float(-v) for v in link.r_a],
                 "inertia": [float(inertia[a, b]) for a, b in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))],
                 "friction": {"viscous": float(link.viscous_friction), "coulomb": float(link.coulomb_friction)}}
+            if link.coulomb_velocity:
+                out[link.joint]["friction"]["coulomb_velocity"] = float(link.coulomb_velocity)
     return out

@@ -494,6 +494,10 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
             effort = float(link.effort_limit) if math.isfinite(link.effort_limit) else NO_LIMIT
             velocity = float(link.velocity_limit) if math.isfinite(link.velocity_limit) else NO_LIMIT
             out.append(f'    <limit effort="{effort!r}" lower="{lower!r}" upper="{upper!r}" velocity="{velocity!r}"/>')
+            if link.coulomb_velocity:
+                raise ModelError(f"joint {link.joint!r}: a smooth Coulomb friction (coulomb_velocity "
+                                 f"{link.coulomb_velocity:g}) has no place in URDF's <dynamics>: write the model as "
+                                 "YAML (beside a URDF: its overrides)")
             if link.viscous_friction or link.coulomb_friction:
                 out.append(f'    <dynamics damping="{float(link.viscous_friction)!r}" '
                            f'friction="{float(link.coulomb_friction)!r}"/>')

@@ -45,6 +45,8 @@ def random_arm(rng: np.random.Generator, n: int, *, friction: bool = True, name:
             link["origin_rpy"] = rng.uniform(-math.pi, math.pi, 3).tolist()
         if friction and rng.random() < 0.3:
             link["friction"] = {"viscous": float(rng.uniform(0, 0.5)), "coulomb": float(rng.uniform(0, 0.5))}
+            if link["friction"]["coulomb"] > 0.25:  # a smooth Coulomb (tanh) on about half of them, no new draw
+                link["friction"]["coulomb_velocity"] = link["friction"]["coulomb"] / 5.0
         links.append(link)
     return {
         "name": name,
@@ -135,7 +137,7 @@ def newton_euler(arm: dict, gravity, q, qd, qdd) -> tuple[np.ndarray, dict]:
         m = m + fr["moment"] + np.cross(fr["com"] - fr["origin"], fr["force"])
         tau[i] = fr["axis"] @ (m if fr["revolute"] else f)
         friction = links[i].get("friction") or {}
-        tau[i] += friction.get("viscous", 0.0) * qd[i] + friction.get("coulomb", 0.0) * np.sign(qd[i])
+        tau[i] += friction.get("viscous", 0.0) * qd[i] + friction.get("coulomb", 0.0) * _coulomb(qd[i], friction)
         child_origin = fr["origin"]
     return tau, {"frames": frames}
 
@@ -174,8 +176,14 @@ def friction_torque(arm: dict, qd) -> np.ndarray:
     out = np.zeros(len(arm["links"]))
     for i, link in enumerate(arm["links"]):
         fr = link.get("friction") or {}
-        out[i] = fr.get("viscous", 0.0) * qd[i] + fr.get("coulomb", 0.0) * np.sign(qd[i])
+        out[i] = fr.get("viscous", 0.0) * qd[i] + fr.get("coulomb", 0.0) * _coulomb(qd[i], fr)
     return out
+
+
+def _coulomb(rate: float, friction: dict) -> float:
+    """sign(q̇), or tanh(q̇ / v) for a smooth Coulomb of width v = coulomb_velocity > 0."""
+    width = friction.get("coulomb_velocity", 0.0)
+    return np.tanh(rate / width) if width > 0 else np.sign(rate)
 
 
 def pinocchio_dynamics(model: pin.Model, arm: dict, q, qd, qdd):

@@ -258,8 +258,8 @@ def test_batched_compensation_equals_the_cycle_form():
     qd[::4] *= 0.01  # inside the friction band too
     batched = compensation_torques(chain, q, qd, qdd, gains)
     for k in range(40):
-        single = compensation_torque(chain.generated, chain.params.viscous, chain.params.coulomb, q[k].tolist(),
-                                     qd[k].tolist(), qdd[k].tolist(), gains)
+        single = compensation_torque(chain.generated, chain.params, q[k].tolist(), qd[k].tolist(), qdd[k].tolist(),
+                                     gains)
         np.testing.assert_allclose(batched[k], single, rtol=0, atol=1e-12)
 
 

@@ -146,6 +146,31 @@ def test_friction_adds_viscous_and_coulomb_terms_to_U():
     np.testing.assert_allclose(chain.inverse_dynamics([0.3], [-2.0], [1.0]), [0.1 - 1.0 - 0.2])
 
 
+@pytest.mark.parametrize("backend", ["compiled", "python"])
+def test_a_smooth_coulomb_is_tanh_of_the_velocity_over_its_width_in_every_form(backend, monkeypatch):
+    """Issue 29 point 3: friction.coulomb_velocity v > 0 makes the Coulomb term coulomb · tanh(q̇ / v)
+    (real drives turn over smoothly through zero velocity); 0 keeps sign(q̇). The C kernel, the
+    generated code, the Lagrangian form and the regressor agree, near zero velocity too."""
+    from lagrange_dynamics.dynamics.compiled import BACKEND_VARIABLE
+    from lagrange_dynamics.dynamics.regressor import parameters, regressor
+    monkeypatch.setenv(BACKEND_VARIABLE, backend)
+    arm = {"name": "a", "links": [{"joint": "j", "type": "revolute", "axis": "z", "mass": 1.0,
+                                   "inertia": [0.1, 0.1, 0.1],
+                                   "friction": {"viscous": 0.5, "coulomb": 0.2, "coulomb_velocity": 0.05}}]}
+    chain = Chain.from_dict(arm, [0.0, 0.0, -9.81])
+    for rate in (2.0, 0.05, 0.01, 0.0, -0.03):
+        expected = 0.5 * rate + 0.2 * np.tanh(rate / 0.05)
+        np.testing.assert_allclose(chain.bias_forces([0.3], [rate]), [expected], rtol=0, atol=1e-14)
+        np.testing.assert_allclose(chain.inverse_dynamics([0.3], [rate], [1.0]), [0.1 + expected], rtol=0, atol=1e-14)
+        lagrangian = chain.mass_matrix([0.3]) @ [1.0] + chain.bias_forces([0.3], [rate])  # P = M q̈ + U, eqs. (3), (5)
+        np.testing.assert_allclose(lagrangian, [0.1 + expected], rtol=0, atol=1e-14)
+        np.testing.assert_allclose(regressor(chain.spec, [0.3], [rate], [1.0]) @ parameters(chain.spec),
+                                   [0.1 + expected], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(chain.inverse_dynamics([[0.3]] * 3, [[0.01], [0.0], [-0.01]], [[0.0]] * 3)[:, 0],
+                               0.5 * np.array([0.01, 0.0, -0.01]) + 0.2 * np.tanh(np.array([0.2, 0.0, -0.2])),
+                               rtol=0, atol=1e-14)
+
+
 @pytest.mark.parametrize("bad, message", [
     (np.zeros(5), r"q: expected shape \(6,\) or \(N, 6\)"),
     (np.zeros((2, 3)), r"q: expected shape"),

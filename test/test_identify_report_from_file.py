@@ -210,3 +210,47 @@ def test_a_bad_calibration_is_refused_naming_the_field(tmp_path, calibration, me
     path.write_text(yaml.safe_dump(data))
     with pytest.raises(ModelError, match=re.escape(message)):
         read_device_file(path)
+
+
+def test_a_smooth_coulomb_is_chosen_per_joint_by_held_out_error_and_the_file_reproduces_the_report(tmp_path, capsys):
+    """Issue 29 point 3: a plant whose Coulomb friction turns over smoothly (coulomb · tanh(q̇ / 0.05),
+    as real drives do). --coulomb-velocity 0 0.05 0.2 fits each candidate, each joint takes the one
+    that predicts its held-out torques best (reported per joint, with every candidate's figure),
+    the identified YAML carries the widths, and recomputed from it the held-out RMS is the report's
+    to 1e-9. The choice beats sign-only friction where the Coulomb term matters."""
+    left = replace(SPEC, arms=SPEC.arms[:1])
+    plant_spec = perturbed_spec(left, 0.1, 0.05, (0.0, 0.0, 0.03))
+    plant_spec = replace(plant_spec, arms=(replace(plant_spec.arms[0], links=tuple(
+        replace(link, viscous_friction=0.05, coulomb_friction=0.3, coulomb_velocity=0.05)
+        for link in plant_spec.arms[0].links)),))
+    from lagrange_dynamics.model_export import write_device_yaml
+    model = write_device_yaml(left, tmp_path / "left.yaml")
+    plant = Device(plant_spec)
+    bag = record(tmp_path / "a.mcap", plant, 0)
+    out = tmp_path / "identified.yaml"
+    assert identify_main([str(bag), "--model", str(model), "--out", str(out), "--cutoff", "5",
+                          "--coulomb-velocity", "0", "0.05", "0.2"]) == 0
+    printed = capsys.readouterr().out
+    report = json.loads((tmp_path / "identified_report.json").read_text())
+    entry = report["arms"]["left"]
+    chosen = entry["coulomb_velocity"]
+    table = entry["coulomb_choice"]["held_out_rms"]
+    with capsys.disabled():
+        print({j: (chosen[j], np.round(table[j], 4).tolist()) for j in chosen})
+    assert entry["coulomb_choice"]["candidates"] == [0.0, 0.05, 0.2]
+    for joint, rms in table.items():
+        assert chosen[joint] == [0.0, 0.05, 0.2][int(np.argmin(rms))] and f"{joint}: Coulomb" in printed
+    assert sum(v == 0.05 for v in chosen.values()) >= 4  # the truth, where the data tell the shapes apart
+    assert sum(min(rms) for rms in table.values()) < 0.8 * sum(rms[0] for rms in table.values())  # beats sign
+    written = Device(read_device_file(out))
+    assert [link.coulomb_velocity for link in written.spec.arms[0].links] == list(chosen.values())
+    chain = written.arms["left"]
+    held = []
+    for piece in pieces_of(bag, chain.joint_names, report["cutoff_hz"], report["trim_s"]):
+        held += split_tail([piece], report["holdout_share"])[1]
+    np.testing.assert_allclose(rms_of(chain, held, np.zeros(chain.n)), entry["validation_rms"]["identified"],
+                               rtol=1e-9, atol=1e-12)
+    # a URDF cannot hold the widths: refused, naming why and what to write instead
+    assert identify_main([str(bag), "--model", str(model), "--out", str(tmp_path / "x.urdf"), "--cutoff", "5",
+                          "--coulomb-velocity", "0.05"]) == 2
+    assert "has no place in URDF's <dynamics>" in capsys.readouterr().err

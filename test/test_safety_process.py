@@ -362,16 +362,26 @@ def test_one_joint_state_per_arm_at_different_rates(tmp_path, peer):
     left_names, right_names = NAMES[:6], NAMES[6:]
     q_left, q_right = Q[:6], Q[6:] + 0.05
     expected = DEVICE.gravity_forces(np.r_[q_left, q_right])
-    with running_node(tmp_path, peer, "state_source: measured\ndiagnostics_period: 0.25\nstate_timeout: 0.2"):
-        start_count = len(peer.commands)
-        t_end = time.monotonic() + 1.0
-        k = 0
-        while time.monotonic() < t_end:  # left every 5 ms, right every 20 ms
-            peer.state_pub.publish(joint_state(left_names, q_left, np.zeros(6)))
-            if k % 4 == 0:
-                right_pub.publish(joint_state(right_names, q_right, np.zeros(6)))
-            k += 1
-            peer.spin_for(0.005)
+    # the node at real-time priority, as beside a busy machine (a stall of its own would zero an arm, rightly)
+    with running_node(tmp_path, peer, "state_source: measured\ndiagnostics_period: 0.25\nstate_timeout: 0.2\n"
+                                      "thread_priority: 50"):
+        for attempt in range(3):  # the harness's own stall (issue 28 point 9): measured, and the phase retried
+            start_count = len(peer.commands)
+            t_end = time.monotonic() + 1.0
+            k, sent = 0, []
+            while time.monotonic() < t_end:  # left every 5 ms, right every 20 ms
+                peer.state_pub.publish(joint_state(left_names, q_left, np.zeros(6)))
+                if k % 4 == 0:
+                    right_pub.publish(joint_state(right_names, q_right, np.zeros(6)))
+                    sent.append(time.monotonic())
+                k += 1
+                peer.spin_for(0.005)
+            gap = float(np.diff(sent).max())
+            if gap < 0.1:  # every arm's state well inside state_timeout: the node must never have zeroed
+                break
+            print(f"the test's publisher stalled {gap * 1e3:.0f} ms (a loaded machine): phase retried")
+        else:
+            pytest.skip(f"the test's own publisher stalled longer than 100 ms in each of 3 tries ({gap * 1e3:.0f} ms)")
         both = np.asarray(peer.commands[start_count + 10:])  # after both arms had a state
         assert len(both) > 50, len(both)
         np.testing.assert_allclose(both, np.tile(expected, (len(both), 1)), rtol=0, atol=1e-9)

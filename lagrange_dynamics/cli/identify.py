@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -81,6 +82,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--effort-joints", help="comma-separated: the joint of each value of a Float64MultiArray "
                                                 "--effort-topic (default: the model's joints in order)")
     parser.add_argument("--cutoff", type=float, default=10.0, help="the filters' cut-off [Hz] (default %(default)g)")
+    parser.add_argument("--coulomb-velocity", type=float, nargs="+", metavar="V",
+                        help="candidate widths of a smooth Coulomb friction, coulomb * tanh(qd / V) [rad/s | m/s] "
+                             "(0: sign); each joint takes the one whose fit predicts its held-out torques best "
+                             "(default: the input model's own)")
     parser.add_argument("--trim", type=float, default=1.0, help="seconds dropped at each end of a bag, where the "
                         "zero-phase filter's start-up and end spoil q̈ (default %(default)g, the identify demo's)")
     parser.add_argument("--report", type=Path, help="the report (JSON; default: beside --out, <stem>_report.json)")
@@ -241,6 +246,8 @@ def _run(args) -> int:
         return fail(f"--holdout must be in [0, 1), got {holdout:g}")
     if args.max_gap is not None and not args.max_gap > 0:
         return fail(f"--max-gap must be > 0, got {args.max_gap:g}")
+    if args.coulomb_velocity is not None and not all(math.isfinite(v) and v >= 0 for v in args.coulomb_velocity):
+        return fail(f"--coulomb-velocity: each candidate must be a finite number >= 0, got {args.coulomb_velocity}")
     seen: list[Path] = []
     for bag in [*args.bags, *args.validate]:  # a bag both fitted and "held out" would judge the fit on itself
         twin = next((other for other in seen if _same_file(bag, other)), None)
@@ -263,6 +270,9 @@ def _run(args) -> int:
         training, held_out = _hold_out(loaded, validation, holdout, args.bags)
     except LagrangeError as exc:
         return fail(str(exc))
+    if args.coulomb_velocity and len(args.coulomb_velocity) > 1 and not held_out:
+        return fail("--coulomb-velocity with several candidates chooses by held-out error: hold some data out "
+                    "(--holdout > 0 or --validate)")
     if not held_out:
         print("note: nothing held out (--holdout 0 and no --validate): the figures and the gate are on the training "
               "data, which the fit was made to match: they say little of what it predicts")
@@ -280,8 +290,26 @@ def _run(args) -> int:
         print(f"arm {arm_spec.name}: {q.shape[0]} samples from {len(args.bags)} recording(s) at "
               f"{training[arm_spec.name][0].rate_hz:.0f} Hz, fitting ...", flush=True)
         from tqdm import tqdm
+        rate = training[arm_spec.name][0].rate_hz
+        choice = None
+        if args.coulomb_velocity:  # the Coulomb term's shape per joint, by held-out error (identification/friction_choice.py)
+            from lagrange_dynamics.identification.friction_choice import choose_coulomb_velocities, with_coulomb_velocities
+            try:
+                if len(args.coulomb_velocity) > 1:
+                    choice = choose_coulomb_velocities(
+                        arm_spec, args.coulomb_velocity, (q, qd, qdd, tau), _stack(held_out[arm_spec.name]),
+                        lambda s, *data: fit_dynamics(s, *data, offsets=args.offsets,
+                                                      correlated_samples=rate / (2.0 * args.cutoff)))
+                    arm_spec = with_coulomb_velocities(arm_spec, choice.chosen)
+                else:
+                    arm_spec = with_coulomb_velocities(arm_spec, args.coulomb_velocity * len(arm_spec.links))
+            except LagrangeError as exc:
+                return fail(f"arm {arm_spec.name}: {exc}")
+            if choice is not None:
+                for name, v, row in zip(arm_spec.joint_names, choice.chosen, choice.held_out_rms.T):
+                    print(f"  {name}: Coulomb {'sign' if v == 0 else f'tanh(qd / {v:g})'} (held-out RMS per candidate "
+                          f"{', '.join(f'{c:g}: {r:.4g}' for c, r in zip(choice.candidates, row))})")
         with tqdm(total=q.shape[0], unit="sample", desc=f"fit {arm_spec.name}", disable=not sys.stderr.isatty()) as bar:
-            rate = training[arm_spec.name][0].rate_hz
             try:
                 fit = fit_dynamics(arm_spec, q, qd, qdd, tau, progress=lambda k: bar.update(k - bar.n),
                                    offsets=args.offsets,
@@ -301,7 +329,12 @@ def _run(args) -> int:
             "training_rms": {"nominal": (_rms(chain.inverse_dynamics(q, qd, qdd) + nominal_offsets - tau) if args.offsets
                                          else fit.rms_before.tolist()), "identified": fit.rms_after.tolist()},
             "torque_offsets": [{"joint": name, "value": float(v), "standard_error": float(e)}
-                               for name, v, e in zip(chain.joint_names, fit.offsets, fit.offset_standard_error)]}
+                               for name, v, e in zip(chain.joint_names, fit.offsets, fit.offset_standard_error)],
+            "coulomb_velocity": {link.joint: float(link.coulomb_velocity) for link in fit.spec.links}}
+        if choice is not None:
+            entry["coulomb_choice"] = {"candidates": choice.candidates.tolist(),
+                                       "held_out_rms": {link.joint: choice.held_out_rms[:, j].tolist()
+                                                        for j, link in enumerate(arm_spec.links)}}
         if held_out:
             vq, vqd, vqdd, vtau = _stack(held_out[arm_spec.name])
             entry["held_out_samples"] = int(vq.shape[0])

@@ -4,7 +4,7 @@
  * symbols of dynamics/rnea_codegen.py (its docstring has the equations; they are not repeated here),
  * for any chain, with nothing generated or compiled per chain. A chain is one flat array of doubles
  * (compiled.pack: k0, kc, ks (n,3,3), axis (n,3), revolute, mass (n), inertia (n,3,3), r_a, r_e (n,3),
- * origin (n,3,3), viscous, coulomb (n), a0 (3)): 58 n + 3 numbers. States are C-contiguous doubles,
+ * origin (n,3,3), viscous, coulomb, coulomb_velocity (n), a0 (3)): 59 n + 3 numbers. States are C-contiguous doubles,
  * N samples of n: N is the buffer's length over n, so one entry point serves one state and a
  * trajectory. Arguments are read through the buffer protocol (public CPython API only).
  *
@@ -23,7 +23,7 @@
 #include <string.h>
 #include <unistd.h>
 
-#define PER_JOINT 58
+#define PER_JOINT 59
 #define MAX_JOINTS 64
 /* A trajectory of at least this many samples is split over the machine's cores (threads of this call,
    joined before it returns: no pool survives a fork); LAGRANGE_DYNAMICS_THREADS=1 keeps one. */
@@ -32,7 +32,7 @@
 
 typedef struct {
     Py_ssize_t n;
-    const double *k0, *kc, *ks, *axis, *revolute, *mass, *inertia, *r_a, *r_e, *origin, *viscous, *coulomb, *a0;
+    const double *k0, *kc, *ks, *axis, *revolute, *mass, *inertia, *r_a, *r_e, *origin, *viscous, *coulomb, *coulomb_velocity, *a0;
 } Chain;
 
 typedef struct {
@@ -57,6 +57,7 @@ static int unpack(const double *p, Py_ssize_t length, Chain *c) {
     c->origin = p; p += 9 * n;
     c->viscous = p; p += n;
     c->coulomb = p; p += n;
+    c->coulomb_velocity = p; p += n;
     c->a0 = p;
     return 1;
 }
@@ -167,7 +168,8 @@ static void rnea(const double *q, const double *qd, const double *qdd, const Cha
         if (velocity) {
             const double rate = qd[i];
             tau += c->viscous[i] * rate;
-            if (rate > 0.0) tau += c->coulomb[i];
+            if (c->coulomb_velocity[i] > 0.0) tau += c->coulomb[i] * tanh(rate / c->coulomb_velocity[i]);
+            else if (rate > 0.0) tau += c->coulomb[i];  /* dynamics/friction.py: sign, or tanh(q̇ / v) */
             else if (rate < 0.0) tau -= c->coulomb[i];
         }
         out[i] = tau;
@@ -257,7 +259,8 @@ static void regressor(const double *q, const double *qd, const double *qdd, cons
     }
     for (Py_ssize_t j = 0; j < n; j++) {
         out[j * p + 10 * n + j] = qd[j];
-        out[j * p + 11 * n + j] = qd[j] > 0.0 ? 1.0 : (qd[j] < 0.0 ? -1.0 : (qd[j] == 0.0 ? 0.0 : qd[j]));
+        out[j * p + 11 * n + j] = c->coulomb_velocity[j] > 0.0 ? tanh(qd[j] / c->coulomb_velocity[j])
+            : (qd[j] > 0.0 ? 1.0 : (qd[j] < 0.0 ? -1.0 : (qd[j] == 0.0 ? 0.0 : qd[j])));
     }
 }
 

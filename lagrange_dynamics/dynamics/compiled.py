@@ -39,13 +39,14 @@ BACKEND_VARIABLE = "LAGRANGE_DYNAMICS_BACKEND"
 
 
 def pack(params: ChainParameters) -> np.ndarray:
-    """One chain's constants as the kernel reads them: a flat (58 n + 3,) array in the order of
+    """One chain's constants as the kernel reads them: a flat (59 n + 3,) array in the order of
     ``_rnea.c``'s ``unpack`` (E_i = k0 + cos q_i kc + sin q_i ks; a0 = −R_0ᵀ g the base's acceleration)."""
     k0, kc, ks = params.joint_rotation_terms()
     parts = (k0, kc, ks, params.axis, params.revolute, params.mass, params.inertia, params.r_a, params.r_e,
-             params.origin, params.viscous, params.coulomb, -(params.base_rotation.T @ params.gravity))
+             params.origin, params.viscous, params.coulomb, params.coulomb_velocity,
+             -(params.base_rotation.T @ params.gravity))
     packed = np.concatenate([np.asarray(part, dtype=np.float64).ravel() for part in parts])
-    assert packed.size == 58 * params.n + 3  # _rnea.c's PER_JOINT
+    assert packed.size == 59 * params.n + 3  # _rnea.c's PER_JOINT
     return packed
 
 

@@ -12,7 +12,8 @@ column j of the seed's 3 × n matrix is ``[:, i, j, :]``; columns j > i are zero
     ∂b_ij/∂q_s = a_min(j,s) × b_i,max(j,s)  (j, s ≤ i)                            eq. (24), closed form
     ∂C_ij/∂q_s = R_iᵀ (a_j × a_s)  (j < s ≤ i), else 0                            eq. (26), closed form
     U     = Ṁ q̇ − ½ [q̇ᵀ (∂M/∂q_k) q̇]_k − Y,  Ṁ = Σ_s (∂M/∂q_s) q̇_s                eq. (3)
-    Y     = Σ_i m_i B_iᵀ g − (viscous q̇ + coulomb sign q̇)                         non-drive forces
+    Y     = Σ_i m_i B_iᵀ g − (viscous q̇ + coulomb s(q̇))                           non-drive forces
+            (s: sign, or tanh(q̇ / v) for a joint's coulomb_velocity v > 0: dynamics/friction.py)
     P     = M q̈ + U (eq. 5);   q̈ = M⁻¹ (P − U) (eq. 4, a linear solve)
 """
 
@@ -22,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lagrange_dynamics.dynamics.friction import friction_torque
 from lagrange_dynamics.dynamics.kinematics import ChainKinematics, cross, forward_kinematics
 from lagrange_dynamics.dynamics.parameters import ChainParameters
 
@@ -94,7 +96,7 @@ def mass_matrix_derivatives(params: ChainParameters, jac: LagrangeJacobians) -> 
 def non_drive_forces(params: ChainParameters, jac: LagrangeJacobians, qd: np.ndarray) -> np.ndarray:
     """Y = Σ m_i B_iᵀ g − friction(q̇): (N, n) [N m | N]."""
     gravity = np.einsum("i,nijx,x->nj", params.mass, jac.B, params.gravity)
-    return gravity - (params.viscous * qd + params.coulomb * np.sign(qd))
+    return gravity - friction_torque(qd, params.viscous, params.coulomb, params.coulomb_velocity)
 
 
 def bias_forces(params: ChainParameters, jac: LagrangeJacobians, qd: np.ndarray) -> np.ndarray:

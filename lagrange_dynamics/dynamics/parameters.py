@@ -34,7 +34,8 @@ class ChainParameters:
         r_a: (n, 3) link frame, COM → joint i [m].  r_e: (n, 3) link frame, COM → joint i+1 [m].
         base_rotation: (3, 3) R_0, the arm base orientation in the device frame.
         gravity: (3,) gravity acceleration in the device frame [m/s²].
-        viscous, coulomb: (n,) friction coefficients. effort_limit: (n,) [N m | N], inf = none.
+        viscous, coulomb: (n,) friction coefficients; coulomb_velocity: (n,) the Coulomb term's tanh
+            width [rad/s | m/s], 0 = sign (dynamics/friction.py). effort_limit: (n,) [N m | N], inf = none.
     """
 
     revolute: np.ndarray
@@ -49,6 +50,7 @@ class ChainParameters:
     viscous: np.ndarray
     coulomb: np.ndarray
     effort_limit: np.ndarray
+    coulomb_velocity: np.ndarray = None  # (n,); from_spec always sets it
 
     @property
     def n(self) -> int:
@@ -64,7 +66,8 @@ class ChainParameters:
                 file): naming the arm, link and field. Nothing non-finite reaches the generated code.
         """
         links = spec.links
-        for field_name in ("axis", "mass", "inertia", "r_a", "r_e", "viscous_friction", "coulomb_friction"):
+        for field_name in ("axis", "mass", "inertia", "r_a", "r_e", "viscous_friction", "coulomb_friction",
+                           "coulomb_velocity"):
             for link in links:
                 if not np.isfinite(np.asarray(getattr(link, field_name), float)).all():
                     raise ModelError(f"arm '{spec.name}': link {link.joint}: field '{field_name}' is not finite")
@@ -87,6 +90,7 @@ class ChainParameters:
             viscous=_frozen([link.viscous_friction for link in links]),
             coulomb=_frozen([link.coulomb_friction for link in links]),
             effort_limit=_frozen([link.effort_limit for link in links]),
+            coulomb_velocity=_frozen([link.coulomb_velocity for link in links]),
         )
 
     def joint_rotation_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

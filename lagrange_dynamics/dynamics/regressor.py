@@ -10,7 +10,8 @@ Pinocchio's order:
 with c = −r̄_a,i the COM and I the inertia about the frame's origin (joint i), I = J̃ + m (|c|² E −
 c cᵀ) by the parallel-axis theorem (J̃: the model's inertia about the COM); then the 2n friction
 coefficients, viscous_1 … viscous_n, coulomb_1 … coulomb_n, as the model's friction viscous q̇ +
-coulomb sign(q̇) has them. Y has p = 12 n columns: (n, p) for one state, (N, n, p) for N.
+coulomb s(q̇) has them (s: sign, or tanh(q̇ / v) for a smooth joint, the joint's
+coulomb_velocity v: given, not fitted). Y has p = 12 n columns: (n, p) for one state, (N, n, p) for N.
 
 How. The Lagrangian's kinetic and potential energies are linear in π (eq. 5 through the paper's
 A, B, C matrices, eqs. 9–20), so P is too. With the compiled kernel (dynamics/_rnea.c,
@@ -31,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from lagrange_dynamics.dynamics.friction import coulomb_shape
 from lagrange_dynamics.errors import ModelError
 from lagrange_dynamics.model import ArmSpec
 
@@ -159,7 +161,7 @@ def stepped_regressor(spec: ArmSpec, q: Any, qd: Any, qdd: Any, columns: Any = N
         elif column < 11 * n:  # viscous of joint j: q̇_j on row j
             j = column - 10 * n
             out[:, j, k] = qds[:, j]
-        else:  # Coulomb of joint j: sign(q̇_j) on row j
+        else:  # Coulomb of joint j: s(q̇_j) on row j (sign, or its tanh: dynamics/friction.py)
             j = column - 11 * n
-            out[:, j, k] = np.sign(qds[:, j])
+            out[:, j, k] = coulomb_shape(qds[:, j], spec.links[j].coulomb_velocity)
     return out[0] if single else out

@@ -18,7 +18,7 @@ i−1 is E_iᵀ v in frame i; u_i has the same coordinates in both. The base acc
              a(P_{i+1}) = a(COM_i) + ω̇_i × r̄_e + ω_i × (ω_i × r̄_e)
     backward f_i = m_i a(COM_i) + E_{i+1} f_{i+1}
              n_i = J̃_i ω̇_i + ω_i × J̃_i ω_i − r̄_a × f_i + E_{i+1} n_{i+1} + (r̄_e + d_{i+1}) × E_{i+1} f_{i+1}
-             P_i = S_i u_i·n_i + (1 − S_i) u_i·f_i + viscous q̇_i + coulomb sign(q̇_i)
+             P_i = S_i u_i·n_i + (1 − S_i) u_i·f_i + viscous q̇_i + coulomb s(q̇_i)   (s: friction.py)
 """
 
 from __future__ import annotations
@@ -230,8 +230,10 @@ def generate_rnea_source(params: ChainParameters, *, with_velocity: bool = True,
         torque = _add(*(_scale(drive[k], u[k]) for k in range(3)))
         if with_velocity and params.viscous[i]:
             torque = _add(torque, _scale(qd[i], params.viscous[i]))
-        if with_velocity and params.coulomb[i]:
-            sign = w.assign(f"sg{i}", _var(f"sign(qd{i})"))
+        if with_velocity and params.coulomb[i]:  # s(q̇): sign, or tanh(q̇ / v) (dynamics/friction.py)
+            velocity = float(params.coulomb_velocity[i])
+            shape = f"tanh(qd{i} * {1.0 / velocity!r})" if velocity > 0.0 else f"sign(qd{i})"
+            sign = w.assign(f"sg{i}", _var(shape))
             torque = _add(torque, _scale(sign, params.coulomb[i]))
         torques[i] = torque
         f_child, n_child = f_i, n_i
@@ -267,8 +269,8 @@ class GeneratedDynamics:
         self.source = generate_rnea_source(params, name="rnea")
         gravity_source = generate_rnea_source(params, with_velocity=False, with_acceleration=False,
                                               name="gravity")
-        scalar_ns = {"cos": math.cos, "sin": math.sin, "sign": _scalar_sign}
-        array_ns = {"cos": np.cos, "sin": np.sin, "sign": np.sign}
+        scalar_ns = {"cos": math.cos, "sin": math.sin, "sign": _scalar_sign, "tanh": math.tanh}
+        array_ns = {"cos": np.cos, "sin": np.sin, "sign": np.sign, "tanh": np.tanh}
         self._rnea_scalar = _compile(self.source, "rnea", dict(scalar_ns))
         self._rnea_array = _compile(self.source, "rnea", dict(array_ns))
         self._gravity_scalar = _compile(gravity_source, "gravity", dict(scalar_ns))

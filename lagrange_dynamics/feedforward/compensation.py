@@ -36,6 +36,7 @@ from typing import Sequence
 
 import numpy as np
 
+from lagrange_dynamics.dynamics.friction import coulomb_shape_of, friction_torque
 from lagrange_dynamics.feedforward.checks import check_setting
 
 __all__ = ["CompensationGains", "DerivativeEstimator", "VelocityDifferentiator", "compensation_torque",
@@ -132,19 +133,21 @@ def smooth_friction(qd: Sequence[float], viscous: Sequence[float], coulomb: Sequ
     return [v * x + c * max(-1.0, min(1.0, x / band)) for x, v, c in zip(qd, viscous, coulomb)]
 
 
-def model_friction(qd: Sequence[float], viscous: Sequence[float], coulomb: Sequence[float]) -> list[float]:
-    """The model's own friction, viscous q̇ + coulomb sign(q̇), as the recursion has it."""
-    return [v * x + c * ((x > 0.0) - (x < 0.0)) for x, v, c in zip(qd, viscous, coulomb)]
+def model_friction(qd: Sequence[float], viscous: Sequence[float], coulomb: Sequence[float],
+                   coulomb_velocity: Sequence[float]) -> list[float]:
+    """The model's own friction, viscous q̇ + coulomb s(q̇), as the recursion has it (dynamics/friction.py)."""
+    return [v * x + c * coulomb_shape_of(x, w) for x, v, c, w in zip(qd, viscous, coulomb, coulomb_velocity)]
 
 
-def compensation_torque(generated, viscous: Sequence[float], coulomb: Sequence[float], q: list[float],
-                        qd: list[float], qdd_hat: list[float], gains: CompensationGains) -> list[float]:
+def compensation_torque(generated, params, q: list[float], qd: list[float], qdd_hat: list[float],
+                        gains: CompensationGains) -> list[float]:
     """τ (n,) [N m | N] without force feedback: k_g G + k_f F̃ + k_c C q̇ + k_m M q̈̂.
 
     Args:
         generated: the arm's recursion, ``Chain.dynamics`` (``gravity_list``, ``inverse_dynamics_list``).
-        viscous, coulomb: the arm's friction coefficients (n,).
+        params: the arm's ChainParameters (its friction: viscous, coulomb, coulomb_velocity (n,)).
     """
+    viscous, coulomb = params.viscous, params.coulomb
     n = len(q)
     zeros = [0.0] * n
     gravity = generated.gravity_list(q)
@@ -153,7 +156,7 @@ def compensation_torque(generated, viscous: Sequence[float], coulomb: Sequence[f
         tau = [t + gains.friction * f for t, f in zip(tau, smooth_friction(qd, viscous, coulomb, gains.friction_band))]
     if gains.coriolis:
         with_velocity = generated.inverse_dynamics_list(q, qd, zeros)
-        friction = model_friction(qd, viscous, coulomb)
+        friction = model_friction(qd, viscous, coulomb, params.coulomb_velocity)
         tau = [t + gains.coriolis * (u - g - f) for t, u, g, f in zip(tau, with_velocity, gravity, friction)]
     if gains.inertia:
         inertial = generated.inverse_dynamics_list(q, zeros, qdd_hat)
@@ -175,7 +178,7 @@ def compensation_torques(chain, q: np.ndarray, qd: np.ndarray, qdd_hat: np.ndarr
     if gains.friction:
         tau = tau + gains.friction * (viscous * qd + coulomb * np.clip(qd / gains.friction_band, -1.0, 1.0))
     if gains.coriolis:
-        friction = viscous * qd + coulomb * np.sign(qd)
+        friction = friction_torque(qd, viscous, coulomb, chain.params.coulomb_velocity)
         tau = tau + gains.coriolis * (chain.inverse_dynamics(q, qd, zeros) - gravity - friction)
     if gains.inertia:
         tau = tau + gains.inertia * (chain.inverse_dynamics(q, zeros, qdd_hat) - gravity)

@@ -506,8 +506,7 @@ class FeedforwardController:
                     level = max(level, Level.WARN)
                     notes.append(f"{name}: {implausible}: compensation at rest (gravity only)")
                 chain = self._chains[name]
-                tau = compensation_torque(gen, chain.params.viscous, chain.params.coulomb, q_arm, qd_arm,
-                                          qdd_arm, self.gains)
+                tau = compensation_torque(gen, chain.params, q_arm, qd_arm, qdd_arm, self.gains)
                 effort += self._with_wrench(name, q_arm, tau, now_ns, notes)
                 q_used += q_arm
                 qd_used += qd_arm
