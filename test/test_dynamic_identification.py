@@ -235,17 +235,20 @@ def test_the_held_out_tail_is_apart_from_the_fit_by_a_guard_on_each_side():
 
 
 def test_a_real_looking_recording_identifies_offsets_and_predicts_another_motion_within_two_percent():
-    """Issue 29 points 3 and 7: a plant with a torque offset per joint (a sensor's), viscous friction
-    and a 0.3 kg gripper the model lacks, recorded at 1 kHz with noisy torques, 2 % of the samples
-    dropped one by one and three bursts of 6 ms lost; through the same motion estimate as the tool
-    (filtered, split at gaps). Fitted with offsets, the model predicts a different motion's torques
-    within 2 % of their RMS on every joint, and the offsets come back within 3 standard errors."""
+    """Issue 29 points 3 and 7: a plant with a torque offset per joint (a sensor's), viscous and smooth
+    Coulomb friction (coulomb · tanh(q̇ / 0.05)) and a 0.3 kg gripper the model lacks, recorded at
+    1 kHz with noisy torques, 2 % of the samples dropped one by one and three bursts of 6 ms lost;
+    through the same motion estimate as the tool (filtered, split at gaps). The Coulomb shape chosen
+    per joint by held-out error (the last fifth), then fitted with offsets, the model predicts a
+    different motion's torques within 2 % of their RMS on every joint, and the offsets come back
+    within 3 standard errors."""
     from dataclasses import replace
 
     from lagrange_dynamics.identification.motion import estimate_motions
     rate = 1000.0
     spec = perturbed_spec(SPEC, 0.1, 0.3, (0.0, 0.0, 0.04)).arms[0]  # the gripper: 0.3 kg on the end link
-    spec = replace(spec, links=tuple(replace(link, viscous_friction=0.05 + 0.02 * k) for k, link in enumerate(spec.links)))
+    spec = replace(spec, links=tuple(replace(link, viscous_friction=0.05 + 0.02 * k, coulomb_friction=0.1 + 0.02 * k,
+                                             coulomb_velocity=0.05) for k, link in enumerate(spec.links)))
     plant = Chain(spec)
     offsets = np.array([0.3, -0.2, 0.5, 0.05, -0.03, 0.02])
     noise = np.array([0.03, 0.03, 0.1, 0.003, 0.003, 0.002])
@@ -259,8 +262,16 @@ def test_a_real_looking_recording_identifies_offsets_and_predicts_another_motion
     split = estimate_motions(t[keep], q[keep], qd[keep], measured[keep], cutoff_hz=10.0, trim_s=0.5)
     assert len(split.pieces) == 1  # 7 ms gaps at 10 Hz: bridged (limit 10 ms)
     motion = split.pieces[0]
-    fit = fit_dynamics(MODEL.spec, motion.q, motion.qd, motion.qdd, motion.tau, offsets=True,
-                       correlated_samples=rate / (2 * 10.0))  # low-passed at 10 Hz: 50 samples per independent one
+    from lagrange_dynamics.identification.friction_choice import choose_coulomb_velocities, with_coulomb_velocities
+    from lagrange_dynamics.identification.motion import split_tail
+    head, tail = split_tail([motion], 0.2)
+    data = lambda pieces: (pieces[0].q, pieces[0].qd, pieces[0].qdd, pieces[0].tau)  # noqa: E731
+    choice = choose_coulomb_velocities(MODEL.spec, [0.0, 0.02, 0.05, 0.2], data(head), data(tail),
+                                       lambda s, *d: fit_dynamics(s, *d, offsets=True, correlated_samples=50.0))
+    print("Coulomb width chosen per joint", choice.chosen, "held-out RMS per candidate", choice.held_out_rms.round(4))
+    assert (choice.chosen == 0.05).sum() >= 4, choice.chosen
+    fit = fit_dynamics(with_coulomb_velocities(MODEL.spec, choice.chosen), motion.q, motion.qd, motion.qdd, motion.tau,
+                       offsets=True, correlated_samples=rate / (2 * 10.0))  # low-passed at 10 Hz: 50 per independent one
     z = (fit.offsets - offsets) / fit.offset_standard_error
     print("offsets", fit.offsets.round(4), "±", fit.offset_standard_error.round(4), "z", z.round(2))
     assert (np.abs(z) < 3).all(), z
@@ -270,7 +281,8 @@ def test_a_real_looking_recording_identifies_offsets_and_predicts_another_motion
     relative = error / np.sqrt((truth ** 2).mean(axis=0))
     print("held-out relative RMS per joint", relative.round(4))
     assert (relative < 0.02).all(), relative
-    without = fit_dynamics(MODEL.spec, motion.q, motion.qd, motion.qdd, motion.tau)  # offsets taken as model
+    without = fit_dynamics(with_coulomb_velocities(MODEL.spec, choice.chosen), motion.q, motion.qd, motion.qdd,
+                           motion.tau)  # offsets taken as model
     worse = np.sqrt(((Chain(without.spec).inverse_dynamics(q2, qd2, qdd2) - truth) ** 2).mean(axis=0))
     assert worse.sum() > 2 * error.sum(), (worse, error)
 
