@@ -448,14 +448,16 @@ def _handle_visual() -> list[str]:
             '      <material name="lagrange_handle"/>', '    </visual>']
 
 
-def spec_to_urdf(spec: DeviceSpec) -> str:
+def spec_to_urdf(spec: DeviceSpec, *, display: bool = False) -> str:
     """The device as URDF text: every arm under one root link ``world``, through its base frame
     (``<arm>_base``) to its tool frame (``<arm>_tool``); for robot_state_publisher, RViz, Foxglove and tests.
     Each link is drawn as a cylinder from its joint to the next (a sphere at each joint), the tool
     as a sphere: the geometry comes from the model, so a 3D view shows the arm as it computes it.
     URDF requires effort, velocity and position limits on these joints: where the model has none,
     it writes ±NO_LIMIT (1e9), which reads back as that finite limit, never reached. Friction is
-    written as ``<dynamics damping friction>`` (viscous, Coulomb), which the reader takes back."""
+    written as ``<dynamics damping friction>`` (viscous, Coulomb), which the reader takes back; a
+    smooth Coulomb (``coulomb_velocity``) has no place there: refused (ModelError naming the joint),
+    unless ``display`` (a drawing for a 3D view, never read back as the model: the width is left out)."""
     out = ['<?xml version="1.0"?>', f'<robot name="{spec.name}">', '  <link name="world"/>']
 
     def fmt(values) -> str:
@@ -494,7 +496,7 @@ def spec_to_urdf(spec: DeviceSpec) -> str:
             effort = float(link.effort_limit) if math.isfinite(link.effort_limit) else NO_LIMIT
             velocity = float(link.velocity_limit) if math.isfinite(link.velocity_limit) else NO_LIMIT
             out.append(f'    <limit effort="{effort!r}" lower="{lower!r}" upper="{upper!r}" velocity="{velocity!r}"/>')
-            if link.coulomb_velocity:
+            if link.coulomb_velocity and not display:
                 raise ModelError(f"joint {link.joint!r}: a smooth Coulomb friction (coulomb_velocity "
                                  f"{link.coulomb_velocity:g}) has no place in URDF's <dynamics>: write the model as "
                                  "YAML (beside a URDF: its overrides)")
@@ -525,7 +527,8 @@ def parse_locked_joints(entries: list[str], what: str = "locked_joints") -> dict
             position = float(value)
         except ValueError:
             position = float("nan")
-        if not name.strip() or not math.isfinite(position):
+        name = name.strip()
+        if not name or not math.isfinite(position):
             raise ModelError(f"{what}: {entry!r} is not 'joint:position' (a finite number, rad | m)")
         if name in locked:
             raise ModelError(f"{what}: joint {name!r} named twice ({locked[name]:g} and {position:g})")

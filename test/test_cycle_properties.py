@@ -51,7 +51,8 @@ from lagrange_dynamics.errors import StateError
 from lagrange_dynamics.feedforward import FeedforwardController
 from lagrange_dynamics.feedforward.controller import GAIN_PARAMETERS, RUNTIME_PARAMETERS
 from lagrange_dynamics.feedforward.messages import JointIndex, joint_state_to_lists, take_trajectory
-from lagrange_dynamics.recording.names import CYCLE_TICKS, CYCLE_TICKS_TYPE, WATCHDOG_SENDS, WATCHDOG_SENDS_TYPE
+from lagrange_dynamics.recording.names import CYCLE_TICKS, CYCLE_TICKS_TYPE, FAILED_CYCLE, WATCHDOG_SENDS, \
+    WATCHDOG_SENDS_TYPE
 from lagrange_dynamics.recording.recorder import TorqueRecorder
 from lagrange_dynamics.replay.engine import ReplaySettings, replay_chunks
 from lagrange_dynamics.ros.node_recording import PARAMETER_EVENTS_TOPIC, cycle_tick_bytes, parameter_event_bytes, \
@@ -76,6 +77,7 @@ STATES, TRAJECTORIES = "/joint_states", f"{NODE}/joint_trajectory"
 WRENCH_TOPICS = {arm: f"{NODE}/{arm}/wrench" for arm in ARMS}
 SENDS = f"{NODE}/{WATCHDOG_SENDS}"
 TICKS = f"{NODE}/{CYCLE_TICKS}"
+STOPS = f"{NODE}/stop_events"
 T0 = 1_700_000_000 * 1_000_000_000
 MAX_POINTS = 5000
 MS = 1_000_000
@@ -169,7 +171,7 @@ class CycleMachine(RuleBasedStateMachine):
         for topic, type_name in ((STATES, "sensor_msgs/msg/JointState"),
                                  (TRAJECTORIES, "trajectory_msgs/msg/JointTrajectory"),
                                  (PARAMETER_EVENTS_TOPIC, "rcl_interfaces/msg/ParameterEvent"),
-                                 (SENDS, WATCHDOG_SENDS_TYPE), (TICKS, CYCLE_TICKS_TYPE),
+                                 (SENDS, WATCHDOG_SENDS_TYPE), (TICKS, CYCLE_TICKS_TYPE), (STOPS, "std_msgs/msg/String"),
                                  *((topic, "geometry_msgs/msg/WrenchStamped") for topic in WRENCH_TOPICS.values())):
             self.recorder.add_topic(topic, type_name, "")
         self.index = JointIndex.of_device(DEVICE)
@@ -282,6 +284,22 @@ class CycleMachine(RuleBasedStateMachine):
         if watchdog_on_time:
             self.watchdog_thread()
         self.cycle()
+        self.record(TICKS, cycle_tick_bytes(self.now))
+
+    @precondition(lambda self: self.trigger == "timer")
+    @rule(gap_ms=st.sampled_from([1.0, 3.0, 30.0]), watchdog_on_time=st.booleans())
+    def failed_timer_cycle(self, gap_ms, watchdog_on_time) -> None:
+        """``FeedforwardNode._cycle_locked``'s failure in a timer cycle: the stop event, the zero, the
+        tick; no watchdog catch-up (review of issue 27: replay had put the late watchdog's output first)."""
+        from std_msgs.msg import String
+        self.tick(int(gap_ms * MS))
+        if watchdog_on_time:
+            self.watchdog_thread()
+        reason = f"{FAILED_CYCLE}: RuntimeError: injected"
+        self.record(STOPS, serialize_message(String(data=reason)))
+        out = self.controller.stop(self.now, reason)
+        if out is not None:
+            self.sent.append(out)
         self.record(TICKS, cycle_tick_bytes(self.now))
 
     def take_wrenches(self) -> None:
@@ -492,3 +510,31 @@ def test_a_failed_cycle_drops_its_own_row_only_when_states_share_its_time():
     assert [o is not None for o in state.sent] == [True] * 4
     assert [bool(np.any(o.command)) for o in state.sent] == [True, False, True, False]
     state.teardown()  # replay equals every output, stamp for stamp
+
+
+def test_a_failed_timer_cycle_while_the_watchdog_is_late_replays_as_the_node_sent_it():
+    """Review of issue 27 (the reviewer's case): with trigger timer, the right arm's deadline passed
+    and the watchdog thread not yet awake when a timer cycle fails: the node sends the zero alone (a
+    timer cycle catches nothing up), and replay must not put the late watchdog's one-arm stop first."""
+    state = CycleMachine()
+    state.start(mode="feedforward", source="measured", state_timeout=0.005, setpoint_timeout=0.5, scale=1.0,
+                trigger="timer")
+
+    def measured(arms) -> None:
+        names = [j for arm in arms for j in ARMS[arm]]
+        q = inside(np.full(12, 0.4))
+        msg = JointState()
+        msg.name, msg.position = names, [float(q[NAMES.index(j)]) for j in names]
+        taken, q_list, qd_list = joint_state_to_lists(msg, state.index)
+        state.catch_up()
+        state.controller.set_measured(q_list, qd_list, state.now, 0, taken)
+        state.record(STATES, serialized(msg, "sensor_msgs/msg/JointState"))
+
+    state.tick(MS)
+    measured(("left", "right"))
+    state.timer_cycle(gap_ms=1.0, watchdog_on_time=True)  # a good cycle: both arms
+    state.tick(2 * MS)
+    measured(("left",))  # the right arm's broadcaster falls silent
+    state.failed_timer_cycle(gap_ms=3.0, watchdog_on_time=False)  # its deadline passed, the thread is late
+    assert len(state.sent) == 2 and not any(state.sent[-1].command)
+    state.teardown()  # both replays give exactly the node's two rows

@@ -209,3 +209,34 @@ def test_generated_mass_matrix_equals_the_seed_construction(seed):
     # single-state forward dynamics (generated M) equals the batched one (A/B/C M)
     assert_close(chain.forward_dynamics(q, qd, effort), chain.forward_dynamics(q[None], qd[None], effort[None])[0],
                  rel=1e-9)
+
+
+def test_a_kernel_built_from_an_older_source_is_never_used(monkeypatch, capsys):
+    """Review of issue 29: the kernel's layout grew (the Coulomb width: 58 → 59 numbers per joint); an
+    extension left from an older build read the new entries as gravity (zero gravity, NaN forward
+    dynamics) without a word. It is refused, said once, and the generated Python takes over."""
+    from lagrange_dynamics.dynamics import _rnea, compiled
+    monkeypatch.setattr(compiled, "_KERNELS", None)
+    monkeypatch.setattr(compiled, "_NOTICE", [])
+    monkeypatch.setattr(_rnea, "PER_JOINT", compiled.PER_JOINT - 1)
+    assert compiled.compiled_backend() is None
+    assert "built from an older source" in compiled.backend_notice() and "older source" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("width", [1e-310, 5e-324, 1e300])
+def test_extreme_coulomb_widths_give_the_same_torque_on_both_backends(width, monkeypatch):
+    """Review of issue 29: a subnormal width made the generated code's 1/v an 'inf' it could not name
+    (every friction cycle raised on the Python backend, the C kernel computed)."""
+    from lagrange_dynamics.dynamics import compiled
+    arm = {"name": "a", "links": [{"joint": "j", "type": "revolute", "axis": "z", "mass": 1.0,
+                                   "inertia": [0.1, 0.1, 0.1],
+                                   "friction": {"viscous": 0.5, "coulomb": 0.2, "coulomb_velocity": width}}]}
+    out = {}
+    for backend in ("compiled", "python"):
+        monkeypatch.setenv(compiled.BACKEND_VARIABLE, backend)
+        monkeypatch.setattr(compiled, "_KERNELS", None)
+        monkeypatch.setattr(compiled, "_NOTICE", [])
+        chain = Chain.from_dict(arm, [0.0, 0.0, -9.81])
+        out[backend] = [chain.dynamics.inverse_dynamics_list([0.3], [rate], [1.0])[0] for rate in (0.01, 0.0, -1e-3)]
+    np.testing.assert_allclose(out["python"], out["compiled"], rtol=0, atol=1e-14)
+    assert np.isfinite(out["python"]).all()

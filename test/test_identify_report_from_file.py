@@ -212,10 +212,11 @@ def test_a_bad_calibration_is_refused_naming_the_field(tmp_path, calibration, me
         read_device_file(path)
 
 
-def test_a_smooth_coulomb_is_chosen_per_joint_by_held_out_error_and_the_file_reproduces_the_report(tmp_path, capsys):
+def test_a_smooth_coulomb_is_chosen_per_joint_on_unseen_data_and_the_file_reproduces_the_report(tmp_path, capsys):
     """Issue 29 point 3: a plant whose Coulomb friction turns over smoothly (coulomb · tanh(q̇ / 0.05),
     as real drives do). --coulomb-velocity 0 0.05 0.2 fits each candidate, each joint takes the one
-    that predicts its held-out torques best (reported per joint, with every candidate's figure),
+    that predicts the last quarter of its training torques best (fitted on the rest: the held-out tail
+    never takes part; reported per joint, with every candidate's figure),
     the identified YAML carries the widths, and recomputed from it the held-out RMS is the report's
     to 1e-9. The choice beats sign-only friction where the Coulomb term matters."""
     left = replace(SPEC, arms=SPEC.arms[:1])
@@ -234,7 +235,7 @@ def test_a_smooth_coulomb_is_chosen_per_joint_by_held_out_error_and_the_file_rep
     report = json.loads((tmp_path / "identified_report.json").read_text())
     entry = report["arms"]["left"]
     chosen = entry["coulomb_velocity"]
-    table = entry["coulomb_choice"]["held_out_rms"]
+    table = entry["coulomb_choice"]["rms"]
     with capsys.disabled():
         print({j: (chosen[j], np.round(table[j], 4).tolist()) for j in chosen})
     assert entry["coulomb_choice"]["candidates"] == [0.0, 0.05, 0.2]

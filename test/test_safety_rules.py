@@ -308,21 +308,37 @@ def test_losses_are_counted_from_the_stamps_of_a_periodic_stream_only():
     assert irregular["lost"] == 0 and not irregular["regular"]
 
 
-def test_a_publisher_pausing_is_a_pause_not_losses():
+def test_a_publisher_pausing_is_a_pause_not_losses_and_a_stall_of_the_node_is_losses():
     """Seen in a start-up test: a 500 Hz stream with one 3 s pause was "1495 joint_states lost before
     the node" and "cycle rate 471 Hz below 90 % of the input rate 1966 Hz". A gap longer than the
-    pause threshold (the node's state_timeout) is a pause; shorter gaps still count as losses."""
+    pause threshold (the node's state_timeout) after which the next state came as fresh as the others
+    is a pause; shorter gaps still count as losses. Review: a stall of the node looks the same in the
+    stamps, but the state it takes next is an old one from its queue: that gap stays losses."""
+    latency = 300_000  # receipt − stamp of a state taken at once [ns]
     rate = InputRate()
     stamps = [T0 + k * 2 * MS for k in range(500) if k != 100]  # one state lost
     stamps = stamps[:250] + [s + 3 * 10 ** 9 for s in stamps[250:]]  # and a 3 s pause
     for s in stamps:
-        rate.add(s)
+        rate.add(s, receipt_ns=s + latency)
     summary = rate.summary(pause_ns=50 * MS)
     assert (summary["lost"], summary["pauses"], rate.pauses_total) == (1, 1, 1)
     old = InputRate()  # without a threshold every gap is losses (the old reading)
     for s in stamps:
         old.add(s)
     assert old.summary()["lost"] == 1 + 1500 and old.pauses_total == 0
+    # a 100 ms stall of the node at 1 kHz: 90 states dropped from its queue of 10, which it takes in a
+    # burst when it runs again, the first of them 10 ms old at receipt
+    stalled = InputRate()
+    for k in range(1000):
+        stamp = T0 + k * MS
+        if 400 <= k < 490:
+            continue  # dropped: the queue was full
+        receipt = stamp + latency if not 490 <= k < 500 else T0 + 500 * MS + (k - 490) * 20_000
+        stalled.add(stamp, receipt_ns=receipt)
+    summary = stalled.summary(pause_ns=50 * MS)
+    assert (summary["lost"], summary["pauses"]) == (90, 0), summary
+    assert "90 joint_states lost before the node" in rate_problems(
+        trigger="joint_states", period_s=1.0, cycles=910, compute_p99_us=80.0, inputs=summary, rate_hz=1000.0)[2][-1]
 
 
 def test_rate_rules_warn_on_slow_cycles_long_compute_and_losses():

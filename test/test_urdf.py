@@ -484,6 +484,7 @@ def test_the_node_model_source_checks_gravity_and_gives_it_to_a_bare_urdf(capfd)
     ([":0.1"], "is not 'joint:position'"),
     (["finger_joint:0.01", "finger_joint:0.02"], "joint 'finger_joint' named twice (0.01 and 0.02)"),
     (["finger_joint:inf"], "is not 'joint:position'"),
+    (["finger_joint:0.01", " finger_joint :0.02"], "joint 'finger_joint' named twice"),  # spaces do not hide it
 ])
 def test_locked_joint_entries_are_whole_and_named_once(entries, message):
     """Issue 29 review: ``--lock J`` meant J at 0 and a repeated ``--lock`` took the last value, both
@@ -493,3 +494,18 @@ def test_locked_joint_entries_are_whole_and_named_once(entries, message):
         parse_locked_joints(entries, "--lock")
     assert parse_locked_joints(["finger_joint:0.01", "camera_joint:-0.5"]) == {"finger_joint": 0.01, "camera_joint": -0.5}
 
+
+
+def test_a_smooth_coulomb_is_refused_as_a_urdf_model_but_drawn_for_a_view():
+    """A URDF's <dynamics> has no place for the Coulomb width: writing the model is refused, naming
+    the joint; the live view's drawing (display=True) leaves it out (review of issue 29: lagrange-live
+    refused every model with one)."""
+    from dataclasses import replace
+    spec = read_device_file(default_model_path())
+    arm = spec.arms[0]
+    smooth = replace(spec, arms=(replace(arm, links=(replace(arm.links[0], coulomb_friction=0.2,
+                                                             coulomb_velocity=0.05),) + arm.links[1:]),) + spec.arms[1:])
+    with pytest.raises(ModelError, match=r"joint 'left_joint_1': a smooth Coulomb friction \(coulomb_velocity 0.05\)"):
+        spec_to_urdf(smooth)
+    drawn = spec_to_urdf(smooth, display=True)
+    assert 'friction="0.2"' in drawn and "coulomb_velocity" not in drawn

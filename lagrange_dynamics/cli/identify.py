@@ -84,8 +84,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--cutoff", type=float, default=10.0, help="the filters' cut-off [Hz] (default %(default)g)")
     parser.add_argument("--coulomb-velocity", type=float, nargs="+", metavar="V",
                         help="candidate widths of a smooth Coulomb friction, coulomb * tanh(qd / V) [rad/s | m/s] "
-                             "(0: sign); each joint takes the one whose fit predicts its held-out torques best "
-                             "(default: the input model's own)")
+                             "(0: sign); each joint takes the one whose fit (on the rest) predicts the last quarter "
+                             "of its training torques best; the held-out data judge the result (default: the input "
+                             "model's own)")
     parser.add_argument("--trim", type=float, default=1.0, help="seconds dropped at each end of a bag, where the "
                         "zero-phase filter's start-up and end spoil q̈ (default %(default)g, the identify demo's)")
     parser.add_argument("--report", type=Path, help="the report (JSON; default: beside --out, <stem>_report.json)")
@@ -270,9 +271,6 @@ def _run(args) -> int:
         training, held_out = _hold_out(loaded, validation, holdout, args.bags)
     except LagrangeError as exc:
         return fail(str(exc))
-    if args.coulomb_velocity and len(args.coulomb_velocity) > 1 and not held_out:
-        return fail("--coulomb-velocity with several candidates chooses by held-out error: hold some data out "
-                    "(--holdout > 0 or --validate)")
     if not held_out:
         print("note: nothing held out (--holdout 0 and no --validate): the figures and the gate are on the training "
               "data, which the fit was made to match: they say little of what it predicts")
@@ -293,11 +291,14 @@ def _run(args) -> int:
         rate = training[arm_spec.name][0].rate_hz
         choice = None
         if args.coulomb_velocity:  # the Coulomb term's shape per joint, by held-out error (identification/friction_choice.py)
-            from lagrange_dynamics.identification.friction_choice import choose_coulomb_velocities, with_coulomb_velocities
+            from lagrange_dynamics.identification.friction_choice import choice_split, choose_coulomb_velocities, \
+                with_coulomb_velocities
             try:
-                if len(args.coulomb_velocity) > 1:
+                if len(args.coulomb_velocity) > 1:  # chosen on the training data's own last quarter: the
+                    # held-out data stay unseen by every choice, so their figures and the gate stay honest
+                    fit_part, choose_part = choice_split((q, qd, qdd, tau), int(np.ceil(rate / args.cutoff)))
                     choice = choose_coulomb_velocities(
-                        arm_spec, args.coulomb_velocity, (q, qd, qdd, tau), _stack(held_out[arm_spec.name]),
+                        arm_spec, args.coulomb_velocity, fit_part, choose_part,
                         lambda s, *data: fit_dynamics(s, *data, offsets=args.offsets,
                                                       correlated_samples=rate / (2.0 * args.cutoff)))
                     arm_spec = with_coulomb_velocities(arm_spec, choice.chosen)
@@ -307,7 +308,8 @@ def _run(args) -> int:
                 return fail(f"arm {arm_spec.name}: {exc}")
             if choice is not None:
                 for name, v, row in zip(arm_spec.joint_names, choice.chosen, choice.held_out_rms.T):
-                    print(f"  {name}: Coulomb {'sign' if v == 0 else f'tanh(qd / {v:g})'} (held-out RMS per candidate "
+                    print(f"  {name}: Coulomb {'sign' if v == 0 else f'tanh(qd / {v:g})'} (RMS per candidate on the "
+                          f"training data's last quarter, fitted on the rest: "
                           f"{', '.join(f'{c:g}: {r:.4g}' for c, r in zip(choice.candidates, row))})")
         with tqdm(total=q.shape[0], unit="sample", desc=f"fit {arm_spec.name}", disable=not sys.stderr.isatty()) as bar:
             try:
@@ -333,7 +335,8 @@ def _run(args) -> int:
             "coulomb_velocity": {link.joint: float(link.coulomb_velocity) for link in fit.spec.links}}
         if choice is not None:
             entry["coulomb_choice"] = {"candidates": choice.candidates.tolist(),
-                                       "held_out_rms": {link.joint: choice.held_out_rms[:, j].tolist()
+                                       "chosen_on": "the last quarter of the training samples, each candidate fitted on the rest",
+                                       "rms": {link.joint: choice.held_out_rms[:, j].tolist()
                                                         for j, link in enumerate(arm_spec.links)}}
         if held_out:
             vq, vqd, vqdd, vtau = _stack(held_out[arm_spec.name])

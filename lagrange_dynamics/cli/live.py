@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         from lagrange_dynamics.dynamics.device import Device
         from lagrange_dynamics.urdf import spec_to_urdf
         device = Device(spec)
-        urdf = spec_to_urdf(spec)
+        urdf = spec_to_urdf(spec, display=True)  # a drawing: a smooth Coulomb's width is no matter there
     except LagrangeError as exc:
         print(f"lagrange-live: {exc}", file=sys.stderr)
         return 2

@@ -36,6 +36,8 @@ __all__ = ["CompiledDynamics", "compiled_backend", "backend_notice", "pack", "pa
 
 #: the environment variable that forces a backend: ``python`` (the generated code) or ``compiled``
 BACKEND_VARIABLE = "LAGRANGE_DYNAMICS_BACKEND"
+#: numbers per joint of :func:`pack`'s layout, which the kernel must read the same way (_rnea.c's PER_JOINT)
+PER_JOINT = 59
 
 
 def pack(params: ChainParameters) -> np.ndarray:
@@ -46,7 +48,7 @@ def pack(params: ChainParameters) -> np.ndarray:
              params.origin, params.viscous, params.coulomb, params.coulomb_velocity,
              -(params.base_rotation.T @ params.gravity))
     packed = np.concatenate([np.asarray(part, dtype=np.float64).ravel() for part in parts])
-    assert packed.size == 59 * params.n + 3  # _rnea.c's PER_JOINT
+    assert packed.size == PER_JOINT * params.n + 3  # _rnea.c's PER_JOINT
     return packed
 
 
@@ -76,6 +78,13 @@ def compiled_backend():
     except ImportError as exc:
         _NOTICE.append(f"the compiled dynamics kernel is not built ({exc}; it needs a C compiler when the package "
                        "is installed): the generated Python dynamics, the same results, slower")
+        print(f"lagrange_dynamics: {_NOTICE[0]}", file=sys.stderr)
+        return None
+    built = getattr(_rnea, "PER_JOINT", None)
+    if built != PER_JOINT:  # an extension built from an older _rnea.c (a source tree not rebuilt): never used
+        _NOTICE.append(f"the compiled dynamics kernel {_rnea.__file__} reads {built} numbers per joint where this "
+                       f"version packs {PER_JOINT} (built from an older source: reinstall the package): the "
+                       "generated Python dynamics, the same results, slower")
         print(f"lagrange_dynamics: {_NOTICE[0]}", file=sys.stderr)
         return None
     _KERNELS = _rnea

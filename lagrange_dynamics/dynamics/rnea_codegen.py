@@ -232,7 +232,7 @@ def generate_rnea_source(params: ChainParameters, *, with_velocity: bool = True,
             torque = _add(torque, _scale(qd[i], params.viscous[i]))
         if with_velocity and params.coulomb[i]:  # s(q̇): sign, or tanh(q̇ / v) (dynamics/friction.py)
             velocity = float(params.coulomb_velocity[i])
-            shape = f"tanh(qd{i} * {1.0 / velocity!r})" if velocity > 0.0 else f"sign(qd{i})"
+            shape = f"tanh(qd{i} / {velocity!r})" if velocity > 0.0 else f"sign(qd{i})"  # as _rnea.c (1/v: inf for a subnormal v)
             sign = w.assign(f"sg{i}", _var(shape))
             torque = _add(torque, _scale(sign, params.coulomb[i]))
         torques[i] = torque

@@ -4,8 +4,11 @@ Losses are counted from the inputs' stamps, where the stream is periodic (nine i
 within 25 % of the median, as a driver's state broadcaster is): a gap of k median intervals
 between two stamps then means k − 1 states never reached the node (lost in DDS or dropped from a
 full subscription queue). A gap longer than the pause threshold (the node passes its
-``state_timeout``) is the publisher pausing, not losses: a driver stopped for 3 s at 500 Hz is not
-1500 states lost (the watchdog says it stopped); it is counted as a pause. An irregular stream (a simulator catching up, several publishers) says
+``state_timeout``) after which the next state arrived as fresh as the stream's others is the
+publisher pausing, not losses: a driver stopped for 3 s at 500 Hz is not 1500 states lost (the
+watchdog says it stopped); it is counted as a pause. After a stall of the node (or of its
+executor) the next state taken is an old one from the queue, older at receipt than the stream's
+others by more than two intervals: that gap stays losses. An irregular stream (a simulator catching up, several publishers) says
 nothing about losses, and none are counted. Zero stamps are not counted. Where the DDS message info
 is available (the node's ``--executor single``), the publisher's sequence numbers count losses
 instead, exactly, as long as they come from one publisher (they only grow). Times in ns.
@@ -25,14 +28,17 @@ class InputRate:
         self._count = 0
         self._last_stamp = 0
         self._deltas: list[int] = []
+        self._ages_after: list[int] = []  # receipt − stamp of the state after each delta [ns]
+        self._ages: list[int] = []
         self.lost_total = 0
         self._last_sequence: int | None = None
         self._sequence_lost = 0  # this period's losses by sequence number
         self._sequences_usable = True  # false once they went back (a second publisher, a restart)
         self.pauses_total = 0
 
-    def add(self, stamp_ns: int, sequence: int | None = None) -> None:
-        """Note one input (its header stamp, 0 = none; its DDS publication sequence number, if known)."""
+    def add(self, stamp_ns: int, sequence: int | None = None, receipt_ns: int | None = None) -> None:
+        """Note one input (its header stamp, 0 = none; its DDS publication sequence number, if known;
+        its receipt time on the node's clock, if known: without it no gap is taken for a pause)."""
         self._count += 1
         if sequence is not None:
             if self._last_sequence is not None:
@@ -42,15 +48,20 @@ class InputRate:
                     self._sequences_usable = False
             self._last_sequence = sequence
         if stamp_ns > 0:
+            age = None if receipt_ns is None else receipt_ns - stamp_ns
+            if age is not None:
+                self._ages.append(age)
             if self._last_stamp and stamp_ns > self._last_stamp:
                 self._deltas.append(stamp_ns - self._last_stamp)
+                self._ages_after.append(age)
             self._last_stamp = max(stamp_ns, self._last_stamp)
 
     def summary(self, pause_ns: int = 0) -> dict[str, float]:
         """count, median interval [s] (nan without stamps), inputs lost and pauses in the period; starts
         a new one. ``pause_ns``: a gap in the stamps longer than this is a pause (0: no gap is)."""
         count, deltas = self._count, np.asarray(self._deltas, dtype=float)
-        self._count, self._deltas = 0, []
+        ages_after, ages = self._ages_after, self._ages
+        self._count, self._deltas, self._ages_after, self._ages = 0, [], [], []
         known = self._last_sequence is not None and self._sequences_usable
         by_sequence, self._sequence_lost = (self._sequence_lost if known else None), 0
         if deltas.size < 3:
@@ -59,7 +70,11 @@ class InputRate:
             return {"count": count, "interval_s": float("nan"), "lost": lost, "regular": False, "pauses": 0}
         median = float(np.median(deltas))
         regular = np.mean(np.abs(deltas - median) <= 0.25 * median) >= 0.9
-        paused = deltas > pause_ns if pause_ns > 0 else np.zeros(deltas.size, dtype=bool)
+        paused = np.zeros(deltas.size, dtype=bool)
+        if pause_ns > 0 and ages:  # a long gap whose next state came fresh: the publisher paused
+            typical = float(np.median(ages))
+            fresh = np.asarray([a is not None and a - typical <= 2.0 * median for a in ages_after], dtype=bool)
+            paused = (deltas > pause_ns) & fresh
         long = deltas[(deltas > 1.5 * median) & ~paused]
         lost = int(np.round(long / median).sum() - long.size) if regular else 0
         if by_sequence is not None:

@@ -1,12 +1,14 @@
-"""The Coulomb friction's shape per joint, chosen by held-out error.
+"""The Coulomb friction's shape per joint, chosen by the error on data the fit did not see.
 
 A drive's Coulomb friction turns over through zero velocity more or less sharply: the model's
 ``coulomb_velocity`` v gives coulomb · tanh(q̇ / v), v = 0 the sign (:mod:`lagrange_dynamics.dynamics.friction`).
 v is not linear in the torque, so it is not fitted with the base parameters: each candidate is
 tried with every joint at it (one fit each, :func:`~.dynamic.fit_dynamics`), each joint takes
-the candidate whose fit predicts that joint's held-out torques best (each joint's Coulomb term
+the candidate whose fit predicts that joint's torques on data it did not see best (each joint's Coulomb term
 acts on its own row, so the choices hardly interact), and the caller fits once more with the
-chosen widths. Arrays as in :func:`~.dynamic.fit_dynamics`: q, q̇, q̈, τ (N, n).
+chosen widths. The choice must not see the data that then judge the fit: the identify tool
+chooses on the last quarter of the training samples (:func:`choice_split`), fitted on the rest,
+and reports the held-out figures of the final fit apart. Arrays as in :func:`~.dynamic.fit_dynamics`: q, q̇, q̈, τ (N, n).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 
 from lagrange_dynamics.model import ArmSpec
 
-__all__ = ["CoulombChoice", "choose_coulomb_velocities", "with_coulomb_velocities"]
+__all__ = ["CoulombChoice", "choice_split", "choose_coulomb_velocities", "with_coulomb_velocities"]
 
 
 @dataclass
@@ -33,6 +35,15 @@ class CoulombChoice:
 def with_coulomb_velocities(spec: ArmSpec, velocities: Sequence[float]) -> ArmSpec:
     """``spec`` with each joint's ``coulomb_velocity`` (n,) set."""
     return replace(spec, links=tuple(replace(link, coulomb_velocity=float(v)) for link, v in zip(spec.links, velocities)))
+
+
+def choice_split(data: tuple, guard: int, share: float = 0.25) -> tuple[tuple, tuple]:
+    """``data`` (q, q̇, q̈, τ), each (N, n) in time order, as (fit on, choose on): the last ``share``
+    held out for the choice, ``guard`` samples (a filter's reach) dropped on each side of the cut;
+    the caller's own held-out data stay unseen by the choice."""
+    count = data[0].shape[0]
+    cut = int(round((1.0 - share) * count))
+    return tuple(x[:max(cut - guard, 1)] for x in data), tuple(x[min(cut + guard, count - 1):] for x in data)
 
 
 def choose_coulomb_velocities(spec: ArmSpec, candidates: Sequence[float], training: tuple, held_out: tuple,

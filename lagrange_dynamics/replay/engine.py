@@ -264,7 +264,7 @@ def replay_chunks(source: BagSource, device: Device, settings: ReplaySettings,
                                        force_feedback_scale=settings.force_feedback_scale,
                                        max_wrench_force=settings.max_wrench_force,
                                        max_wrench_torque=settings.max_wrench_torque)
-    trigger = recorded_trigger(source, settings.node_name) if settings.apply_parameter_changes else "joint_states"
+    trigger = recorded_trigger(source, settings.node_name)  # read even where parameter changes are not applied
     if settings.stepped or trigger == "timer":  # the node's controller, one recorded input at a time
         from lagrange_dynamics.replay.stepped import replay_stepped, stepped_topics
         yield from replay_stepped(source, device, settings, counts, stepped_topics(source, device, settings),

@@ -15,7 +15,8 @@ calls (``ros/node.py``), at the node times the recording holds, in the node's or
 - a trajectory at t: ``take_trajectory`` at t (when the node activated or refused it);
 - a parameter set at t: ``watchdog_due(t)``, then ``set_parameters`` (all or nothing);
 - a stop event at t: ``stop(t)``; a failed cycle's (:data:`FAILED_CYCLE`) replaces the cycle of
-  the state or tick at t (the node sent that zero instead of the cycle's command).
+  the state or tick at t (the node sent that zero instead of the cycle's command). What the failed
+  cycle did before it raised (a wrench it found stale and dropped) is not known, so not replayed.
 
 It is the only way to replay a timer-triggered recording (the batch engine computes one cycle per
 joint state) and, for a ``joint_states`` recording, a check on the batch engine
@@ -192,9 +193,8 @@ def replay_stepped(source: BagSource, device: Device, settings, counts, topics: 
                     counts.parameter_changes += 1
         elif role == "stops":
             reason = _STORE.deserialize_cdr(raw, "std_msgs/msg/String").data
-            if reason.startswith(FAILED_CYCLE):
-                yield from watchdog(t)  # what was owed before it (the state's callback caught up first)
-                failed_at = t
+            if reason.startswith(FAILED_CYCLE):  # (what the watchdog owed before it: its recorded sends, taken
+                failed_at = t                      # already; a timer cycle catches nothing up: review of issue 27)
                 continue
             out = controller.stop(t, reason)
             counts.stop_zeros += out is not None

@@ -331,7 +331,7 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
     def _on_joint_state(self, msg: JointState, info: dict | None = None) -> None:
         started, cpu_started = time.perf_counter_ns(), time.thread_time_ns()
         stamp = stamp_to_ns(msg.header.stamp)
-        self.state_rate.add(stamp, info.get("publication_sequence_number") if info else None)
+        self.state_rate.add(stamp, info.get("publication_sequence_number") if info else None, self._now_ns())
         out = failure = None
         overdue: list[CycleOutput] = []
         try:
