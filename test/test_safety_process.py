@@ -353,53 +353,84 @@ def test_disk_full_stops_the_recording_with_one_error_line_and_control_goes_on(t
 
 def test_one_joint_state_per_arm_at_different_rates(tmp_path, peer):
     """Two joint_state_broadcasters, left at 200 Hz and right at 50 Hz: every command carries each
-    arm's newest state; when the left one stops, the left arm gets zero torque and the right runs on."""
+    arm's newest state; when the left one stops, the left arm gets zero torque and the right runs on.
+    Judged by the node's own receipt times (its recording; issue 28 point 9): a command at t carries
+    an arm's gravity torque where that arm's newest state was received within state_timeout before
+    t, else zero for it. A loaded machine may delay the states on their way (the harness's DDS threads
+    run at normal priority; two loaded runs zeroed an arm for a delay the test had not seen): the rule
+    still holds, and the test asks that most commands had both arms fresh."""
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
     from sensor_msgs.msg import JointState
 
     right_pub = peer.node.create_publisher(JointState, "/joint_states", QoSProfile(
         depth=10, reliability=ReliabilityPolicy.RELIABLE))
     left_names, right_names = NAMES[:6], NAMES[6:]
     q_left, q_right = Q[:6], Q[6:] + 0.05
-    expected = DEVICE.gravity_forces(np.r_[q_left, q_right])
-    # the node at real-time priority, as beside a busy machine (a stall of its own would zero an arm, rightly)
-    with running_node(tmp_path, peer, "state_source: measured\ndiagnostics_period: 0.25\nstate_timeout: 0.2\n"
-                                      "thread_priority: 50"):
-        for attempt in range(3):  # the harness's own stall (issue 28 point 9): measured, and the phase retried
-            start_count = len(peer.commands)
-            t_end = time.monotonic() + 1.0
-            k, sent = 0, []
-            while time.monotonic() < t_end:  # left every 5 ms, right every 20 ms
-                peer.state_pub.publish(joint_state(left_names, q_left, np.zeros(6)))
-                if k % 4 == 0:
-                    right_pub.publish(joint_state(right_names, q_right, np.zeros(6)))
-                    sent.append(time.monotonic())
-                k += 1
-                peer.spin_for(0.005)
-            gap = float(np.diff(sent).max())
-            if gap < 0.1:  # every arm's state well inside state_timeout: the node must never have zeroed
-                break
-            print(f"the test's publisher stalled {gap * 1e3:.0f} ms (a loaded machine): phase retried")
-        else:
-            pytest.skip(f"the test's own publisher stalled longer than 100 ms in each of 3 tries ({gap * 1e3:.0f} ms)")
-        both = np.asarray(peer.commands[start_count + 10:])  # after both arms had a state
-        assert len(both) > 50, len(both)
-        np.testing.assert_allclose(both, np.tile(expected, (len(both), 1)), rtol=0, atol=1e-9)
-        # the left broadcaster stops; the right one goes on
-        stopped = len(peer.commands)
-        t_end = time.monotonic() + 0.6
+    record, timeout_ns = tmp_path / "arms.mcap", 200_000_000
+    # the node at real-time priority, as beside a busy machine
+    with running_node(tmp_path, peer, f"state_source: measured\ndiagnostics_period: 0.25\nstate_timeout: 0.2\n"
+                                      f"thread_priority: 50\nrecord_path: {record}"):
+        assert peer.spin_until(lambda: right_pub.get_subscription_count() > 0, timeout=10)
+        t_end = time.monotonic() + 1.0
         k = 0
+        while time.monotonic() < t_end:  # left every 5 ms, right every 20 ms
+            peer.state_pub.publish(joint_state(left_names, q_left, np.zeros(6)))
+            if k % 4 == 0:
+                right_pub.publish(joint_state(right_names, q_right, np.zeros(6)))
+            k += 1
+            peer.spin_for(0.005)
+        left_stopped_ns = peer.now_ns()
+        t_end = time.monotonic() + 0.6  # the left broadcaster stops; the right one goes on
         while time.monotonic() < t_end:
             right_pub.publish(joint_state(right_names, q_right, np.zeros(6)))
             peer.spin_for(0.02)
-        after = np.asarray(peer.commands[stopped:])
-        assert len(after) >= 20, len(after)
-        assert not after[-10:, :6].any(), after[-10:, :6]  # left: zero torque
-        np.testing.assert_allclose(after[-10:, 6:], np.tile(expected[6:], (10, 1)), rtol=0, atol=1e-9)
         assert peer.spin_until(lambda: "left: no fresh joint_states" in latest(peer).message, timeout=2)
         assert latest(peer).level == b"\x02"
         ages = status_values(latest(peer))
         assert float(ages["state_age_left_s"]) > 0.25 and float(ages["state_age_right_s"]) < 0.2, ages
+    received = {"left": [], "right": []}
+    commands = []
+    with AnyReader([record], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        wanted = [c for c in reader.connections
+                  if c.topic in ("/joint_states", "/feedforward/effort_commands", "/feedforward/stop_events")]
+        stop_ns = None  # the zero of the way out (SIGTERM at the end): every arm, by another rule
+        for c, t, raw in reader.messages(wanted):
+            msg = reader.deserialize(raw, c.msgtype)
+            if c.topic == "/feedforward/stop_events":
+                stop_ns = t if stop_ns is None else stop_ns
+            elif c.topic == "/joint_states":
+                for arm, names in (("left", left_names), ("right", right_names)):  # (start-up's: both arms)
+                    if names[0] in msg.name:
+                        at = list(msg.name).index(names[0])
+                        received[arm].append((t, np.asarray(msg.position[at:at + 6], float)))
+            else:
+                commands.append((t, np.asarray(msg.data)))
+    receipts = {arm: np.asarray([t for t, _ in got], dtype=np.int64) for arm, got in received.items()}
+    first = max(receipts["left"][0], receipts["right"][0])
+    parts = {"left": slice(0, 6), "right": slice(6, 12)}
+    chains = {arm: DEVICE.arms[arm] for arm in parts}
+    judged = both_fresh = left_zero_right_on = 0
+    for t, command in commands:
+        if t < first or (stop_ns is not None and t >= stop_ns):
+            continue
+        fresh, want = {}, {}
+        for arm, times in receipts.items():
+            k = np.searchsorted(times, t, side="right") - 1
+            if abs(t - (times[k] + timeout_ns)) < 2_000_000:
+                break  # at a deadline, within the clocks' resolution: not judged
+            fresh[arm] = t - times[k] <= timeout_ns
+            want[arm] = chains[arm].gravity_forces(received[arm][k][1]) if fresh[arm] else np.zeros(6)  # its newest q
+        else:
+            judged += 1
+            for arm, part in parts.items():
+                np.testing.assert_allclose(command[part], want[arm], rtol=0, atol=1e-9, err_msg=f"{arm} at {t}: {fresh}")
+            both_fresh += fresh["left"] and fresh["right"]
+            left_zero_right_on += t > left_stopped_ns and not fresh["left"] and fresh["right"]
+    print(f"{judged} commands judged: {both_fresh} with both arms fresh, {left_zero_right_on} with the left zeroed "
+          "and the right on")
+    assert both_fresh > 50 and left_zero_right_on >= 10, (both_fresh, left_zero_right_on)
 
 
 def test_no_python_thread_of_the_node_runs_at_normal_scheduling(tmp_path, peer):
