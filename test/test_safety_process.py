@@ -270,25 +270,30 @@ def test_nothing_is_lost_at_start_up(tmp_path, peer):
     record = tmp_path / "start.mcap"
     # The node at thread_priority 50, as a node beside a busy machine should run (issue 28 point 9: at
     # normal priority a busy loop per core preempted it for longer than its queue, 20 ms, and state 84
-    # was lost: the test measured the machine, not the start-up). Once, so run, states 38-99 were lost
-    # on an idle machine: the node started its wrench child (a fork and exec, at normal policy for
-    # it) after subscribing to the states; every child now starts before that subscription.
+    # was lost: the test measured the machine, not the start-up). In 20 of 26 idle runs (and in CI)
+    # ~155 states were lost 3.5-4 s after the node started, 333 ms with none delivered: Fast DDS's
+    # shared-memory health check when the node first sent to its own trajectory child's port
+    # (lagrange_dynamics.ros.child_node.child_environment; the children are on UDP now).
     process = start(tmp_path, f"record_path: {record}\nstate_timeout: 1.0\nthread_priority: 50")
     count, period = 600, 0.002
     startup_states = 100
     try:
         assert peer.spin_until(lambda: peer.state_pub.get_subscription_count() > 0, timeout=20)
+        sent_ns: list[int] = []
         with no_collector_pauses():
             due = time.monotonic()
             for k in range(count):
                 if k == 1:  # state 0 is acknowledged: the node's reader has matched us too (DDS's own race, design §2)
+                    ack_start = time.monotonic()
                     assert peer.state_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5))
                     due = time.monotonic()
+                    ack_wait = due - ack_start
                 q = Q.copy()
                 q[0] = k * 1e-3  # the index, inside joint 1's limits
                 msg = joint_state(NAMES, q, np.zeros(12))
                 msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(peer.now_ns(), 1_000_000_000)
                 peer.state_pub.publish(msg)
+                sent_ns.append(time.time_ns())
                 due += period
                 while time.monotonic() < due:
                     peer.executor.spin_once(timeout_sec=0)
@@ -301,12 +306,20 @@ def test_nothing_is_lost_at_start_up(tmp_path, peer):
     with AnyReader([record], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         by_topic: dict[str, set[int]] = {"/joint_states": set(), "/feedforward/torques": set()}
         connections = [c for c in reader.connections if c.topic in by_topic]
-        for c, _, raw in reader.messages(connections):
-            by_topic[c.topic].add(round(reader.deserialize(raw, c.msgtype).position[0] * 1e3))
+        received_ns: dict[int, int] = {}
+        for c, t, raw in reader.messages(connections):
+            k = round(reader.deserialize(raw, c.msgtype).position[0] * 1e3)
+            by_topic[c.topic].add(k)
+            if c.topic == "/joint_states":
+                received_ns[k] = t
     recorded, answered = by_topic["/joint_states"], by_topic["/feedforward/torques"]
     missing = sorted(set(range(count)) - answered)
     print(f"start-up: {count} states at {count / elapsed:.0f} Hz; {count - len(missing)} answered, "
-          f"{len(recorded)} recorded; not answered: {missing[:40]}")
+          f"{len(recorded)} recorded; not answered: {missing[:40]}; ack wait {ack_wait:.3f} s")
+    if missing:  # who stalled: the sender (sent late) or the node (received late, or not at all)
+        for k in range(max(0, missing[0] - 3), min(count, missing[0] + 3)):
+            got = f"{(received_ns[k] - sent_ns[0]) / 1e6:9.3f} ms" if k in received_ns else "never"
+            print(f"  state {k}: sent {(sent_ns[k] - sent_ns[0]) / 1e6:9.3f} ms, received by the node {got}")
     # Start-up is the first 200 ms after discovery: nothing may be lost there. Later, a machine stall
     # longer than the queue (10 states, 20 ms here) can still drop states (seen in a loaded full suite:
     # 33 states 0.4 s in, later 123 in blocks of 40, while pytest itself competes for the two cores);
@@ -479,3 +492,52 @@ def test_no_python_thread_of_the_node_runs_at_normal_scheduling(tmp_path, peer):
     assert not [name for name in policies if name.startswith("mcap")], policies
     all_cpus = sorted(range(os.cpu_count()))
     assert children["wrench"] == (os.SCHED_OTHER, all_cpus), children  # not the node's FIFO, nor its cpu_affinity
+
+
+
+
+def _children_with_a_participant(pid: int) -> dict[str, bool]:
+    """The node's input children (by kind) and whether each has a Fast DDS participant yet (it maps
+    its own shared-memory segment, ``/dev/shm/fastrtps_<guid>``)."""
+    found = {}
+    try:
+        pids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return found
+    for child in pids:
+        try:
+            command = Path(f"/proc/{child}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            maps = Path(f"/proc/{child}/maps").read_text()
+        except OSError:
+            continue
+        kind = "wrench" if "wrench_intake" in command else "trajectory" if "intake_process" in command else None
+        if kind:
+            found[kind] = "/dev/shm/fastrtps_" in maps
+    return found
+
+
+def test_the_states_are_subscribed_only_once_the_input_children_run(tmp_path, peer):
+    """Fast DDS 2.14's health check of a shared-memory port the node first sends to can sleep 333 ms
+    in one of the node's DDS threads and hold up every joint state behind it
+    (child_node.wait_until_running): it did, when the node first answered its own trajectory child,
+    in 20 of 26 runs. The node subscribes to the states only once its input children (trajectory and
+    wrench intake) run, and a second later: when the peer first sees the subscription, both
+    children have had a participant for more than half a second (sampled every 10 ms)."""
+    process = start(tmp_path, "state_timeout: 1.0")
+    try:
+        participant_at: dict[str, float] = {}
+
+        def look() -> bool:
+            now = time.monotonic()
+            for kind, has in _children_with_a_participant(process.pid).items():
+                if has:
+                    participant_at.setdefault(kind, now)
+            return peer.state_pub.get_subscription_count() > 0
+
+        assert peer.spin_until(look, timeout=30), "the node never subscribed to the states"
+        subscribed = time.monotonic()
+    finally:
+        err = stop(process)
+    assert set(participant_at) == {"wrench", "trajectory"}, f"{participant_at}; the node said {err[-800:]}"
+    assert all(subscribed - t > 0.5 for t in participant_at.values()), (participant_at, subscribed)
+    assert "input children not running" not in err

@@ -6,6 +6,11 @@ is started, whom it is on the graph as, and how it leaves.
   with, as its very first statements, normal scheduling (SCHED_OTHER) and the CPU affinity the
   process started with: a child started from a SCHED_FIFO thread would otherwise inherit its policy and
   pinning and run its 160 ms of imports there, above every normal process (issue 27);
+* :func:`wait_until_running`: the node's start-up waits, before it subscribes to the states, until
+  its input children run (a first heartbeat: their participants exist), and a second more: Fast
+  DDS 2.14's health check of a shared-memory port the node first sends to can sleep 333 ms in one
+  of its DDS threads and hold every joint state behind it (eProsima/Fast-DDS#6535; measured, and
+  why the children cannot simply be put on UDP: doc/safety.md, rule 14);
 * :func:`enclave_arguments`: the ``--enclave`` of the process's ROS arguments (SROS2: the child has
   the node's identity and permissions), and nothing else (a ``__node:=`` remap must not give it the
   node's name);
@@ -27,9 +32,11 @@ import time
 
 from lagrange_dynamics.child_process import module_command
 
-__all__ = ["LEAVE_TIMEOUT_S", "enclave_arguments", "normal_priority_command", "overridden_qos", "qos_fields",
-           "qos_from_fields", "spin_until_stdin_closes", "stop_child"]
+__all__ = ["CHILD_SETTLE_S", "CHILD_START_TIMEOUT_S", "LEAVE_TIMEOUT_S", "enclave_arguments", "normal_priority_command", "overridden_qos", "qos_fields",
+           "qos_from_fields", "spin_until_stdin_closes", "stop_child", "wait_until_running"]
 
+CHILD_START_TIMEOUT_S = 15.0  # a child's interpreter, imports and participant: ~3 s measured, idle
+CHILD_SETTLE_S = 1.0  # after a child is on the graph: the node's first sends to it (up to two 333 ms sleeps seen)
 LEAVE_TIMEOUT_S = 2.0  # the child's orderly leave after its stdin closes; then it exits regardless
 
 def normal_priority_command(module: str, *args: str) -> list[str]:
@@ -37,6 +44,22 @@ def normal_priority_command(module: str, *args: str) -> list[str]:
     process started with, from its first statement (``module_command(..., normal_scheduling=True)``:
     the one rule, written there)."""
     return module_command(module, *args, normal_scheduling=True)
+
+
+def wait_until_running(children: list, timeout_s: float = CHILD_START_TIMEOUT_S,
+                       settle_s: float = CHILD_SETTLE_S) -> list:
+    """Block until every child of ``children`` (objects with ``is_running()``: this child, not a
+    namesake a previous run left on the graph) has beaten once, then ``settle_s`` more (module
+    docstring); give up after ``timeout_s`` (seconds, steady clock). Returns those that never did."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        missing = [child for child in children if not child.is_running()]
+        if not missing or time.monotonic() >= deadline:
+            break
+        time.sleep(0.05)
+    if not missing:
+        time.sleep(settle_s)
+    return missing
 
 
 def enclave_arguments(argv: list[str]) -> list[str]:

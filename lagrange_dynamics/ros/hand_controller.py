@@ -123,6 +123,11 @@ class HandControllerIO:
         self.intake: WrenchIntake | None = None  #: the child taking the wrenches, once :meth:`start` made it
         self.subscriptions: dict[str, _WrenchTopic] = {}  # arm → its topic (as the recorder names it)
 
+    def children(self) -> list:
+        """The children :meth:`start` started (the wrench intake), for :func:`~lagrange_dynamics.ros.child_node.wait_until_running`."""
+        intake = getattr(self, "intake", None)
+        return [] if intake is None else [intake]
+
     def start(self) -> None:
         """Start the wrench intake child and the pose timer (in the node's start-up, before the states are subscribed)."""
         node = self.node

@@ -99,6 +99,7 @@ class IntakeProcess:
         self.last_death: str | None = None  #: what happened to the last one that died
         self.delivered = 0  #: messages handed to the callback
         self.refused = 0  #: messages the child did not send: longer than the bound
+        self._beating = threading.Event()  # the current child has sent a heartbeat: its subscription exists
         self._child: subprocess.Popen | None = None
         self._frames: int | None = None  # the read end of the current child's frame pipe
         self._child_bound: int | None = None  # the bound the current child was started with
@@ -127,6 +128,7 @@ class IntakeProcess:
                     stdin=subprocess.PIPE, pass_fds=(write_end,), env=dict(os.environ))
                 self._frames = read_end
                 self._child_bound = self._config["max_message_bytes"]  # the one the child starts with
+                self._beating.clear()
         except BaseException:
             os.close(read_end)
             raise
@@ -157,6 +159,11 @@ class IntakeProcess:
                 except (OSError, ValueError):
                     pass  # it is dying: the next one starts with the bound in its config
 
+    def is_running(self) -> bool:
+        """Whether the current child has beaten once: its node and subscription exist (its participant is
+        on the graph), as :func:`~lagrange_dynamics.ros.child_node.wait_until_running` needs."""
+        return self._beating.is_set()
+
     def _deliver(self, reader: FrameReader) -> str:
         """Hand every message of the current child to the callback until its stream fails; returns why."""
         deadline = STARTUP_DEADLINE_S
@@ -167,6 +174,7 @@ class IntakeProcess:
                 return str(exc)
             if frame.kind is Kind.HEARTBEAT:
                 deadline = FRAME_DEADLINE_S  # its loop runs (a LIMIT frame may come before, during its imports)
+                self._beating.set()
             elif frame.kind is Kind.LIMIT:
                 reader.max_payload = frame.length  # the frames after this one obey it
             elif frame.kind is Kind.REFUSED:

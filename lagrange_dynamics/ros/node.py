@@ -80,7 +80,8 @@ from lagrange_dynamics.feedforward.controller import FEEDBACK_PARAMETERS, RUNTIM
 from lagrange_dynamics.ros.hand_controller import HandControllerIO, gains_from
 from lagrange_dynamics.ros.process import init_ros, make_executor, parse_error, spin_until_stopped, stop_on_signals
 from lagrange_dynamics.ros.ros_io import TorqueMessages
-from lagrange_dynamics.ros.child_node import enclave_arguments, overridden_qos, qos_fields
+from lagrange_dynamics.ros.child_node import (CHILD_START_TIMEOUT_S, enclave_arguments, overridden_qos, qos_fields,
+                                              wait_until_running)
 from lagrange_dynamics.ros.intake_process import IntakeProcess
 from lagrange_dynamics.codecs.trajectory_cdr import decode_trajectory, trajectory_bytes
 from lagrange_dynamics.ros.node_diagnostics import NodeDiagnostics
@@ -241,6 +242,13 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         # every child is started (a fork and exec, with this thread at normal policy for it) before the
         # states are subscribed: once they are, nothing but the executor may hold this thread
         self.hand.start()
+        # and running, and answered once: the node's first send to a child's shared-memory port can hold
+        # its DDS receive path 333 ms (child_node.wait_until_running)
+        missing = wait_until_running([self.trajectory_sub] + self.hand.children())
+        if missing:
+            self.get_logger().warning(f"input children not running after {CHILD_START_TIMEOUT_S:.0f} s: "
+                                      f"{', '.join(child.node_name for child in missing)}; joint states subscribed "
+                                      "anyway (the first answer to them may hold the states up to 1 s)")
         self.state_sub = self.create_subscription(JointState, "joint_states", on_state, STATE_QOS,
                                                   qos_overriding_options=overridable)
         self.get_logger().info(f"waiting for joint states on {self.state_sub.topic_name} (commands on "

@@ -114,6 +114,11 @@ class WrenchIntake:
         self._beats = self.slots.written(self._beat_slot)
         self._beat_at: float | None = None  # when the newest heartbeat of this child was seen (steady clock)
 
+    def is_running(self) -> bool:
+        """Whether the current child has beaten once since it started: its node and subscriptions exist
+        (its participant is on the graph), as :func:`~lagrange_dynamics.ros.child_node.wait_until_running` needs."""
+        return self.slots.written(self._beat_slot) != self._beats
+
     @property
     def pid(self) -> int | None:
         """The child's process id (None before it started)."""
