@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy.duration
 from ros_harness import joint_state, make_trajectory, no_collector_pauses, status_values
 from stall_probe import gaps, stall_run
 from test_safety_rules import unlimited_model_text
@@ -275,7 +274,7 @@ def test_nothing_is_lost_at_start_up(tmp_path, peer):
     # shared-memory health check when the node first sent to its own trajectory child's port
     # (lagrange_dynamics.ros.child_node.child_environment; the children are on UDP now).
     process = start(tmp_path, f"record_path: {record}\nstate_timeout: 1.0\nthread_priority: 50")
-    count, period = 600, 0.002
+    count, period = 1500, 0.002  # 3 s from the subscription: past the 3.9 s after start where the stall came
     startup_states = 100
     try:
         assert peer.spin_until(lambda: peer.state_pub.get_subscription_count() > 0, timeout=20)
@@ -283,9 +282,12 @@ def test_nothing_is_lost_at_start_up(tmp_path, peer):
         with no_collector_pauses():
             due = time.monotonic()
             for k in range(count):
-                if k == 1:  # state 0 is acknowledged: the node's reader has matched us too (DDS's own race, design §2)
+                if k == 1:  # state 0 is answered: the node's reader has matched us too (DDS's own race, design §2)
                     ack_start = time.monotonic()
-                    assert peer.state_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5))
+                    while not peer.torques and time.monotonic() - ack_start < 10:
+                        peer.state_pub.publish(msg)  # state 0 again (its answers carry q[0] = 0 too)
+                        peer.spin_for(0.01)
+                    assert peer.torques, "the node never answered state 0"
                     due = time.monotonic()
                     ack_wait = due - ack_start
                 q = Q.copy()
@@ -315,7 +317,7 @@ def test_nothing_is_lost_at_start_up(tmp_path, peer):
     recorded, answered = by_topic["/joint_states"], by_topic["/feedforward/torques"]
     missing = sorted(set(range(count)) - answered)
     print(f"start-up: {count} states at {count / elapsed:.0f} Hz; {count - len(missing)} answered, "
-          f"{len(recorded)} recorded; not answered: {missing[:40]}; ack wait {ack_wait:.3f} s")
+          f"{len(recorded)} recorded; not answered: {missing[:40]}; state 0 answered after {ack_wait:.3f} s")
     if missing:  # who stalled: the sender (sent late) or the node (received late, or not at all)
         for k in range(max(0, missing[0] - 3), min(count, missing[0] + 3)):
             got = f"{(received_ns[k] - sent_ns[0]) / 1e6:9.3f} ms" if k in received_ns else "never"
@@ -521,7 +523,7 @@ def test_the_states_are_subscribed_only_once_the_input_children_run(tmp_path, pe
     in one of the node's DDS threads and hold up every joint state behind it
     (child_node.wait_until_running): it did, when the node first answered its own trajectory child,
     in 20 of 26 runs. The node subscribes to the states only once its input children (trajectory and
-    wrench intake) run, and a second later: when the peer first sees the subscription, both
+    wrench intake) run, and half a second later: when the peer first sees the subscription, both
     children have had a participant for more than half a second (sampled every 10 ms)."""
     process = start(tmp_path, "state_timeout: 1.0")
     try:

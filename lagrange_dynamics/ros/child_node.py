@@ -6,11 +6,12 @@ is started, whom it is on the graph as, and how it leaves.
   with, as its very first statements, normal scheduling (SCHED_OTHER) and the CPU affinity the
   process started with: a child started from a SCHED_FIFO thread would otherwise inherit its policy and
   pinning and run its 160 ms of imports there, above every normal process (issue 27);
-* :func:`wait_until_running`: the node's start-up waits, before it subscribes to the states, until
-  its input children run (a first heartbeat: their participants exist), and a second more: Fast
-  DDS 2.14's health check of a shared-memory port the node first sends to can sleep 333 ms in one
-  of its DDS threads and hold every joint state behind it (eProsima/Fast-DDS#6535; measured, and
-  why the children cannot simply be put on UDP: doc/safety.md, rule 14);
+* :func:`wait_for_owner` (in the child) and :func:`wait_until_running` (in the node): a child
+  subscribes once it sees its owner on the graph, and the node subscribes to the states once its
+  children run, and half a second more: Fast DDS 2.14's health check of a shared-memory port the node
+  first sends to can sleep 333 ms in one of its DDS threads and hold every joint state behind it
+  (eProsima/Fast-DDS#6535; measured, and why the children cannot simply be put on UDP:
+  doc/safety.md, rule 14);
 * :func:`enclave_arguments`: the ``--enclave`` of the process's ROS arguments (SROS2: the child has
   the node's identity and permissions), and nothing else (a ``__node:=`` remap must not give it the
   node's name);
@@ -33,10 +34,11 @@ import time
 from lagrange_dynamics.child_process import module_command
 
 __all__ = ["CHILD_SETTLE_S", "CHILD_START_TIMEOUT_S", "LEAVE_TIMEOUT_S", "enclave_arguments", "normal_priority_command", "overridden_qos", "qos_fields",
-           "qos_from_fields", "spin_until_stdin_closes", "stop_child", "wait_until_running"]
+           "qos_from_fields", "spin_until_stdin_closes", "stop_child", "wait_for_owner", "wait_until_running"]
 
 CHILD_START_TIMEOUT_S = 15.0  # a child's interpreter, imports and participant: ~3 s measured, idle
-CHILD_SETTLE_S = 1.0  # after a child is on the graph: the node's first sends to it (up to two 333 ms sleeps seen)
+OWNER_WAIT_S = 10.0  # in the child: how long it waits to see its owner before it subscribes regardless
+CHILD_SETTLE_S = 0.5  # after a child runs: the node answers its announcement (one 333 ms sleep, at most)
 LEAVE_TIMEOUT_S = 2.0  # the child's orderly leave after its stdin closes; then it exits regardless
 
 def normal_priority_command(module: str, *args: str) -> list[str]:
@@ -44,6 +46,26 @@ def normal_priority_command(module: str, *args: str) -> list[str]:
     process started with, from its first statement (``module_command(..., normal_scheduling=True)``:
     the one rule, written there)."""
     return module_command(module, *args, normal_scheduling=True)
+
+
+def wait_for_owner(node, owner: str | None, timeout_s: float = OWNER_WAIT_S) -> bool:
+    """In a child: block until the owner node (``owner``, in ``node``'s namespace) is on the child's
+    graph (seconds, steady clock; no spinning needed), before the child subscribes. Why: the owner's
+    participant had taken the child's first discovery data too early to keep, and learnt of the
+    child's reader only at the child's next periodic announcement, ~3 s later, mid-stream; the
+    reply to it opened the child's shared-memory port then, and its health check held every joint
+    state 333 ms (doc/safety.md, rule 14). A subscription made once the owner is known is announced
+    to it at once, and the owner's answer comes while it still waits for the child
+    (:func:`wait_until_running`). Returns whether the owner was seen (None: nothing to wait for)."""
+    if not owner:
+        return True
+    namespace = node.get_namespace()
+    deadline = time.monotonic() + timeout_s
+    while (owner, namespace) not in node.get_node_names_and_namespaces():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.02)
+    return True
 
 
 def wait_until_running(children: list, timeout_s: float = CHILD_START_TIMEOUT_S,

@@ -135,7 +135,7 @@ class HandControllerIO:
         qos = {arm: qos_fields(overridden_qos(node, topic, WRENCH_QOS)) for arm, topic in topics.items()}
         self.subscriptions = {arm: _WrenchTopic(topic) for arm, topic in topics.items()}
         self.intake = WrenchIntake(f"{node.get_name()}_wrench_intake", node.get_namespace(), topics, qos,
-                                   node.get_logger(), enclave_arguments(sys.argv))
+                                   node.get_logger(), enclave_arguments(sys.argv), owner=node.get_name())
         # on the node's timer clock (steady unless use_sim_time): a step of the system clock moves neither
         node.create_timer(0.2, self.intake.poll, clock=node.timer_clock)  # dead or hung: ERROR, restarted
         if self.pose_pubs:

@@ -53,7 +53,7 @@ from lagrange_dynamics.child_process import module_command, start_child
 from lagrange_dynamics.frame_pipe import (END_OF_STREAM, HEARTBEAT_PERIOD_S, FrameError, FrameReader, FrameWriter,
                                           Kind)
 from lagrange_dynamics.realtime import mark_auxiliary
-from lagrange_dynamics.ros.child_node import stop_child
+from lagrange_dynamics.ros.child_node import stop_child, wait_for_owner
 
 __all__ = ["FRAME_DEADLINE_S", "IntakeProcess", "STARTUP_DEADLINE_S", "UNLIMITED_MESSAGE_BYTES"]
 
@@ -85,11 +85,13 @@ class IntakeProcess:
     """
 
     def __init__(self, node_name: str, namespace: str, msg_type: str, topic: str, qos: dict,
-                 callback: Callable[[memoryview, dict], None], logger, ros_arguments: list[str] | None = None) -> None:
+                 callback: Callable[[memoryview, dict], None], logger, ros_arguments: list[str] | None = None,
+                 owner: str | None = None) -> None:
         self.topic_name = topic
         self.node_name = node_name  #: the child's node, on the graph while the child runs
         self._config = {"node": node_name, "namespace": namespace, "type": msg_type, "topic": topic,
-                        "qos": qos, "ros_arguments": list(ros_arguments or []), "max_message_bytes": None}
+                        "qos": qos, "ros_arguments": list(ros_arguments or []), "max_message_bytes": None,
+                        "owner": owner}
         self._callback = callback
         self._on_refused: Callable[[int, int], None] | None = None
         self._logger = logger
@@ -312,6 +314,7 @@ def _child_main(config_text: str) -> NoReturn:
             else:
                 writer.write(Kind.MESSAGE, raw, values=values)
 
+    wait_for_owner(node, config.get("owner"))  # then subscribe: child_node.wait_for_owner
     package, _, name = config["type"].split("/")
     msg_type = getattr(importlib.import_module(f"{package}.msg"), name)
     node.create_subscription(msg_type, config["topic"], forward, qos, raw=True)

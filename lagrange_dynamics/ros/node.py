@@ -237,7 +237,7 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         self.trajectory_sub = IntakeProcess(f"{self.get_name()}_trajectory_intake_take", self.get_namespace(),
                                             "trajectory_msgs/msg/JointTrajectory", topic,
                                             qos_fields(overridden_qos(self, topic, COMMAND_QOS)), on_trajectory,
-                                            self.get_logger(), enclave_arguments(sys.argv))
+                                            self.get_logger(), enclave_arguments(sys.argv), owner=self.get_name())
         self._bound_intake()
         # every child is started (a fork and exec, with this thread at normal policy for it) before the
         # states are subscribed: once they are, nothing but the executor may hold this thread

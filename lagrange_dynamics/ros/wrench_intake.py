@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 from lagrange_dynamics.child_process import start_child
 from lagrange_dynamics.latest_slots import PAYLOAD_BYTES, LatestSlots, slots_bytes
-from lagrange_dynamics.ros.child_node import normal_priority_command, stop_child
+from lagrange_dynamics.ros.child_node import normal_priority_command, stop_child, wait_for_owner
 
 __all__ = ["HEARTBEAT_PERIOD_S", "HUNG_DEADLINE_S", "RESTART_PERIOD_S", "STARTUP_DEADLINE_S", "TakenWrench",
            "WRENCH_INTAKE_HZ", "WrenchIntake"]
@@ -84,7 +84,7 @@ class WrenchIntake:
     """
 
     def __init__(self, node_name: str, namespace: str, topics: dict[str, str], qos: dict[str, dict], logger,
-                 ros_arguments: list[str] | None = None) -> None:
+                 ros_arguments: list[str] | None = None, owner: str | None = None) -> None:
         self.arms = list(topics)
         self.topic_names = dict(topics)
         self.node_name = node_name  #: the child's node, on the graph while the child runs
@@ -96,7 +96,8 @@ class WrenchIntake:
         self._map = mmap.mmap(self._fd, size)  # MAP_SHARED: the child maps the same pages
         self.slots = LatestSlots(self._map, len(self.arms) + 1)
         self._config = json.dumps({"node": node_name, "namespace": namespace, "topics": list(topics.values()),
-                                   "qos": [qos[arm] for arm in topics], "fd": self._fd, "ros_arguments": list(ros_arguments or [])})
+                                   "qos": [qos[arm] for arm in topics], "fd": self._fd, "ros_arguments": list(ros_arguments or []),
+                                   "owner": owner})
         self._taken_number = [0] * len(self.arms)  # the number of the newest value taken, per slot
         self.taken = {arm: 0 for arm in self.arms}
         self.deaths = 0
@@ -225,6 +226,7 @@ def _child_main(config_text: str) -> None:
     node = rclpy.create_node(config["node"], namespace=config["namespace"], use_global_arguments=False,
                              start_parameter_services=False, enable_rosout=False)
     logger = node.get_logger()
+    wait_for_owner(node, config.get("owner"))  # then subscribe: child_node.wait_for_owner
 
     def forward(index: int, raw: bytes, info) -> None:
         try:
