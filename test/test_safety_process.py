@@ -270,9 +270,9 @@ def test_nothing_is_lost_at_start_up(tmp_path, peer):
     # The node at thread_priority 50, as a node beside a busy machine should run (issue 28 point 9: at
     # normal priority a busy loop per core preempted it for longer than its queue, 20 ms, and state 84
     # was lost: the test measured the machine, not the start-up). In 20 of 26 idle runs (and in CI)
-    # ~155 states were lost 3.5-4 s after the node started, 333 ms with none delivered: Fast DDS's
-    # shared-memory health check when the node first sent to its own trajectory child's port
-    # (lagrange_dynamics.ros.child_node.child_environment; the children are on UDP now).
+    # ~155 states were lost 3.9 s after the node started, 333 ms with none delivered: Fast DDS's
+    # shared-memory health check when the node first answered its own trajectory child
+    # (lagrange_dynamics.ros.child_node.wait_for_owner, wait_until_running; doc/safety.md rule 14).
     process = start(tmp_path, f"record_path: {record}\nstate_timeout: 1.0\nthread_priority: 50")
     count, period = 1500, 0.002  # 3 s from the subscription: past the 3.9 s after start where the stall came
     startup_states = 100
@@ -288,6 +288,8 @@ def test_nothing_is_lost_at_start_up(tmp_path, peer):
                         peer.state_pub.publish(msg)  # state 0 again (its answers carry q[0] = 0 too)
                         peer.spin_for(0.01)
                     assert peer.torques, "the node never answered state 0"
+                    # a stall right at the subscription would hide here: the first answer comes at once
+                    assert time.monotonic() - ack_start < 0.25, f"state 0 answered {time.monotonic() - ack_start:.3f} s late"
                     due = time.monotonic()
                     ack_wait = due - ack_start
                 q = Q.copy()
@@ -523,8 +525,9 @@ def test_the_states_are_subscribed_only_once_the_input_children_run(tmp_path, pe
     in one of the node's DDS threads and hold up every joint state behind it
     (child_node.wait_until_running): it did, when the node first answered its own trajectory child,
     in 20 of 26 runs. The node subscribes to the states only once its input children (trajectory and
-    wrench intake) run, and half a second later: when the peer first sees the subscription, both
-    children have had a participant for more than half a second (sampled every 10 ms)."""
+    wrench intake) run (each once it saw the node), and half a second later: when the peer first sees
+    the subscription, both children have had a participant for more than half a second (sampled every
+    10 ms), and the node said they ran more than 0.4 s before."""
     process = start(tmp_path, "state_timeout: 1.0")
     try:
         participant_at: dict[str, float] = {}
@@ -537,9 +540,14 @@ def test_the_states_are_subscribed_only_once_the_input_children_run(tmp_path, pe
             return peer.state_pub.get_subscription_count() > 0
 
         assert peer.spin_until(look, timeout=30), "the node never subscribed to the states"
-        subscribed = time.monotonic()
+        subscribed, subscribed_wall = time.monotonic(), time.time()
     finally:
         err = stop(process)
     assert set(participant_at) == {"wrench", "trajectory"}, f"{participant_at}; the node said {err[-800:]}"
     assert all(subscribed - t > 0.5 for t in participant_at.values()), (participant_at, subscribed)
     assert "input children not running" not in err
+    # the settle, from the node's own word that both children beat (its log's wall-clock stamp)
+    running = [line for line in err.splitlines() if "input children running" in line]
+    assert len(running) == 1, err[-1500:]
+    said_at = float(running[0].split("[")[2].split("]")[0])
+    assert subscribed_wall - said_at > 0.4, (running[0], subscribed_wall)

@@ -190,3 +190,42 @@ def test_a_step_of_the_system_clock_moves_no_deadline(tmp_path, peer):
     assert process.returncode == 0, err[-2000:]  # and its way out did not hang on the stepped clock
     print(f"\nstates stop, the clock steps back 1 h -> zero command after {delay * 1e3:.0f} ms (state_timeout 300 ms)")
     assert 0.25 <= delay < 1.5  # (the last state left a few ms before `last`); a moved deadline: 0 or an hour
+
+
+def test_a_signal_while_the_node_waits_for_its_children_stops_it_at_once(tmp_path):
+    """The node waits for its input children before it subscribes to the states (child_node.wait_until_running);
+    a child that dies meanwhile is said and restarted (its timer does not run yet: the wait polls it),
+    and SIGINT then (ros2 launch's, which escalates to SIGKILL after 5 s) ends the node within a
+    second, with no subscription made. Before: the node waited the full 15 s, the signal unheeded."""
+    from pathlib import Path
+    process = start(tmp_path, "state_timeout: 1.0")
+    try:
+        killed, deadline = None, time.monotonic() + 10
+        while killed is None and time.monotonic() < deadline:  # the wrench child, before it beats
+            try:
+                pids = Path(f"/proc/{process.pid}/task/{process.pid}/children").read_text().split()
+            except OSError:
+                pids = []
+            for pid in pids:
+                try:
+                    if b"wrench_intake" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                        subprocess.run(["kill", "-9", pid], check=False)
+                        killed = time.monotonic()
+                except OSError:
+                    pass
+            time.sleep(0.01)
+        assert killed is not None, "no wrench child seen"
+        time.sleep(1.5)  # the dead child is said and restarted (at most once a second)
+        process.send_signal(signal.SIGINT)
+        signalled = time.monotonic()
+        _, err = process.communicate(timeout=10)
+        took = time.monotonic() - signalled
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+    assert process.returncode == 0, err
+    assert "Traceback" not in err
+    assert took < 1.5, f"the node took {took:.1f} s to stop: {err[-1500:]}"
+    assert "wrench_intake" in err and "killed by SIGKILL" in err, err[-1500:]
+    assert "waiting for joint states" not in err, err[-1500:]  # stopped before it subscribed

@@ -33,12 +33,14 @@ import time
 
 from lagrange_dynamics.child_process import module_command
 
-__all__ = ["CHILD_SETTLE_S", "CHILD_START_TIMEOUT_S", "LEAVE_TIMEOUT_S", "enclave_arguments", "normal_priority_command", "overridden_qos", "qos_fields",
-           "qos_from_fields", "spin_until_stdin_closes", "stop_child", "wait_for_owner", "wait_until_running"]
+__all__ = ["CHILD_SETTLE_S", "CHILD_START_TIMEOUT_S", "LEAVE_TIMEOUT_S", "OWNER_WAIT_S", "enclave_arguments",
+           "normal_priority_command", "overridden_qos", "qos_fields", "qos_from_fields", "spin_until_stdin_closes",
+           "stdin_closed", "stop_child", "wait_for_owner", "wait_until_running"]
 
 CHILD_START_TIMEOUT_S = 15.0  # a child's interpreter, imports and participant: ~3 s measured, idle
 OWNER_WAIT_S = 10.0  # in the child: how long it waits to see its owner before it subscribes regardless
-CHILD_SETTLE_S = 0.5  # after a child runs: the node answers its announcement (one 333 ms sleep, at most)
+CHILD_SETTLE_S = 0.5  # after a child runs: the node answers its announcement (one 333 ms sleep seen at start;
+# two back to back once, after a restart mid-run: doc/safety.md rule 14)
 LEAVE_TIMEOUT_S = 2.0  # the child's orderly leave after its stdin closes; then it exits regardless
 
 def normal_priority_command(module: str, *args: str) -> list[str]:
@@ -48,7 +50,7 @@ def normal_priority_command(module: str, *args: str) -> list[str]:
     return module_command(module, *args, normal_scheduling=True)
 
 
-def wait_for_owner(node, owner: str | None, timeout_s: float = OWNER_WAIT_S) -> bool:
+def wait_for_owner(node, owner: str | None, timeout_s: float = OWNER_WAIT_S, leaving=None) -> bool | None:
     """In a child: block until the owner node (``owner``, in ``node``'s namespace) is on the child's
     graph (seconds, steady clock; no spinning needed), before the child subscribes. Why: the owner's
     participant had taken the child's first discovery data too early to keep, and learnt of the
@@ -56,32 +58,50 @@ def wait_for_owner(node, owner: str | None, timeout_s: float = OWNER_WAIT_S) -> 
     reply to it opened the child's shared-memory port then, and its health check held every joint
     state 333 ms (doc/safety.md, rule 14). A subscription made once the owner is known is announced
     to it at once, and the owner's answer comes while it still waits for the child
-    (:func:`wait_until_running`). Returns whether the owner was seen (None: nothing to wait for)."""
+    (:func:`wait_until_running`). ``leaving`` (a callable; True once the parent asked us to go) ends
+    the wait at once. Returns True when the owner was seen (or there is none to wait for), False when
+    the wait timed out, None when the parent asked us to leave."""
     if not owner:
         return True
     namespace = node.get_namespace()
     deadline = time.monotonic() + timeout_s
     while (owner, namespace) not in node.get_node_names_and_namespaces():
+        if leaving is not None and leaving():
+            return None
         if time.monotonic() >= deadline:
             return False
         time.sleep(0.02)
     return True
 
 
-def wait_until_running(children: list, timeout_s: float = CHILD_START_TIMEOUT_S,
-                       settle_s: float = CHILD_SETTLE_S) -> list:
-    """Block until every child of ``children`` (objects with ``is_running()``: this child, not a
-    namesake a previous run left on the graph) has beaten once, then ``settle_s`` more (module
-    docstring); give up after ``timeout_s`` (seconds, steady clock). Returns those that never did."""
+def stdin_closed() -> bool:
+    """In a child whose stdin nobody reads yet: whether the parent closed it (readable at once: EOF,
+    or a line the child will read later — either way the parent spoke)."""
+    import select
+    try:
+        return bool(select.select([sys.stdin], [], [], 0)[0])
+    except (OSError, ValueError):
+        return True
+
+
+def wait_until_running(children: list, timeout_s: float = CHILD_START_TIMEOUT_S, stop=None) -> list:
+    """Block until every child of ``children`` has beaten once (``is_running()``: this child, not a
+    namesake a previous run left on the graph); give up after ``timeout_s`` (seconds, steady clock),
+    or at once when ``stop`` (a ``threading.Event``: a signal, the parent gone) is set. The caller
+    then waits :data:`CHILD_SETTLE_S` before it subscribes to the states (module docstring). A child
+    with a ``poll()`` (the wrench intake, whose deaths a timer of the executor notices, and nothing
+    spins yet) is polled meanwhile: a death is said and the child restarted, as it would be later.
+    Returns the children that never beat ([] when all did)."""
     deadline = time.monotonic() + timeout_s
     while True:
+        for child in children:
+            poll = getattr(child, "poll", None)
+            if poll is not None and not child.is_running():
+                poll()
         missing = [child for child in children if not child.is_running()]
-        if not missing or time.monotonic() >= deadline:
-            break
+        if not missing or time.monotonic() >= deadline or (stop is not None and stop.is_set()):
+            return missing
         time.sleep(0.05)
-    if not missing:
-        time.sleep(settle_s)
-    return missing
 
 
 def enclave_arguments(argv: list[str]) -> list[str]:

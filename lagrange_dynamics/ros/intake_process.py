@@ -53,7 +53,7 @@ from lagrange_dynamics.child_process import module_command, start_child
 from lagrange_dynamics.frame_pipe import (END_OF_STREAM, HEARTBEAT_PERIOD_S, FrameError, FrameReader, FrameWriter,
                                           Kind)
 from lagrange_dynamics.realtime import mark_auxiliary
-from lagrange_dynamics.ros.child_node import stop_child, wait_for_owner
+from lagrange_dynamics.ros.child_node import OWNER_WAIT_S, stop_child, wait_for_owner
 
 __all__ = ["FRAME_DEADLINE_S", "IntakeProcess", "STARTUP_DEADLINE_S", "UNLIMITED_MESSAGE_BYTES"]
 
@@ -122,6 +122,7 @@ class IntakeProcess:
                 if self._closing.is_set():  # close() came first: no child after it
                     os.close(read_end)
                     return
+                self._beating.clear()  # before the child exists: a beat read from now on is its
                 config = json.dumps({**self._config, "frame_fd": write_end})
                 # stdout and stderr are the node's: the child's log lines, and whatever the
                 # middleware prints, show where the node's do (and no pipe that nobody drains)
@@ -130,7 +131,6 @@ class IntakeProcess:
                     stdin=subprocess.PIPE, pass_fds=(write_end,), env=dict(os.environ))
                 self._frames = read_end
                 self._child_bound = self._config["max_message_bytes"]  # the one the child starts with
-                self._beating.clear()
         except BaseException:
             os.close(read_end)
             raise
@@ -205,6 +205,7 @@ class IntakeProcess:
         with self._lock:
             child, frames = self._child, self._frames
             self._child = self._frames = None
+            self._beating.clear()  # no child runs until the next one beats
         if frames is not None:
             os.close(frames)
         if child is None:
@@ -314,7 +315,9 @@ def _child_main(config_text: str) -> NoReturn:
             else:
                 writer.write(Kind.MESSAGE, raw, values=values)
 
-    wait_for_owner(node, config.get("owner"))  # then subscribe: child_node.wait_for_owner
+    if wait_for_owner(node, config.get("owner"), leaving=leaving.is_set) is False:  # child_node.wait_for_owner
+        node.get_logger().warning(f"owner {config.get('owner')!r} not seen on the graph within {OWNER_WAIT_S:.0f} s: "
+                                  "subscribing anyway")
     package, _, name = config["type"].split("/")
     msg_type = getattr(importlib.import_module(f"{package}.msg"), name)
     node.create_subscription(msg_type, config["topic"], forward, qos, raw=True)

@@ -80,8 +80,8 @@ from lagrange_dynamics.feedforward.controller import FEEDBACK_PARAMETERS, RUNTIM
 from lagrange_dynamics.ros.hand_controller import HandControllerIO, gains_from
 from lagrange_dynamics.ros.process import init_ros, make_executor, parse_error, spin_until_stopped, stop_on_signals
 from lagrange_dynamics.ros.ros_io import TorqueMessages
-from lagrange_dynamics.ros.child_node import (CHILD_START_TIMEOUT_S, enclave_arguments, overridden_qos, qos_fields,
-                                              wait_until_running)
+from lagrange_dynamics.ros.child_node import (CHILD_SETTLE_S, CHILD_START_TIMEOUT_S, enclave_arguments,
+                                              overridden_qos, qos_fields, wait_until_running)
 from lagrange_dynamics.ros.intake_process import IntakeProcess
 from lagrange_dynamics.codecs.trajectory_cdr import decode_trajectory, trajectory_bytes
 from lagrange_dynamics.ros.node_diagnostics import NodeDiagnostics
@@ -215,9 +215,11 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
             f"mode {self.controller.mode}, state_source {self.controller.state_source}; "
             f"commands in order {self.command_joints}")
 
-    def start(self) -> None:
+    def start(self, stop: threading.Event | None = None) -> None:
         """Subscribe and start the timers: the last step of start-up, after recorder, warm-up and
-        GC freeze, so that no input waits in a queue while the node is still busy starting."""
+        GC freeze, so that no input waits in a queue while the node is still busy starting. ``stop``
+        (a signal, the parent gone) ends the wait for the input children at once; the states are
+        then not subscribed."""
         overridable = QoSOverridingOptions.with_default_policies()
         if not self._message_info:  # recorded publish time = receive time; losses from stamps only
             on_state = lambda msg: self._on_joint_state(msg, {})  # noqa: E731
@@ -244,11 +246,24 @@ class FeedforwardNode(NodeParameters, NodeRecording, TrajectoryIntake, NodeDiagn
         self.hand.start()
         # and running, and answered once: the node's first send to a child's shared-memory port can hold
         # its DDS receive path 333 ms (child_node.wait_until_running)
-        missing = wait_until_running([self.trajectory_sub] + self.hand.children())
+        waited = time.monotonic()
+        children = [self.trajectory_sub] + self.hand.children()
+        missing = wait_until_running(children, stop=stop)
+        if stop is not None and stop.is_set():
+            return  # stopped while the children started: nothing to subscribe to
         if missing:
             self.get_logger().warning(f"input children not running after {CHILD_START_TIMEOUT_S:.0f} s: "
                                       f"{', '.join(child.node_name for child in missing)}; joint states subscribed "
-                                      "anyway (the first answer to them may hold the states up to 1 s)")
+                                      "anyway (the node's first answer to such a child can hold the states "
+                                      "333 ms, doc/safety.md rule 14)")
+        else:
+            self.get_logger().info(f"input children running ({', '.join(child.node_name for child in children)}) "
+                                   f"{time.monotonic() - waited:.2f} s after they were started; joint states "
+                                   f"subscribed {CHILD_SETTLE_S:.1f} s later")
+            if stop is None:
+                time.sleep(CHILD_SETTLE_S)
+            elif stop.wait(CHILD_SETTLE_S):
+                return
         self.state_sub = self.create_subscription(JointState, "joint_states", on_state, STATE_QOS,
                                                   qos_overriding_options=overridable)
         self.get_logger().info(f"waiting for joint states on {self.state_sub.topic_name} (commands on "
@@ -509,7 +524,7 @@ def main(argv: list[str] | None = None) -> int:
     # dynamics): 9 ms measured here, nine 1 kHz cycles. Freezing them keeps later collections short.
     gc.collect()
     gc.freeze()
-    node.start()
+    node.start(stop)
     try:
         spin_until_stopped(executor, stop)
     finally:

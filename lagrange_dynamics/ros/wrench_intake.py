@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 from lagrange_dynamics.child_process import start_child
 from lagrange_dynamics.latest_slots import PAYLOAD_BYTES, LatestSlots, slots_bytes
-from lagrange_dynamics.ros.child_node import normal_priority_command, stop_child, wait_for_owner
+from lagrange_dynamics.ros.child_node import OWNER_WAIT_S, normal_priority_command, stdin_closed, stop_child, wait_for_owner
 
 __all__ = ["HEARTBEAT_PERIOD_S", "HUNG_DEADLINE_S", "RESTART_PERIOD_S", "STARTUP_DEADLINE_S", "TakenWrench",
            "WRENCH_INTAKE_HZ", "WrenchIntake"]
@@ -113,12 +113,14 @@ class WrenchIntake:
                                        stdin=subprocess.PIPE, pass_fds=(self._fd,), env=dict(os.environ))
         self._started_at = time.monotonic()
         self._beats = self.slots.written(self._beat_slot)
+        self._beats_at_start = self._beats  # the count only grows: any other value is a beat of this child
         self._beat_at: float | None = None  # when the newest heartbeat of this child was seen (steady clock)
 
     def is_running(self) -> bool:
         """Whether the current child has beaten once since it started: its node and subscriptions exist
-        (its participant is on the graph), as :func:`~lagrange_dynamics.ros.child_node.wait_until_running` needs."""
-        return self.slots.written(self._beat_slot) != self._beats
+        (its participant is on the graph), as :func:`~lagrange_dynamics.ros.child_node.wait_until_running`
+        needs. A child that died stays so until :meth:`poll` notices and starts the next one."""
+        return self.slots.written(self._beat_slot) != self._beats_at_start
 
     @property
     def pid(self) -> int | None:
@@ -226,7 +228,10 @@ def _child_main(config_text: str) -> None:
     node = rclpy.create_node(config["node"], namespace=config["namespace"], use_global_arguments=False,
                              start_parameter_services=False, enable_rosout=False)
     logger = node.get_logger()
-    wait_for_owner(node, config.get("owner"))  # then subscribe: child_node.wait_for_owner
+    # then subscribe (child_node.wait_for_owner); a stdin closed meanwhile: spin_until_stdin_closes leaves at once
+    if wait_for_owner(node, config.get("owner"), leaving=stdin_closed) is False:
+        logger.warning(f"owner {config.get('owner')!r} not seen on the graph within {OWNER_WAIT_S:.0f} s: "
+                       "subscribing anyway")
 
     def forward(index: int, raw: bytes, info) -> None:
         try:
