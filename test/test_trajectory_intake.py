@@ -115,7 +115,12 @@ def test_child_take_equals_rclpy_take(graph):
     try:
         got, reference = publish_and_collect(graph, side, messages)
         assert side.intake is not None and side.intake.deaths == 0
-        names = [name for name, _ in graph.get_node_names_and_namespaces()]
+        # the node's name comes with the graph's own topic, which can follow the data by a discovery
+        # announcement (~3 s, doc/safety.md rule 14): seen once within 10 s
+        deadline = time.monotonic() + 10
+        while "intake_owner_intake_take" not in (names := [n for n, _ in graph.get_node_names_and_namespaces()]) \
+                and time.monotonic() < deadline:
+            time.sleep(0.02)
     finally:
         side.close()
     assert "intake_owner_intake_take" in names
