@@ -125,8 +125,7 @@ class HandControllerIO:
 
     def children(self) -> list:
         """The children :meth:`start` started (the wrench intake), for :func:`~lagrange_dynamics.ros.child_node.wait_until_running`."""
-        intake = getattr(self, "intake", None)
-        return [] if intake is None else [intake]
+        return [] if self.intake is None else [self.intake]
 
     def start(self) -> None:
         """Start the wrench intake child and the pose timer (in the node's start-up, before the states are subscribed)."""
